@@ -1,0 +1,344 @@
+"""PettingZoo both ways: the reference env behind our batched API, and our env as a ParallelEnv.
+
+* ``PettingZooSpreadEnv``: E copies of mpe2's ``simple_spread_v3.parallel_env`` wrapped with
+  SuperSuit's ``pad_observations_v0`` and ``pad_action_space_v0`` exactly as the paper shows
+  (section 4.1), stepped one after another behind ``SpreadEnv``'s API, so a trainer can run on
+  ``env.backend: pettingzoo`` (the paper's setting) or ``torch`` (the fast one) unchanged. For
+  simple_spread the padding is a no-op (every agent has the same spaces); we keep it so the
+  pipeline is the paper's.
+* ``SpreadParallelEnv``: a PettingZoo ``ParallelEnv`` over one ``SpreadEnv``, so the fast env drops
+  into any PettingZoo pipeline. It passes PettingZoo's ``parallel_api_test`` and
+  ``parallel_seed_test``.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from torch import Tensor
+
+from spreadlab.envs.spread import (
+    N_ACTIONS,
+    SpreadConfig,
+    SpreadEnv,
+    SpreadState,
+    _check_int,
+    check_actions,
+    check_state,
+    contacts_per_agent,
+    pairwise,
+    resolve_device,
+    resolve_dtype,
+    to_envs_last,
+)
+
+
+def make_reference_env(config: SpreadConfig) -> Any:
+    """mpe2 ``simple_spread_v3.parallel_env`` with the paper's SuperSuit padding."""
+    if config.num_landmarks != config.n_agents:
+        raise ValueError(
+            f"n_landmarks must equal n_agents ({config.n_agents}) for the pettingzoo backend: "
+            f"mpe2's simple_spread has one landmark per agent, got {config.num_landmarks}"
+        )
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # mpe2 imports pygame
+    import supersuit as ss
+    from mpe2 import simple_spread_v3
+
+    env = simple_spread_v3.parallel_env(
+        N=config.n_agents,
+        local_ratio=config.local_ratio,
+        max_cycles=config.max_cycles,
+        continuous_actions=config.continuous_actions,
+    )
+    env = ss.pad_observations_v0(env)
+    return ss.pad_action_space_v0(env)
+
+
+class PettingZooSpreadEnv:
+    """The reference simple_spread (mpe2 + SuperSuit) behind ``SpreadEnv``'s batched API.
+
+    Env ``e`` is first reset with seed ``seed + e``; later episodes continue that env's own
+    generator, as a PettingZoo user looping over ``reset()`` would. Observations are mpe2's
+    float32 values (converted to ``dtype``); rewards are mpe2's float64 values.
+    """
+
+    def __init__(
+        self,
+        config: SpreadConfig | None = None,
+        num_envs: int = 1,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        dtype: str | torch.dtype = "float32",
+    ) -> None:
+        self.config = config if config is not None else SpreadConfig()
+        if not isinstance(self.config, SpreadConfig):
+            raise ValueError(f"config must be a SpreadConfig, got {type(config).__name__}")
+        _check_int("num_envs", num_envs, 1)
+        _check_int("seed", seed, 0)
+        self.num_envs = num_envs
+        self.device = resolve_device(device)
+        self.dtype = resolve_dtype(dtype)
+        self.envs = [make_reference_env(self.config) for _ in range(num_envs)]
+        self.agents: list[str] = list(self.envs[0].possible_agents)
+        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self._episode_return = torch.zeros(
+            (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
+        )
+        self.reset(seed)
+
+    @property
+    def n_agents(self) -> int:
+        return self.config.n_agents
+
+    @property
+    def obs_dim(self) -> int:
+        return self.config.obs_dim
+
+    @property
+    def state_dim(self) -> int:
+        return self.config.state_dim
+
+    @property
+    def n_actions(self) -> int:
+        return N_ACTIONS
+
+    @property
+    def steps(self) -> Tensor:
+        return self._steps
+
+    @property
+    def state(self) -> SpreadState:
+        """Positions and velocities read from the mpe2 worlds, ``[E, N, 2]`` etc."""
+        worlds = [env.unwrapped.world for env in self.envs]
+        return SpreadState(
+            self._read(worlds, "agents", "p_pos"),
+            self._read(worlds, "agents", "p_vel"),
+            self._read(worlds, "landmarks", "p_pos"),
+        )
+
+    def _read(self, worlds: list[Any], group: str, field: str) -> Tensor:
+        values = np.array([[getattr(x.state, field) for x in getattr(w, group)] for w in worlds])
+        return torch.tensor(values, dtype=self.dtype, device=self.device)
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        """Reset every env; env ``e`` gets ``seed + e`` when a seed is given."""
+        if seed is not None:
+            _check_int("seed", seed, 0)
+        rows = []
+        for e, env in enumerate(self.envs):
+            obs, _ = env.reset(seed=None if seed is None else seed + e)
+            rows.append(self._stack(obs))
+        self._steps.zero_()
+        self._episode_return.zero_()
+        self._obs = self._tensor(np.stack(rows))
+        return self._obs
+
+    def global_state(self) -> Tensor:
+        """All observations concatenated, ``[E, N * D]`` (what mpe2's ``state()`` returns)."""
+        return self._obs.reshape(self.num_envs, self.config.state_dim)
+
+    def observations(self) -> Tensor:
+        return self._obs
+
+    def set_state(
+        self,
+        agent_pos: Tensor,
+        agent_vel: Tensor,
+        landmark_pos: Tensor,
+        steps: Tensor | int = 0,
+    ) -> Tensor:
+        """Write a state into the mpe2 worlds (float64, as mpe2 stores it); returns observations."""
+        checked = check_state(self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps)
+        pos, vel, landmarks = (t.numpy() for t in checked[:3])
+        steps_t = checked[3]
+        for e, env in enumerate(self.envs):
+            raw = env.unwrapped
+            if not env.agents:  # a finished episode: start one so that agents are live
+                env.reset()
+            for i, agent in enumerate(raw.world.agents):
+                agent.state.p_pos = pos[e, i].copy()
+                agent.state.p_vel = vel[e, i].copy()
+            for i, landmark in enumerate(raw.world.landmarks):
+                landmark.state.p_pos = landmarks[e, i].copy()
+            raw.steps = int(steps_t[e])
+        self._steps = torch.as_tensor(steps_t, device=self.device)
+        self._episode_return.zero_()
+        self._obs = self._tensor(
+            np.stack(
+                [np.stack([env.unwrapped.observe(a) for a in self.agents]) for env in self.envs]
+            )
+        )
+        return self._obs
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Tensor]]:
+        """Step every env; the same contract as ``SpreadEnv.step`` (auto-reset, ``info`` keys)."""
+        checked = check_actions(actions, self.config, self.num_envs, torch.device("cpu"))
+        acts = checked.numpy()
+        if self.config.continuous_actions:
+            acts = acts.astype(np.float32)
+        obs_rows, reward_rows, final_rows, done_rows = [], [], [], []
+        final_pos, final_landmarks = [], []
+        for e, env in enumerate(self.envs):
+            obs, rew, terms, truncs, _ = env.step(
+                {a: acts[e, i] for i, a in enumerate(self.agents)}
+            )
+            final = self._stack(obs)
+            done = all(terms[a] or truncs[a] for a in self.agents)
+            world = env.unwrapped.world
+            final_pos.append([a.state.p_pos.copy() for a in world.agents])
+            final_landmarks.append([lm.state.p_pos.copy() for lm in world.landmarks])
+            if done:
+                obs, _ = env.reset()
+                obs_rows.append(self._stack(obs))
+            else:
+                obs_rows.append(final)
+            final_rows.append(final)
+            reward_rows.append([rew[a] for a in self.agents])
+            done_rows.append(done)
+        reward_t = torch.tensor(reward_rows, dtype=self.dtype, device=self.device)
+        truncated = torch.tensor(done_rows, dtype=torch.bool, device=self.device)
+        terminated = torch.zeros_like(truncated)
+        self._steps += 1
+        self._episode_return += reward_t
+        pos_t = torch.tensor(np.array(final_pos), dtype=self.dtype, device=self.device)
+        _, dist = pairwise(to_envs_last(pos_t))
+        collisions = contacts_per_agent(dist).sum(dim=0) / 2
+        info = {
+            "final_obs": self._tensor(np.stack(final_rows)),
+            "final_agent_pos": pos_t,
+            "final_landmark_pos": torch.tensor(
+                np.array(final_landmarks), dtype=self.dtype, device=self.device
+            ),
+            "episode_return": self._episode_return.clone(),
+            "episode_length": self._steps.clone(),
+            "collisions": collisions,
+        }
+        self._steps.masked_fill_(truncated, 0)
+        self._episode_return.masked_fill_(truncated.view(-1, 1), 0.0)
+        self._obs = self._tensor(np.stack(obs_rows))
+        return self._obs, reward_t, terminated, truncated, info
+
+    def _stack(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return np.stack([obs[a] for a in self.agents])
+
+    def _tensor(self, array: np.ndarray) -> Tensor:
+        return torch.as_tensor(array, device=self.device).to(self.dtype)
+
+
+class SpreadParallelEnv(ParallelEnv):
+    """A PettingZoo ``ParallelEnv`` over one ``SpreadEnv`` (agents ``agent_0`` ... ``agent_{N-1}``).
+
+    Spaces, names and episode ends are those of mpe2's simple_spread_v3: ``Box(-inf, inf, (D,))``
+    float32 observations, ``Discrete(5)`` or ``Box(0, 1, (5,))`` actions, every agent truncated
+    after ``max_cycles`` steps. Without a seed, the first ``reset`` draws one from the OS.
+    """
+
+    metadata = {"name": "spreadlab_spread_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(
+        self,
+        config: SpreadConfig | None = None,
+        device: str | torch.device = "cpu",
+        dtype: str | torch.dtype = "float32",
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None:
+            raise ValueError(
+                f"render_mode must be None (no rendering here yet), got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.config = config if config is not None else SpreadConfig()
+        self._env = SpreadEnv(self.config, num_envs=1, device=device, dtype=dtype, seed=0)
+        self._seeded = False
+        n, d = self.config.n_agents, self.config.obs_dim
+        self.possible_agents = [f"agent_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        inf = np.float32(np.inf)
+        self.observation_spaces = {
+            a: spaces.Box(-inf, inf, shape=(d,), dtype=np.float32) for a in self.possible_agents
+        }
+        self.action_spaces: dict[str, spaces.Space[Any]] = {
+            a: (
+                spaces.Box(0.0, 1.0, shape=(N_ACTIONS,), dtype=np.float32)
+                if self.config.continuous_actions
+                else spaces.Discrete(N_ACTIONS)
+            )
+            for a in self.possible_agents
+        }
+        self.state_space = spaces.Box(-inf, inf, shape=(self.config.state_dim,), dtype=np.float32)
+        self._last_obs = self._env.observations()
+
+    def observation_space(self, agent: str) -> spaces.Space[Any]:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Space[Any]:
+        return self.action_spaces[agent]
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        if seed is None and not self._seeded:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        if seed is not None:
+            seed = int(seed) % (2**63)
+            self._seeded = True
+        obs = self._env.reset(seed=seed)
+        self.agents = self.possible_agents[:]
+        self._last_obs = obs
+        return self._obs_dict(obs), {a: {} for a in self.agents}
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        if not self.agents:
+            raise ValueError("step() needs live agents: the episode has ended, call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions are missing for {', '.join(missing)}")
+        if self.config.continuous_actions:
+            batch = torch.as_tensor(
+                np.stack([np.asarray(actions[a], dtype=np.float32) for a in self.agents])
+            )[None]
+        else:
+            batch = torch.as_tensor(np.array([int(actions[a]) for a in self.agents]))[None]
+        _, reward_t, terminated, truncated, info = self._env.step(batch)
+        obs = info["final_obs"]  # the env auto-resets; PettingZoo wants the episode's last obs
+        self._last_obs = obs
+        rewards = reward_t[0].tolist()
+        ended = bool(terminated[0] or truncated[0])
+        agents = self.agents
+        out = (
+            self._obs_dict(obs),
+            {a: float(rewards[i]) for i, a in enumerate(agents)},
+            {a: bool(terminated[0]) for a in agents},
+            {a: bool(truncated[0]) for a in agents},
+            {a: {} for a in agents},
+        )
+        if ended:
+            self.agents = []
+        return out
+
+    def state(self) -> np.ndarray:
+        """The global state: every agent's observation, concatenated (as mpe2's ``state()``)."""
+        return self._last_obs.reshape(-1).to(torch.float32).cpu().numpy()
+
+    def render(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+    def _obs_dict(self, obs: Tensor) -> dict[str, np.ndarray]:
+        rows = obs[0].to(torch.float32).cpu().numpy()
+        return {a: rows[i] for i, a in enumerate(self.possible_agents)}

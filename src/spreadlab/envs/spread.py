@@ -1,0 +1,641 @@
+"""Batched simple_spread: mpe2's ``simple_spread_v3`` over ``[E, N, ...]`` tensors.
+
+The physics, observation layout and reward follow mpe2 1.1.1 (``mpe2/_mpe_utils/core.py``,
+``mpe2/_mpe_utils/simple_env.py`` and ``mpe2/simple_spread/simple_spread.py``) step for step, so
+that from the same state and actions the numbers agree with the reference: to ~1e-7 in float64
+over whole episodes, and to float32 rounding for a single transition. Over long, contact-heavy
+episodes float32 drifts from the float64 reference (the contact force is stiff and amplifies
+rounding), which is a property of float32 arithmetic, not of this port; see ``docs/env.md``.
+
+The module has two layers:
+
+* pure functions over tensors (``action_force``, ``contact_force``, ``integrate``, ``observe``,
+  ``reward``, ``transition``) that hold no state and can be traced or compiled;
+* ``SpreadEnv``, which owns the state, the seeded generator, the step counters and auto-reset,
+  and checks its inputs.
+
+Shapes: E = environments, N = agents, L = landmarks, D = observation size.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+log = logging.getLogger(__name__)
+
+# World constants of mpe2 (core.World.__init__, simple_spread.Scenario.make_world, SimpleEnv._set_action).
+DT = 0.1
+DAMPING = 0.25
+CONTACT_FORCE = 100.0
+CONTACT_MARGIN = 1e-3
+AGENT_SIZE = 0.15
+SENSITIVITY = 5.0
+COMM_DIM = 2
+N_ACTIONS = 5
+# Discrete action -> unit direction: [no-op, -x, +x, -y, +y] (SimpleEnv._set_action).
+ACTION_DIRECTIONS = ((0.0, 0.0), (-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+DEVICE_TYPES = ("cpu", "cuda", "mps")
+
+
+@dataclass(frozen=True)
+class SpreadConfig:
+    """Settings of one simple_spread task (the same for every env in a batch)."""
+
+    n_agents: int = 3
+    """Number of agents N (any N >= 1)."""
+    n_landmarks: int | None = None
+    """Number of landmarks L; None means L = N, as in mpe2."""
+    local_ratio: float = 0.5
+    """Weight of the local (collision) reward; the global (coverage) reward gets 1 - local_ratio."""
+    max_cycles: int = 25
+    """Steps per episode; an episode is truncated after exactly this many steps, as in mpe2."""
+    continuous_actions: bool = False
+    """False: actions are int64 indices in 0..4; True: float vectors of 5 in [0, 1] (mpe2's Box)."""
+
+    def __post_init__(self) -> None:
+        _check_int("n_agents", self.n_agents, 1)
+        if self.n_landmarks is not None:
+            _check_int("n_landmarks", self.n_landmarks, 1)
+        _check_int("max_cycles", self.max_cycles, 1)
+        if isinstance(self.local_ratio, bool) or not isinstance(self.local_ratio, (int, float)):
+            raise ValueError(f"local_ratio must be a number in [0, 1], got {self.local_ratio!r}")
+        if not 0.0 <= float(self.local_ratio) <= 1.0:
+            raise ValueError(f"local_ratio must be in [0, 1], got {self.local_ratio!r}")
+        if not isinstance(self.continuous_actions, bool):
+            raise ValueError(
+                f"continuous_actions must be true or false, got {self.continuous_actions!r}"
+            )
+
+    @property
+    def num_landmarks(self) -> int:
+        """L, with the default (L = N) resolved."""
+        return self.n_agents if self.n_landmarks is None else self.n_landmarks
+
+    @property
+    def obs_dim(self) -> int:
+        """D = vel 2 + pos 2 + landmarks 2L + other agents 2(N-1) + their (silent) comm 2(N-1)."""
+        return 4 + 2 * self.num_landmarks + (2 + COMM_DIM) * (self.n_agents - 1)
+
+    @property
+    def state_dim(self) -> int:
+        """Size of the global state: every agent's observation, concatenated (mpe2's ``state()``)."""
+        return self.n_agents * self.obs_dim
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+
+
+class SpreadState(NamedTuple):
+    """The physical state of E worlds. mpe2 keeps exactly this (agents' comm is always zero)."""
+
+    agent_pos: Tensor  # [E, N, 2]
+    agent_vel: Tensor  # [E, N, 2]
+    landmark_pos: Tensor  # [E, L, 2]
+
+
+# ----------------------------------------------------------------------------- pure functions
+#
+# The functions below work in an "envs-last" layout: positions are [N, 2, E], landmarks [L, 2, E],
+# so that every elementwise operation runs over E contiguous numbers. With E first and tiny
+# trailing dimensions (N = 3, 2 coordinates) the same operations vectorize poorly and run about
+# 10x slower on CPU. ``SpreadEnv`` converts to and from the public [E, N, ...] layout once per step.
+
+
+class Transition(NamedTuple):
+    """What one physics step produces (before any auto-reset), envs-last."""
+
+    agent_pos: Tensor  # [N, 2, E]
+    agent_vel: Tensor  # [N, 2, E]
+    obs: Tensor  # [E, N, D] (public layout, contiguous)
+    reward: Tensor  # [E, N]
+    collisions: Tensor  # [E] agent pairs in contact after the step
+
+
+def to_envs_last(x: Tensor) -> Tensor:
+    """[E, K, 2] -> [K, 2, E] (contiguous)."""
+    return x.permute(1, 2, 0).contiguous()
+
+
+def to_envs_first(x: Tensor) -> Tensor:
+    """[K, 2, E] -> [E, K, 2] (a view)."""
+    return x.permute(2, 0, 1)
+
+
+def action_force(actions: Tensor, continuous: bool, dtype: torch.dtype) -> Tensor:
+    """Control force of each agent, ``[N, 2, E]``, as ``SimpleEnv._set_action`` computes it.
+
+    ``actions`` is ``[E, N]`` (discrete) or ``[E, N, 5]`` (continuous). Discrete: index into
+    [no-op, -x, +x, -y, +y] times the sensitivity 5. Continuous: a vector ``a`` of 5 already
+    clipped to [0, 1] gives ``(a[2] - a[1], a[4] - a[3])`` times 5 (``a[0]``, the no-op slot, is
+    ignored, as in mpe2).
+    """
+    if continuous:
+        # The differences are taken in the actions' own precision, then widened, as mpe2 does
+        # (``u[0] += a[2] - a[1]`` with a float32 ``a`` and a float64 ``u``).
+        a = actions.permute(1, 2, 0)  # [N, 5, E]
+        push = torch.stack((a[:, 2] - a[:, 1], a[:, 4] - a[:, 3]), dim=1)  # [N, 2, E]
+        return push.to(dtype) * SENSITIVITY
+    table = torch.tensor(ACTION_DIRECTIONS, dtype=dtype, device=actions.device) * SENSITIVITY
+    return table[actions.t()].permute(0, 2, 1)  # [N, E, 2] -> [N, 2, E]
+
+
+def pairwise(agent_pos: Tensor) -> tuple[Tensor, Tensor]:
+    """``rel[i, j] = pos_j - pos_i`` ``[N, N, 2, E]`` and its length ``[N, N, E]``."""
+    rel = agent_pos.unsqueeze(0) - agent_pos.unsqueeze(1)
+    return rel, _norm(rel)
+
+
+def _norm(rel: Tensor) -> Tensor:
+    """Length over the coordinate axis (the one before E): ``[..., 2, E] -> [..., E]``."""
+    dx, dy = rel.unbind(dim=-2)
+    return torch.sqrt(dx * dx + dy * dy)
+
+
+def contact_force(agent_pos: Tensor) -> Tensor:
+    """Sum of the soft contact forces on each agent, ``[N, 2, E]`` (``World.get_collision_force``).
+
+    For a pair at distance d the force on i is ``100 * (pos_i - pos_j) / d * k * log(1 + exp(-(d -
+    0.3) / k))`` with margin k = 1e-3, for every pair, touching or not (the softplus makes far pairs
+    contribute ~0). Landmarks do not collide in simple_spread. The diagonal (i = j) has zero offset;
+    adding 1 to its distance keeps 0 / 0 out of the sum without a mask.
+    """
+    rel, dist = pairwise(agent_pos)
+    n = agent_pos.shape[0]
+    eye = torch.eye(n, dtype=agent_pos.dtype, device=agent_pos.device).unsqueeze(-1)  # [N, N, 1]
+    penetration = torch.nn.functional.softplus(-(dist - 2 * AGENT_SIZE) / CONTACT_MARGIN)
+    magnitude = CONTACT_FORCE * CONTACT_MARGIN * penetration / (dist + eye)  # [N, N, E]
+    # rel is pos_j - pos_i, so the push on i away from j is -rel.
+    return -(rel * magnitude.unsqueeze(2)).sum(dim=1)
+
+
+def integrate(agent_pos: Tensor, agent_vel: Tensor, force: Tensor) -> tuple[Tensor, Tensor]:
+    """``World.integrate_state`` for unit mass and no speed limit (any layout).
+
+    The position moves with the *old* velocity; then the velocity is damped and the force added.
+    """
+    new_pos = agent_pos + agent_vel * DT
+    new_vel = agent_vel * (1.0 - DAMPING) + force * DT
+    return new_pos, new_vel
+
+
+def observe(
+    agent_pos: Tensor, agent_vel: Tensor, landmark_rel: Tensor, agent_rel: Tensor
+) -> Tensor:
+    """Observations ``[E, N, D]``: ``[self_vel, self_pos, landmark_rel..., other_rel..., comm...]``.
+
+    ``landmark_rel[i, l] = landmark_l - pos_i`` ``[N, L, 2, E]``; ``agent_rel`` from ``pairwise``.
+    Other agents appear in index order without the observer; their comm is zero (silent agents).
+    """
+    n, _, e = agent_pos.shape
+    off_diagonal = ~torch.eye(n, dtype=torch.bool, device=agent_pos.device)
+    other_rel = agent_rel[off_diagonal]  # [N(N-1), 2, E], row-major: for each i, every j != i
+    comm = agent_pos.new_zeros(n, COMM_DIM * (n - 1), e)
+    parts = (
+        agent_vel,
+        agent_pos,
+        landmark_rel.reshape(n, -1, e),
+        other_rel.reshape(n, -1, e),
+        comm,
+    )
+    if torch.compiler.is_compiling():  # the compiler fuses the transpose itself
+        return torch.cat(parts, dim=1).permute(2, 0, 1).contiguous()
+    obs = agent_pos.new_empty(e, n, sum(p.shape[1] for p in parts))
+    # Eagerly, writing the concatenation straight into the [E, N, D] result fuses the transpose.
+    torch.cat(parts, dim=1, out=obs.permute(1, 2, 0))
+    return obs
+
+
+def reward(landmark_dist: Tensor, agent_dist: Tensor, local_ratio: float) -> tuple[Tensor, Tensor]:
+    """Per-agent reward ``[E, N]`` and the number of touching pairs ``[E]``.
+
+    ``global = -sum_l min_i |pos_i - landmark_l|`` (``Scenario.global_reward``);
+    ``local_i = -#{j != i : |pos_i - pos_j| < 0.3}`` (``Scenario.reward``, -1 per contact);
+    ``reward_i = (1 - local_ratio) * global + local_ratio * local_i`` (``SimpleEnv``).
+    ``landmark_dist`` is ``[N, L, E]``, ``agent_dist`` ``[N, N, E]``.
+    """
+    contacts = contacts_per_agent(agent_dist)  # [N, E]
+    global_reward = -landmark_dist.amin(dim=0).sum(dim=0)  # [E]
+    per_agent = global_reward * (1.0 - local_ratio) - contacts * local_ratio  # [N, E]
+    return per_agent.t().contiguous(), contacts.sum(dim=0) / 2
+
+
+def contacts_per_agent(agent_dist: Tensor) -> Tensor:
+    """How many other agents each agent touches (``Scenario.is_collision``), ``[N, E]``.
+
+    ``agent_dist`` is ``[N, N, E]``; touching means a distance below the sum of the sizes, 0.3.
+    """
+    n = agent_dist.shape[0]
+    off_diagonal = ~torch.eye(n, dtype=torch.bool, device=agent_dist.device).unsqueeze(-1)
+    touching = (agent_dist < 2 * AGENT_SIZE) & off_diagonal  # [N, N, E]
+    return touching.sum(dim=1).to(agent_dist.dtype)
+
+
+def _landmark_rel(agent_pos: Tensor, landmark_pos: Tensor) -> Tensor:
+    """``rel[i, l] = landmark_l - pos_i`` ``[N, L, 2, E]``."""
+    return landmark_pos.unsqueeze(0) - agent_pos.unsqueeze(1)
+
+
+def transition(
+    agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor, force: Tensor, local_ratio: float
+) -> Transition:
+    """One world step (``World.step``), then the observation and reward of the new state.
+
+    Inputs are envs-last: ``[N, 2, E]``, ``[N, 2, E]``, ``[L, 2, E]`` and the control ``force``
+    ``[N, 2, E]`` from ``action_force``.
+    """
+    total_force = force + contact_force(agent_pos)
+    new_pos, new_vel = integrate(agent_pos, agent_vel, total_force)
+    landmark_rel = _landmark_rel(new_pos, landmark_pos)
+    agent_rel, agent_dist = pairwise(new_pos)
+    obs = observe(new_pos, new_vel, landmark_rel, agent_rel)
+    per_agent, collisions = reward(_norm(landmark_rel), agent_dist, local_ratio)
+    return Transition(new_pos, new_vel, obs, per_agent, collisions)
+
+
+def observe_state(agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor) -> Tensor:
+    """Observations ``[E, N, D]`` of an envs-last state (after reset and ``set_state``)."""
+    agent_rel, _ = pairwise(agent_pos)
+    return observe(agent_pos, agent_vel, _landmark_rel(agent_pos, landmark_pos), agent_rel)
+
+
+def sample_state(
+    num_envs: int, cfg: SpreadConfig, generator: torch.Generator, dtype: torch.dtype
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Positions uniform in [-1, 1]^2 and zero velocity (``Scenario.reset_world``), envs-last.
+
+    Returns agent_pos ``[N, 2, E]``, agent_vel ``[N, 2, E]``, landmark_pos ``[L, 2, E]``.
+    """
+    device = generator.device
+    n, num_l = cfg.n_agents, cfg.num_landmarks
+    u = torch.rand((num_envs, n + num_l, 2), generator=generator, dtype=dtype, device=device)
+    pos = to_envs_last(u * 2.0 - 1.0)  # [N + L, 2, E]
+    return (
+        pos[:n].contiguous(),
+        torch.zeros((n, 2, num_envs), dtype=dtype, device=device),
+        pos[n:].contiguous(),
+    )
+
+
+# ----------------------------------------------------------------------------- the env
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """A torch device from a name, or a ValueError saying what is allowed."""
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device must be one of {', '.join(DEVICE_TYPES)} (optionally with an index, "
+            f"e.g. cuda:0), got {device!r}"
+        ) from None
+    if resolved.type not in DEVICE_TYPES:
+        raise ValueError(f"device must be one of {', '.join(DEVICE_TYPES)}, got {device!r}")
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} was asked for but CUDA is not available here")
+    if resolved.type == "cuda" and resolved.index is not None:
+        if resolved.index >= torch.cuda.device_count():
+            raise ValueError(
+                f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here"
+            )
+    if resolved.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device {device!r} was asked for but MPS is not available here")
+    return resolved
+
+
+def resolve_dtype(dtype: str | torch.dtype) -> torch.dtype:
+    """float32 or float64, by name or torch dtype, or a ValueError."""
+    if isinstance(dtype, torch.dtype) and dtype in DTYPES.values():
+        return dtype
+    if isinstance(dtype, str) and dtype in DTYPES:
+        return DTYPES[dtype]
+    raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+
+
+TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float], Transition]
+
+
+class SpreadEnv:
+    """E simple_spread worlds stepped at once, with auto-reset.
+
+    ``step`` returns ``(obs [E, N, D], reward [E, N], terminated [E], truncated [E], info)``.
+    Episodes end only by truncation, after exactly ``max_cycles`` steps; at that step the
+    returned observation is the first of the next episode and ``info`` holds the finished
+    episode's data (see ``step``). Same ``seed`` -> same episodes.
+    """
+
+    def __init__(
+        self,
+        config: SpreadConfig | None = None,
+        num_envs: int = 1,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        dtype: str | torch.dtype = "float32",
+        compile: bool = False,
+        check_actions: bool = True,
+    ) -> None:
+        self.config = config if config is not None else SpreadConfig()
+        if not isinstance(self.config, SpreadConfig):
+            raise ValueError(f"config must be a SpreadConfig, got {type(config).__name__}")
+        _check_int("num_envs", num_envs, 1)
+        _check_int("seed", seed, 0)
+        self.num_envs = num_envs
+        self.device = resolve_device(device)
+        self.dtype = resolve_dtype(dtype)
+        self.check_actions = bool(check_actions)
+        self._seed = seed
+        self._generator = torch.Generator(device=self.device)
+        self._generator.manual_seed(seed)
+        self._transition: TransitionFn = transition
+        self._compiled = False
+        if compile:
+            self._transition = _try_compile(transition)
+            self._compiled = self._transition is not transition
+        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
+        self._pos, self._vel, self._landmarks = sample_state(
+            num_envs, self.config, self._generator, self.dtype
+        )
+        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self._episode_return = torch.zeros(
+            (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
+        )
+        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+
+    # -- properties ---------------------------------------------------------------------------
+
+    @property
+    def n_agents(self) -> int:
+        return self.config.n_agents
+
+    @property
+    def obs_dim(self) -> int:
+        return self.config.obs_dim
+
+    @property
+    def state_dim(self) -> int:
+        return self.config.state_dim
+
+    @property
+    def n_actions(self) -> int:
+        """Discrete: number of actions; continuous: length of the action vector (both 5)."""
+        return N_ACTIONS
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the transition runs through ``torch.compile`` (False after a fallback)."""
+        return self._compiled
+
+    @property
+    def state(self) -> SpreadState:
+        """The current physical state, ``[E, N, 2]`` etc. (views: clone before changing them)."""
+        return SpreadState(
+            to_envs_first(self._pos), to_envs_first(self._vel), to_envs_first(self._landmarks)
+        )
+
+    @property
+    def steps(self) -> Tensor:
+        """Steps taken in each env's current episode, ``[E]`` int64."""
+        return self._steps
+
+    # -- API ----------------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        """Start new episodes in every env; with ``seed``, restart the generator first."""
+        if seed is not None:
+            _check_int("seed", seed, 0)
+            self._seed = seed
+            self._generator.manual_seed(seed)
+        self._pos, self._vel, self._landmarks = sample_state(
+            self.num_envs, self.config, self._generator, self.dtype
+        )
+        self._steps.zero_()
+        self._episode_return.zero_()
+        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+        return self._obs
+
+    def global_state(self) -> Tensor:
+        """What a centralized critic sees, ``[E, N * D]``: all observations concatenated."""
+        return self._obs.reshape(self.num_envs, self.config.state_dim)
+
+    def observations(self) -> Tensor:
+        """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
+        return self._obs
+
+    def set_state(
+        self,
+        agent_pos: Tensor,
+        agent_vel: Tensor,
+        landmark_pos: Tensor,
+        steps: Tensor | int = 0,
+    ) -> Tensor:
+        """Put every env into a given state (for tests and replays); returns the observations.
+
+        ``steps`` is how far into its episode each env is (default 0: a fresh episode).
+        """
+        checked = check_state(self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps)
+        tensors = [to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]]
+        steps_t = checked[3].to(self.device)
+        self._pos, self._vel, self._landmarks = tensors
+        self._steps = steps_t
+        self._episode_return.zero_()
+        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+        return self._obs
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Tensor]]:
+        """Advance every env by one step.
+
+        ``actions``: int ``[E, N]`` in 0..4, or (continuous) float ``[E, N, 5]`` clipped to [0, 1]
+        exactly as mpe2's ``ClipOutOfBoundsWrapper`` clips (``np.clip`` to the Box bounds).
+
+        ``info`` always holds, for envs whose episode ended at this step (``terminated |
+        truncated``; elsewhere the values are those of the running episode):
+        ``final_obs`` [E, N, D] the last observation of the episode, ``final_agent_pos``
+        [E, N, 2], ``final_landmark_pos`` [E, L, 2], ``episode_return`` [E, N] (per-agent sums
+        of rewards), ``episode_length`` [E], and ``collisions`` [E] (touching pairs after this
+        step, for every env).
+        """
+        force = self._action_force(actions)
+        out = self._run_transition(self._pos, self._vel, self._landmarks, force)
+        self._steps += 1
+        self._episode_return += out.reward
+        truncated = self._steps >= self.config.max_cycles
+        terminated = torch.zeros_like(truncated)
+        info = {
+            "final_obs": out.obs,
+            "final_agent_pos": to_envs_first(out.agent_pos),
+            "final_landmark_pos": to_envs_first(self._landmarks),
+            "episode_return": self._episode_return.clone(),
+            "episode_length": self._steps.clone(),
+            "collisions": out.collisions,
+        }
+        self._pos, self._vel, self._obs = out.agent_pos, out.agent_vel, out.obs
+        if bool(truncated.any()):
+            self._auto_reset(truncated)
+        return self._obs, out.reward, terminated, truncated, info
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _run_transition(
+        self, agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor, force: Tensor
+    ) -> Transition:
+        local_ratio = float(self.config.local_ratio)
+        if not self._compiled:
+            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
+        try:
+            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
+        except Exception as err:  # the compiler (not the model) failed: fall back to eager
+            log.warning("torch.compile failed (%s); running the env eagerly", _first_line(err))
+            self._transition = transition
+            self._compiled = False
+            return transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
+
+    def _auto_reset(self, done: Tensor) -> None:
+        """Start new episodes where ``done`` [E]; the generator advances the same either way."""
+        pos, vel, landmarks = sample_state(self.num_envs, self.config, self._generator, self.dtype)
+        if not bool(done.all()):
+            mask = done.view(1, 1, -1)  # envs-last
+            pos = torch.where(mask, pos, self._pos)
+            vel = torch.where(mask, vel, self._vel)
+            landmarks = torch.where(mask, landmarks, self._landmarks)
+        self._pos, self._vel, self._landmarks = pos, vel, landmarks
+        fresh_obs = observe_state(pos, vel, landmarks)
+        self._obs = torch.where(done.view(-1, 1, 1), fresh_obs, self._obs)
+        self._steps.masked_fill_(done, 0)
+        self._episode_return.masked_fill_(done.view(-1, 1), 0.0)
+
+    def _action_force(self, actions: Tensor) -> Tensor:
+        checked = check_actions(
+            actions, self.config, self.num_envs, self.device, check_values=self.check_actions
+        )
+        return action_force(checked, self.config.continuous_actions, self.dtype)
+
+
+def check_state(
+    cfg: SpreadConfig,
+    num_envs: int,
+    agent_pos: Tensor,
+    agent_vel: Tensor,
+    landmark_pos: Tensor,
+    steps: Tensor | int = 0,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Validated ``set_state`` inputs: float64 CPU ``[E, N, 2]``, ``[E, N, 2]``, ``[E, L, 2]``
+    and int64 ``steps`` ``[E]`` in 0..max_cycles-1."""
+    e, n, num_l = num_envs, cfg.n_agents, cfg.num_landmarks
+    out = []
+    for name, value, shape in (
+        ("agent_pos", agent_pos, (e, n, 2)),
+        ("agent_vel", agent_vel, (e, n, 2)),
+        ("landmark_pos", landmark_pos, (e, num_l, 2)),
+    ):
+        t = torch.as_tensor(value)
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {list(shape)}, got {list(t.shape)}")
+        if not t.is_floating_point():
+            raise ValueError(f"{name} must be a floating-point tensor, got {t.dtype}")
+        t = t.detach().to(device="cpu", dtype=torch.float64)
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+        out.append(t)
+    steps_t = torch.as_tensor(steps)
+    if steps_t.is_floating_point() or steps_t.dtype == torch.bool or steps_t.dim() > 1:
+        raise ValueError(f"steps must be an integer or an integer tensor [{e}]")
+    steps_t = steps_t.to("cpu", torch.int64).expand(e).clone()
+    if bool(((steps_t < 0) | (steps_t >= cfg.max_cycles)).any()):
+        raise ValueError(f"steps must be in 0..{cfg.max_cycles - 1}")
+    return out[0], out[1], out[2], steps_t
+
+
+INTEGER_DTYPES = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
+
+
+def check_actions(
+    actions: Tensor,
+    cfg: SpreadConfig,
+    num_envs: int,
+    device: torch.device,
+    check_values: bool = True,
+) -> Tensor:
+    """Validated actions on ``device``: int64 ``[E, N]``, or float ``[E, N, 5]`` clipped to [0, 1].
+
+    Discrete indices outside 0..4 are an error (never clamped or wrapped). Continuous values are
+    clipped to [0, 1] exactly as mpe2's ``ClipOutOfBoundsWrapper`` does (``np.clip`` to the Box);
+    NaN is an error. ``check_values=False`` skips the two value checks (one device sync each) for
+    callers that produce valid actions by construction; shape and dtype are always checked.
+    """
+    if not isinstance(actions, Tensor):
+        actions = torch.as_tensor(actions)
+    if actions.device != device:
+        actions = actions.to(device)
+    if cfg.continuous_actions:
+        shape: tuple[int, ...] = (num_envs, cfg.n_agents, N_ACTIONS)
+        if tuple(actions.shape) != shape:
+            raise ValueError(
+                f"actions must have shape {list(shape)} (continuous), got {list(actions.shape)}"
+            )
+        if not actions.is_floating_point():
+            raise ValueError(
+                f"actions must be a floating-point tensor (continuous), got {actions.dtype}"
+            )
+        if check_values and bool(torch.isnan(actions).any()):
+            raise ValueError("actions must not contain NaN (continuous actions lie in [0, 1])")
+        return actions.clamp(0.0, 1.0)
+    shape = (num_envs, cfg.n_agents)
+    if tuple(actions.shape) != shape:
+        raise ValueError(f"actions must have shape {list(shape)}, got {list(actions.shape)}")
+    if actions.dtype not in INTEGER_DTYPES:
+        raise ValueError(f"actions must be an integer tensor (int64), got {actions.dtype}")
+    if check_values:
+        low, high = torch.aminmax(actions)
+        if int(low) < 0 or int(high) >= N_ACTIONS:
+            raise ValueError(
+                f"actions must be in 0..{N_ACTIONS - 1}, got values in {int(low)}..{int(high)}"
+            )
+    return actions.long()
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"
+
+
+def _try_compile(fn: TransitionFn) -> TransitionFn:
+    """``torch.compile(fn)``, or ``fn`` itself where this torch cannot compile."""
+    try:
+        # Every (N, E, dtype, local_ratio) is its own graph; dynamo's default of 8 per function
+        # would send a benchmark over several sizes back to eager without saying so.
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+        return torch.compile(fn, dynamic=False, fullgraph=True)  # type: ignore[return-value]
+    except Exception as err:
+        log.warning("torch.compile unavailable (%s); running the env eagerly", _first_line(err))
+        return fn
+
+
+__all__ = [
+    "SpreadConfig",
+    "SpreadEnv",
+    "SpreadState",
+    "Transition",
+    "action_force",
+    "check_actions",
+    "check_state",
+    "contact_force",
+    "contacts_per_agent",
+    "integrate",
+    "observe",
+    "observe_state",
+    "pairwise",
+    "reward",
+    "sample_state",
+    "transition",
+]
