@@ -1,5 +1,37 @@
-"""Environments: the batched torch simple_spread and the PettingZoo reference."""
+"""Environments: the batched torch simple_spread and the PettingZoo reference behind one API."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
 
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv, SpreadState
 
-__all__ = ["SpreadConfig", "SpreadEnv", "SpreadState"]
+BACKENDS = ("torch", "pettingzoo")
+
+
+def make_env(
+    config: SpreadConfig,
+    backend: str = "torch",
+    num_envs: int = 1,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+    dtype: str | torch.dtype = "float32",
+    **torch_options: Any,
+) -> Any:
+    """A batched env on the chosen backend: ``torch`` (``SpreadEnv``, fast) or ``pettingzoo``
+    (mpe2 + SuperSuit, the paper's pipeline). Both have the same ``reset``/``step`` contract.
+
+    ``torch_options`` (``compile``, ``check_actions``) apply to the torch backend only.
+    """
+    if backend == "torch":
+        return SpreadEnv(config, num_envs, device=device, seed=seed, dtype=dtype, **torch_options)
+    if backend == "pettingzoo":
+        from spreadlab.envs.pettingzoo import PettingZooSpreadEnv
+
+        return PettingZooSpreadEnv(config, num_envs, device=device, seed=seed, dtype=dtype)
+    raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+
+
+__all__ = ["BACKENDS", "SpreadConfig", "SpreadEnv", "SpreadState", "make_env"]

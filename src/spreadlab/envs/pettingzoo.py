@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -238,7 +238,11 @@ class SpreadParallelEnv(ParallelEnv):
     after ``max_cycles`` steps. Without a seed, the first ``reset`` draws one from the OS.
     """
 
-    metadata = {"name": "spreadlab_spread_v0", "render_modes": [], "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "spreadlab_spread_v0",
+        "render_modes": [],
+        "is_parallelizable": True,
+    }
 
     def __init__(
         self,
@@ -311,23 +315,21 @@ class SpreadParallelEnv(ParallelEnv):
                 np.stack([np.asarray(actions[a], dtype=np.float32) for a in self.agents])
             )[None]
         else:
-            batch = torch.as_tensor(np.array([int(actions[a]) for a in self.agents]))[None]
+            # No int() here: a float "action" must fail the dtype check, not be truncated.
+            batch = torch.as_tensor(np.array([actions[a] for a in self.agents]))[None]
         _, reward_t, terminated, truncated, info = self._env.step(batch)
         obs = info["final_obs"]  # the env auto-resets; PettingZoo wants the episode's last obs
         self._last_obs = obs
         rewards = reward_t[0].tolist()
         ended = bool(terminated[0] or truncated[0])
         agents = self.agents
-        out = (
-            self._obs_dict(obs),
-            {a: float(rewards[i]) for i, a in enumerate(agents)},
-            {a: bool(terminated[0]) for a in agents},
-            {a: bool(truncated[0]) for a in agents},
-            {a: {} for a in agents},
-        )
+        infos: dict[str, dict[str, Any]] = {a: {} for a in agents}
+        rewards_d = {a: float(rewards[i]) for i, a in enumerate(agents)}
+        terminations = {a: bool(terminated[0]) for a in agents}
+        truncations = {a: bool(truncated[0]) for a in agents}
         if ended:
             self.agents = []
-        return out
+        return self._obs_dict(obs), rewards_d, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         """The global state: every agent's observation, concatenated (as mpe2's ``state()``)."""

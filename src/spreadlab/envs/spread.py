@@ -29,7 +29,8 @@ from torch import Tensor
 
 log = logging.getLogger(__name__)
 
-# World constants of mpe2 (core.World.__init__, simple_spread.Scenario.make_world, SimpleEnv._set_action).
+# World constants of mpe2: core.World.__init__, simple_spread.Scenario.make_world and
+# SimpleEnv._set_action.
 DT = 0.1
 DAMPING = 0.25
 CONTACT_FORCE = 100.0
@@ -86,7 +87,7 @@ class SpreadConfig:
 
     @property
     def state_dim(self) -> int:
-        """Size of the global state: every agent's observation, concatenated (mpe2's ``state()``)."""
+        """Size of the global state: all agents' observations, concatenated (mpe2's ``state()``)."""
         return self.n_agents * self.obs_dim
 
 
@@ -304,11 +305,9 @@ def resolve_device(device: str | torch.device) -> torch.device:
         raise ValueError(f"device must be one of {', '.join(DEVICE_TYPES)}, got {device!r}")
     if resolved.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {device!r} was asked for but CUDA is not available here")
-    if resolved.type == "cuda" and resolved.index is not None:
-        if resolved.index >= torch.cuda.device_count():
-            raise ValueError(
-                f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here"
-            )
+    cuda_count = torch.cuda.device_count() if resolved.type == "cuda" else 0
+    if resolved.type == "cuda" and resolved.index is not None and resolved.index >= cuda_count:
+        raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here")
     if resolved.type == "mps" and not torch.backends.mps.is_available():
         raise ValueError(f"device {device!r} was asked for but MPS is not available here")
     return resolved
@@ -615,7 +614,7 @@ def _try_compile(fn: TransitionFn) -> TransitionFn:
         # Every (N, E, dtype, local_ratio) is its own graph; dynamo's default of 8 per function
         # would send a benchmark over several sizes back to eager without saying so.
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        return torch.compile(fn, dynamic=False, fullgraph=True)  # type: ignore[return-value]
+        return torch.compile(fn, dynamic=False, fullgraph=True)
     except Exception as err:
         log.warning("torch.compile unavailable (%s); running the env eagerly", _first_line(err))
         return fn

@@ -1,0 +1,73 @@
+"""Parity of SpreadEnv with mpe2 simple_spread_v3 (the reference): whole episodes, single steps.
+
+Float64 must match to 1e-6 at every step of whole free-running episodes: mpe2 computes in float64
+and only rounds observations to float32, so what is left is that rounding (~2e-7). Float32 cannot
+promise that over long contact-heavy episodes (the stiff contact force amplifies rounding, see
+docs/env.md); we test whole episodes at N=3 to 1e-4 and single re-synced transitions to 1e-5 at
+every N.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from spreadlab.envs.spread import SpreadConfig
+
+from .mpe2_reference import compare_episode
+
+AGENT_COUNTS = [1, 2, 3, 5, 10]
+LOCAL_RATIOS = [0.0, 0.5, 1.0]
+
+
+@pytest.mark.parametrize(
+    ("n_agents", "local_ratio", "continuous"),
+    list(itertools.product(AGENT_COUNTS, LOCAL_RATIOS, [False, True])),
+)
+def test_float64_whole_episodes_match_mpe2(n_agents, local_ratio, continuous):
+    cfg = SpreadConfig(n_agents=n_agents, local_ratio=local_ratio, continuous_actions=continuous)
+    contacts = 0.0
+    for seed in range(3):
+        gap = compare_episode(cfg, seed, "float64")
+        assert gap.obs < 1e-6, f"seed {seed}: observation gap {gap.obs:.2e}"
+        assert gap.reward < 1e-6, f"seed {seed}: reward gap {gap.reward:.2e}"
+        assert gap.state < 1e-6, f"seed {seed}: global state gap {gap.state:.2e}"
+        contacts += gap.contacts
+    if n_agents >= 5:
+        # Crowded worlds must actually exercise the contact force, or the test proves little.
+        assert contacts > 0
+
+
+@pytest.mark.parametrize(
+    ("local_ratio", "continuous"), list(itertools.product(LOCAL_RATIOS, [False, True]))
+)
+def test_float32_whole_episodes_match_mpe2_at_three_agents(local_ratio, continuous):
+    cfg = SpreadConfig(n_agents=3, local_ratio=local_ratio, continuous_actions=continuous)
+    for seed in range(5):
+        gap = compare_episode(cfg, seed, "float32")
+        assert max(gap.obs, gap.reward, gap.state) < 1e-4, f"seed {seed}: {gap}"
+
+
+@pytest.mark.parametrize(
+    ("n_agents", "continuous"), list(itertools.product(AGENT_COUNTS, [False, True]))
+)
+def test_float32_single_transitions_match_mpe2(n_agents, continuous):
+    cfg = SpreadConfig(n_agents=n_agents, continuous_actions=continuous)
+    for seed in range(3):
+        gap = compare_episode(cfg, seed, "float32", resync=True)
+        assert max(gap.obs, gap.reward, gap.state) < 1e-5, f"seed {seed}: {gap}"
+
+
+def test_episode_length_follows_max_cycles():
+    # compare_episode asserts both envs end after exactly max_cycles steps, not one later.
+    for max_cycles in (1, 7):
+        compare_episode(SpreadConfig(n_agents=2, max_cycles=max_cycles), 0, "float64")
+
+
+def test_compiled_env_matches_mpe2():
+    cfg = SpreadConfig(n_agents=3)
+    for seed in range(2):
+        gap = compare_episode(cfg, seed, "float64", compile=True)
+        assert gap.compiled, "the compiled path fell back to eager"
+        assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"

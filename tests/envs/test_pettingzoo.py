@@ -1,0 +1,117 @@
+"""PettingZoo both ways: the reference backend behind our API, and our env as a ParallelEnv."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+from spreadlab.envs import make_env
+from spreadlab.envs.pettingzoo import PettingZooSpreadEnv, SpreadParallelEnv
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_reference_backend_and_torch_env_agree_across_auto_resets(continuous):
+    cfg = SpreadConfig(n_agents=3, max_cycles=10, continuous_actions=continuous)
+    ref = PettingZooSpreadEnv(cfg, num_envs=3, seed=4, dtype="float64")
+    ours = SpreadEnv(cfg, num_envs=3, dtype="float64")
+    torch.testing.assert_close(ours.set_state(*ref.state), ref.observations(), atol=1e-6, rtol=0)
+    g = torch.Generator().manual_seed(0)
+    for t in range(30):  # three episodes
+        if continuous:
+            actions = torch.rand((3, 3, 5), generator=g)
+        else:
+            actions = torch.randint(0, 5, (3, 3), generator=g)
+        ref_out, our_out = ref.step(actions), ours.step(actions)
+        for key in ref_out[4]:
+            torch.testing.assert_close(
+                ref_out[4][key].double(), our_out[4][key].double(), atol=1e-6, rtol=0, msg=key
+            )
+        torch.testing.assert_close(ref_out[1], our_out[1], atol=1e-6, rtol=0)
+        assert torch.equal(ref_out[3], our_out[3])
+        end = t % 10 == 9
+        assert bool(ref_out[3].all()) == end and bool(ref_out[3].any()) == end
+        if end:
+            # Each side drew its own next episode; continue from the reference's.
+            assert (ref_out[0][:, :, :2] == 0).all()
+            ours.set_state(*ref.state)
+
+
+def test_reference_global_state_is_mpe2_state():
+    ref = PettingZooSpreadEnv(SpreadConfig(n_agents=4), num_envs=2, seed=0)
+    ref.step(torch.randint(0, 5, (2, 4)))
+    mpe2_states = np.stack([env.unwrapped.state() for env in ref.envs])
+    np.testing.assert_array_equal(ref.global_state().numpy(), mpe2_states)
+
+
+def test_reference_backend_is_seeded_per_env():
+    a = PettingZooSpreadEnv(SpreadConfig(), num_envs=2, seed=8)
+    b = PettingZooSpreadEnv(SpreadConfig(), num_envs=2, seed=8)
+    torch.testing.assert_close(a.observations(), b.observations(), rtol=0, atol=0)
+    assert not torch.equal(a.observations()[0], a.observations()[1])
+
+
+def test_reference_backend_rejects_what_mpe2_cannot_do():
+    with pytest.raises(ValueError, match="n_landmarks must equal n_agents"):
+        PettingZooSpreadEnv(SpreadConfig(n_agents=2, n_landmarks=3))
+    ref = PettingZooSpreadEnv(SpreadConfig(), num_envs=1)
+    with pytest.raises(ValueError, match=r"in 0\.\.4"):
+        ref.step(torch.full((1, 3), 7))
+
+
+def test_make_env_switches_backends():
+    cfg = SpreadConfig(n_agents=2)
+    assert isinstance(make_env(cfg, backend="torch", num_envs=2), SpreadEnv)
+    assert isinstance(make_env(cfg, backend="pettingzoo", num_envs=2), PettingZooSpreadEnv)
+    with pytest.raises(ValueError, match="backend must be one of torch, pettingzoo"):
+        make_env(cfg, backend="jax")
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+@pytest.mark.parametrize("n_agents", [1, 3])
+def test_parallel_env_passes_pettingzoo_api_test(n_agents, continuous):
+    cfg = SpreadConfig(n_agents=n_agents, continuous_actions=continuous)
+    parallel_api_test(SpreadParallelEnv(cfg), num_cycles=1000)
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_parallel_env_passes_pettingzoo_seed_test(continuous):
+    cfg = SpreadConfig(continuous_actions=continuous)
+    parallel_seed_test(lambda: SpreadParallelEnv(cfg))
+
+
+def test_parallel_env_episode_matches_the_batched_env():
+    cfg = SpreadConfig(n_agents=3, max_cycles=5)
+    par = SpreadParallelEnv(cfg)
+    obs, infos = par.reset(seed=3)
+    batched = SpreadEnv(cfg, num_envs=1, seed=3)
+    np.testing.assert_array_equal(
+        np.stack([obs[a] for a in par.possible_agents]), batched.observations()[0].numpy()
+    )
+    assert set(infos) == set(par.possible_agents)
+    for t in range(5):
+        actions = {a: (i + t) % 5 for i, a in enumerate(par.agents)}
+        obs, rewards, terms, truncs, _ = par.step(actions)
+        _, reward, _, _, info = batched.step(torch.tensor([[actions[a] for a in obs]]))
+        np.testing.assert_array_equal(
+            np.stack([obs[a] for a in par.possible_agents]), info["final_obs"][0].numpy()
+        )
+        assert [rewards[a] for a in par.possible_agents] == pytest.approx(reward[0].tolist())
+        assert all(truncs.values()) == (t == 4) and not any(terms.values())
+        np.testing.assert_array_equal(par.state(), info["final_obs"][0].reshape(-1).numpy())
+    assert par.agents == []
+    with pytest.raises(ValueError, match="call reset"):
+        par.step({})
+
+
+def test_parallel_env_rejects_bad_actions():
+    par = SpreadParallelEnv(SpreadConfig())
+    par.reset(seed=0)
+    with pytest.raises(ValueError, match="missing for agent_2"):
+        par.step({"agent_0": 0, "agent_1": 0})
+    with pytest.raises(ValueError, match="integer tensor"):
+        par.step({a: 1.5 for a in par.agents})
+    with pytest.raises(ValueError, match=r"in 0\.\.4"):
+        par.step({a: 9 for a in par.agents})

@@ -1,0 +1,334 @@
+"""SpreadEnv behaviour: hand-computed physics and reward, auto-reset, seeds, batching, bad input."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+
+from spreadlab.envs import spread
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+
+
+def one_env(**cfg) -> SpreadEnv:
+    return SpreadEnv(SpreadConfig(**cfg), num_envs=1, dtype="float64")
+
+
+def put(env: SpreadEnv, agents, landmarks, vel=None) -> torch.Tensor:
+    pos = torch.tensor([agents], dtype=torch.float64)
+    vel = torch.zeros_like(pos) if vel is None else torch.tensor([vel], dtype=torch.float64)
+    return env.set_state(pos, vel, torch.tensor([landmarks], dtype=torch.float64))
+
+
+# ----------------------------------------------------------------------------- hand-computed
+
+
+def test_one_agent_moves_with_the_old_velocity_then_accelerates():
+    env = one_env(n_agents=1, local_ratio=0.0)
+    put(env, [[0.0, 0.0]], [[1.0, 0.0]])
+    push_right = torch.tensor([[2]])
+    obs, reward, *_ = env.step(push_right)
+    # Step 1: position moves with the old (zero) velocity; velocity = 5 * dt = 0.5.
+    assert obs[0, 0].tolist() == pytest.approx([0.5, 0.0, 0.0, 0.0, 1.0, 0.0])
+    assert reward.item() == pytest.approx(-1.0)
+    obs, reward, *_ = env.step(push_right)
+    # Step 2: x = 0.05; velocity = 0.5 * 0.75 + 0.5 = 0.875; reward = -|1 - 0.05|.
+    assert obs[0, 0].tolist() == pytest.approx([0.875, 0.0, 0.05, 0.0, 0.95, 0.0])
+    assert reward.item() == pytest.approx(-0.95)
+
+
+def test_each_discrete_action_pushes_its_own_way():
+    expected = {0: (0, 0), 1: (-0.5, 0), 2: (0.5, 0), 3: (0, -0.5), 4: (0, 0.5)}
+    for action, vel in expected.items():
+        env = one_env(n_agents=1)
+        put(env, [[0.0, 0.0]], [[0.5, 0.5]])
+        obs, *_ = env.step(torch.tensor([[action]]))
+        assert obs[0, 0, :2].tolist() == pytest.approx(list(vel)), action
+
+
+def test_continuous_push_is_the_difference_of_opposite_slots():
+    env = one_env(n_agents=1, continuous_actions=True)
+    put(env, [[0.0, 0.0]], [[0.5, 0.5]])
+    obs, *_ = env.step(torch.tensor([[[0.9, 0.25, 0.75, 1.0, 0.5]]]))
+    # (a2 - a1, a4 - a3) * 5 * dt = (0.5, -0.5) * 0.5; slot 0 (no-op) is ignored.
+    assert obs[0, 0, :2].tolist() == pytest.approx([0.25, -0.25])
+
+
+def test_continuous_actions_are_clipped_to_the_box_like_mpe2():
+    env = one_env(n_agents=1, continuous_actions=True)
+    put(env, [[0.0, 0.0]], [[0.5, 0.5]])
+    wild, *_ = env.step(torch.tensor([[[3.0, -2.0, 7.0, 0.5, -9.0]]]))
+    put(env, [[0.0, 0.0]], [[0.5, 0.5]])
+    clipped, *_ = env.step(torch.tensor([[[1.0, 0.0, 1.0, 0.5, 0.0]]]))
+    torch.testing.assert_close(wild, clipped, rtol=0, atol=0)
+
+
+def test_contact_force_between_overlapping_agents():
+    env = one_env(n_agents=2, local_ratio=1.0)
+    put(env, [[0.0, 0.0], [0.2, 0.0]], [[0.0, 1.0], [1.0, 1.0]])
+    obs, reward, *_, info = env.step(torch.zeros((1, 2), dtype=torch.int64))
+    # Penetration 0.1 with margin k = 1e-3: force = 100 * k * softplus(0.1 / k) ~= 10, pushing
+    # the agents apart; velocity change = force * dt = 1.0.
+    expected = 100 * 1e-3 * torch.nn.functional.softplus(torch.tensor(100.0, dtype=torch.float64))
+    assert obs[0, 0, 0].item() == pytest.approx(-expected.item() * 0.1)
+    assert obs[0, 1, 0].item() == pytest.approx(expected.item() * 0.1)
+    # Still touching after the step (positions moved with zero velocity): -1 each, local only.
+    assert reward[0].tolist() == [-1.0, -1.0]
+    assert info["collisions"].item() == 1
+
+
+def test_global_reward_counts_the_closest_agent_per_landmark():
+    env = one_env(n_agents=2, local_ratio=0.0)
+    # Both landmarks are closest to agent 0 (distances 0.3 and 0.4); agent 1 is far away.
+    put(env, [[0.0, 0.0], [5.0, 5.0]], [[0.3, 0.0], [0.0, 0.4]])
+    _, reward, *_ = env.step(torch.zeros((1, 2), dtype=torch.int64))
+    assert reward[0].tolist() == pytest.approx([-0.7, -0.7])
+
+
+def test_observation_layout():
+    env = one_env(n_agents=3, n_landmarks=2)
+    obs = put(
+        env,
+        [[0.1, 0.2], [0.5, -0.5], [-1.0, 1.0]],
+        [[0.0, 0.0], [1.0, 1.0]],
+        vel=[[0.01, 0.02], [0.0, 0.0], [0.0, 0.0]],
+    )
+    assert obs.shape == (1, 3, env.obs_dim) and env.obs_dim == 4 + 4 + 4 + 4
+    assert obs[0, 0].tolist() == pytest.approx(
+        [0.01, 0.02, 0.1, 0.2, -0.1, -0.2, 0.9, 0.8, 0.4, -0.7, -1.1, 0.8, 0, 0, 0, 0]
+    )
+    # Agent 1 sees agents 0 and 2, in index order.
+    assert obs[0, 1, 8:12].tolist() == pytest.approx([-0.4, 0.7, -1.5, 1.5])
+    torch.testing.assert_close(env.global_state(), obs.reshape(1, -1))
+
+
+# ----------------------------------------------------------------------------- episodes
+
+
+def test_auto_reset_returns_the_next_episode_and_keeps_the_last_in_info():
+    env = SpreadEnv(SpreadConfig(n_agents=3, max_cycles=4), num_envs=5, seed=1)
+    actions = torch.ones((5, 3), dtype=torch.int64)
+    total = torch.zeros(5, 3)
+    for t in range(4):
+        obs, reward, terminated, truncated, info = env.step(actions)
+        total += reward
+        assert not terminated.any()
+        assert truncated.all() == (t == 3) and truncated.any() == (t == 3)
+    final = info["final_obs"]
+    assert not torch.equal(obs, final)
+    assert (obs[:, :, :2] == 0).all(), "a new episode starts at rest"
+    assert (final[:, :, :2] != 0).any()
+    torch.testing.assert_close(info["episode_return"], total)
+    assert info["episode_length"].tolist() == [4] * 5
+    torch.testing.assert_close(final[:, :, 2:4], info["final_agent_pos"])
+    assert env.steps.tolist() == [0] * 5
+    torch.testing.assert_close(env.global_state(), obs.reshape(5, -1))
+
+
+def test_only_finished_envs_reset():
+    env = SpreadEnv(SpreadConfig(n_agents=2, max_cycles=3), num_envs=3, seed=0)
+    s = env.state
+    env.set_state(
+        s.agent_pos.clone(),
+        s.agent_vel.clone(),
+        s.landmark_pos.clone(),
+        steps=torch.tensor([2, 0, 1]),
+    )
+    landmarks_before = env.state.landmark_pos.clone()
+    _, _, _, truncated, _ = env.step(torch.zeros((3, 2), dtype=torch.int64))
+    assert truncated.tolist() == [True, False, False]
+    assert env.steps.tolist() == [0, 1, 2]
+    after = env.state.landmark_pos
+    assert not torch.equal(after[0], landmarks_before[0])
+    torch.testing.assert_close(after[1:], landmarks_before[1:], rtol=0, atol=0)
+
+
+def test_same_seed_same_episodes_and_reset_seed_restarts():
+    def rollout(env: SpreadEnv) -> list[torch.Tensor]:
+        g = torch.Generator().manual_seed(7)
+        out = [env.observations().clone()]
+        for _ in range(30):  # crosses an auto-reset
+            out.append(env.step(torch.randint(0, 5, (4, 3), generator=g))[0].clone())
+        return out
+
+    a = rollout(SpreadEnv(SpreadConfig(), num_envs=4, seed=11))
+    b = rollout(SpreadEnv(SpreadConfig(), num_envs=4, seed=11))
+    c = rollout(SpreadEnv(SpreadConfig(), num_envs=4, seed=12))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not torch.equal(a[0], c[0])
+    env = SpreadEnv(SpreadConfig(), num_envs=4, seed=99)
+    env.reset(seed=11)
+    assert all(torch.equal(x, y) for x, y in zip(rollout(env), a, strict=True))
+
+
+def test_reset_positions_are_uniform_in_the_square():
+    env = SpreadEnv(SpreadConfig(n_agents=4), num_envs=4096, seed=3)
+    s = env.state
+    for pos in (s.agent_pos, s.landmark_pos):
+        assert pos.min() >= -1 and pos.max() <= 1
+        assert pos.mean().abs() < 0.02 and (pos.var() - 1 / 3).abs() < 0.01
+    assert (s.agent_vel == 0).all()
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_batched_envs_equal_single_envs(dtype):
+    cfg = SpreadConfig(n_agents=4, local_ratio=0.3, max_cycles=25)
+    num_envs = 6
+    batch = SpreadEnv(cfg, num_envs=num_envs, seed=5, dtype=dtype)
+    start = batch.state
+    singles = []
+    for e in range(num_envs):
+        env = SpreadEnv(cfg, num_envs=1, dtype=dtype)
+        env.set_state(
+            start.agent_pos[e : e + 1], start.agent_vel[e : e + 1], start.landmark_pos[e : e + 1]
+        )
+        singles.append(env)
+    g = torch.Generator().manual_seed(0)
+    tol = {"rtol": 1e-6, "atol": 1e-6} if dtype == "float32" else {"rtol": 1e-12, "atol": 1e-12}
+    for _ in range(cfg.max_cycles):
+        actions = torch.randint(0, 5, (num_envs, 4), generator=g)
+        _, reward, _, truncated, info = batch.step(actions)
+        for e, env in enumerate(singles):
+            _, r1, _, tr1, info1 = env.step(actions[e : e + 1])
+            torch.testing.assert_close(reward[e : e + 1], r1, **tol)
+            torch.testing.assert_close(info["final_obs"][e : e + 1], info1["final_obs"], **tol)
+            assert truncated[e] == tr1[0]
+
+
+def test_more_landmarks_than_agents():
+    env = SpreadEnv(SpreadConfig(n_agents=2, n_landmarks=5), num_envs=3)
+    obs, reward, *_ = env.step(torch.zeros((3, 2), dtype=torch.int64))
+    assert obs.shape == (3, 2, 4 + 10 + 4) and reward.shape == (3, 2)
+    assert env.global_state().shape == (3, 2 * 18)
+
+
+# ----------------------------------------------------------------------------- compile
+
+
+def test_compile_failure_falls_back_to_eager(monkeypatch, caplog):
+    def broken(fn, **_):
+        def run(*args):
+            raise RuntimeError("no C++ compiler found")
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    env = SpreadEnv(SpreadConfig(), num_envs=2, compile=True, seed=0)
+    reference = SpreadEnv(SpreadConfig(), num_envs=2, seed=0)
+    assert env.compiled
+    actions = torch.zeros((2, 3), dtype=torch.int64)
+    with caplog.at_level(logging.WARNING, logger=spread.__name__):
+        obs, *_ = env.step(actions)
+    assert not env.compiled and "no C++ compiler found" in caplog.text
+    torch.testing.assert_close(obs, reference.step(actions)[0])
+
+
+def test_compile_unavailable_runs_eagerly(monkeypatch):
+    def missing(fn, **_):
+        raise RuntimeError("torch.compile is not supported on this platform")
+
+    monkeypatch.setattr(torch, "compile", missing)
+    env = SpreadEnv(SpreadConfig(), num_envs=2, compile=True)
+    assert not env.compiled
+    env.step(torch.zeros((2, 3), dtype=torch.int64))
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"n_agents": 0}, "n_agents must be >= 1"),
+        ({"n_agents": 2.5}, "n_agents must be an integer"),
+        ({"n_landmarks": 0}, "n_landmarks must be >= 1"),
+        ({"local_ratio": -0.1}, r"local_ratio must be in \[0, 1\]"),
+        ({"local_ratio": 1.5}, r"local_ratio must be in \[0, 1\]"),
+        ({"local_ratio": "half"}, "local_ratio must be a number"),
+        ({"max_cycles": 0}, "max_cycles must be >= 1"),
+        ({"continuous_actions": "yes"}, "continuous_actions must be true or false"),
+    ],
+)
+def test_bad_config_names_the_field(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SpreadConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"num_envs": 0}, "num_envs must be >= 1"),
+        ({"device": "tpu"}, "device must be one of cpu, cuda, mps"),
+        ({"device": "banana:7"}, "device must be one of"),
+        ({"dtype": "float16"}, "dtype must be float32 or float64"),
+        ({"dtype": torch.int32}, "dtype must be float32 or float64"),
+        ({"seed": -1}, "seed must be >= 0"),
+    ],
+)
+def test_bad_env_arguments_name_the_argument(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SpreadEnv(SpreadConfig(), **kwargs)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA message")
+def test_cuda_without_cuda_is_a_clear_error():
+    with pytest.raises(ValueError, match="CUDA is not available"):
+        SpreadEnv(SpreadConfig(), device="cuda")
+
+
+@pytest.mark.parametrize(
+    ("actions", "message"),
+    [
+        (torch.zeros((2, 2), dtype=torch.int64), r"shape \[2, 3\]"),
+        (torch.zeros((2, 3, 1), dtype=torch.int64), r"shape \[2, 3\]"),
+        (torch.zeros((2, 3)), "integer tensor"),
+        (torch.full((2, 3), 5), r"in 0\.\.4, got values in 5\.\.5"),
+        (torch.full((2, 3), -1), r"in 0\.\.4"),
+        (torch.zeros((2, 3), dtype=torch.bool), "integer tensor"),
+    ],
+)
+def test_bad_discrete_actions(actions, message):
+    env = SpreadEnv(SpreadConfig(), num_envs=2)
+    before = env.observations().clone()
+    with pytest.raises(ValueError, match=message):
+        env.step(actions)
+    torch.testing.assert_close(env.observations(), before)
+    assert env.steps.tolist() == [0, 0], "a rejected step must not advance the env"
+
+
+@pytest.mark.parametrize(
+    ("actions", "message"),
+    [
+        (torch.zeros((2, 3)), r"shape \[2, 3, 5\] \(continuous\)"),
+        (torch.zeros((2, 3, 5), dtype=torch.int64), "floating-point"),
+        (torch.full((2, 3, 5), float("nan")), "NaN"),
+    ],
+)
+def test_bad_continuous_actions(actions, message):
+    env = SpreadEnv(SpreadConfig(continuous_actions=True), num_envs=2)
+    with pytest.raises(ValueError, match=message):
+        env.step(actions)
+
+
+@pytest.mark.parametrize(
+    ("field", "message"),
+    [
+        ("agent_pos", r"agent_pos must have shape \[1, 3, 2\]"),
+        ("nan", "agent_vel must be finite"),
+        ("ints", "landmark_pos must be a floating-point tensor"),
+    ],
+)
+def test_bad_set_state(field, message):
+    env = SpreadEnv(SpreadConfig(), num_envs=1)
+    pos, vel, landmarks = torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), torch.zeros(1, 3, 2)
+    if field == "agent_pos":
+        pos = torch.zeros(1, 2, 2)
+    elif field == "nan":
+        vel = torch.full((1, 3, 2), float("nan"))
+    else:
+        landmarks = torch.zeros(1, 3, 2, dtype=torch.int64)
+    with pytest.raises(ValueError, match=message):
+        env.set_state(pos, vel, landmarks)
+    with pytest.raises(ValueError, match=r"steps must be in 0\.\.24"):
+        env.set_state(torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), steps=25)
