@@ -332,3 +332,13 @@ def test_bad_set_state(field, message):
         env.set_state(pos, vel, landmarks)
     with pytest.raises(ValueError, match=r"steps must be in 0\.\.24"):
         env.set_state(torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), steps=25)
+
+
+def test_pair_and_dense_contact_forms_agree():
+    # The eager env sums forces over pairs a < b; the compiled one over the dense N x N matrix.
+    g = torch.Generator().manual_seed(0)
+    for n in (1, 2, 3, 7):
+        pos = (torch.rand((n, 2, 64), generator=g, dtype=torch.float64) - 0.5) * 0.8  # crowded
+        dense = spread._contact_force_dense(pos)
+        torch.testing.assert_close(spread.contact_force(pos), dense, rtol=1e-12, atol=1e-12)
+        assert n == 1 or dense.abs().max() > 1.0, "the sample should contain real contacts"

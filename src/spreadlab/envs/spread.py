@@ -167,17 +167,32 @@ def _norm(rel: Tensor) -> Tensor:
 def contact_force(agent_pos: Tensor) -> Tensor:
     """Sum of the soft contact forces on each agent, ``[N, 2, E]`` (``World.get_collision_force``).
 
-    For a pair at distance d the force on i is ``100 * (pos_i - pos_j) / d * k * log(1 + exp(-(d -
-    0.3) / k))`` with margin k = 1e-3, for every pair, touching or not (the softplus makes far pairs
-    contribute ~0). Landmarks do not collide in simple_spread. The diagonal (i = j) has zero offset;
-    adding 1 to its distance keeps 0 / 0 out of the sum without a mask.
+    For a pair a < b at distance d the force on a is ``100 * (pos_a - pos_b) / d * k * log(1 +
+    exp(-(d - 0.3) / k))`` with margin k = 1e-3, and b gets its opposite, for every pair, touching
+    or not (the softplus makes far pairs contribute ~0). Landmarks do not collide in simple_spread.
+    Like mpe2's loop, we visit each unordered pair once: half the work of the full N x N matrix.
     """
-    rel, dist = pairwise(agent_pos)
+    if torch.compiler.is_compiling():
+        return _contact_force_dense(agent_pos)
+    n = agent_pos.shape[0]
+    first, second = torch.triu_indices(n, n, offset=1, device=agent_pos.device)  # P = N(N-1)/2
+    delta = agent_pos[first] - agent_pos[second]  # [P, 2, E]: pos_a - pos_b
+    dist = _norm(delta)  # [P, E]
+    penetration = torch.nn.functional.softplus(-(dist - 2 * AGENT_SIZE) / CONTACT_MARGIN)
+    push = delta * (CONTACT_FORCE * CONTACT_MARGIN * penetration / dist).unsqueeze(1)
+    force = torch.zeros_like(agent_pos)
+    return force.index_add_(0, first, push).index_add_(0, second, push, alpha=-1)
+
+
+def _contact_force_dense(agent_pos: Tensor) -> Tensor:
+    """``contact_force`` over the full N x N matrix: twice the arithmetic, but no scatter, which
+    the compiler fuses into one loop (1.5-2x faster compiled than the pair form; eagerly the
+    pair form wins). The diagonal has zero offset; adding 1 to its distance avoids 0 / 0."""
+    rel, dist = pairwise(agent_pos)  # rel[i, j] = pos_j - pos_i
     n = agent_pos.shape[0]
     eye = torch.eye(n, dtype=agent_pos.dtype, device=agent_pos.device).unsqueeze(-1)  # [N, N, 1]
     penetration = torch.nn.functional.softplus(-(dist - 2 * AGENT_SIZE) / CONTACT_MARGIN)
     magnitude = CONTACT_FORCE * CONTACT_MARGIN * penetration / (dist + eye)  # [N, N, E]
-    # rel is pos_j - pos_i, so the push on i away from j is -rel.
     return -(rel * magnitude.unsqueeze(2)).sum(dim=1)
 
 
