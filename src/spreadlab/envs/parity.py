@@ -1,13 +1,16 @@
-"""Drive mpe2's own simple_spread_v3 beside SpreadEnv: read its state, step both, compare.
+"""Run mpe2's own simple_spread_v3 beside SpreadEnv from the same state and actions, and compare.
 
-This is deliberately independent of ``spreadlab.envs.pettingzoo``: the reference is mpe2 as a
-user would build it, so a bug in our backend cannot hide a bug in the batched env.
+Used by the parity tests and by ``benchmarks/parity_drift.py``; also a way for a user to check a
+new device or dtype (``compare_episode(cfg, seed, "float32", device="cuda")``). The reference is
+mpe2 built as a user would build it, deliberately not ``spreadlab.envs.pettingzoo``, so that a bug
+in our backend cannot hide a bug in the batched env.
 """
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -18,7 +21,8 @@ from mpe2 import simple_spread_v3
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
 
-def make_mpe2(cfg: SpreadConfig):
+def make_mpe2(cfg: SpreadConfig) -> Any:
+    """mpe2's parallel simple_spread_v3 with the settings of ``cfg`` (one landmark per agent)."""
     return simple_spread_v3.parallel_env(
         N=cfg.n_agents,
         local_ratio=cfg.local_ratio,
@@ -27,7 +31,7 @@ def make_mpe2(cfg: SpreadConfig):
     )
 
 
-def mpe2_state(env) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def mpe2_state(env: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The float64 state of an mpe2 parallel env as [1, N, 2], [1, N, 2], [1, L, 2] tensors."""
     world = env.unwrapped.world
     pos = np.array([a.state.p_pos for a in world.agents])[None]
@@ -37,6 +41,7 @@ def mpe2_state(env) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
 
 
 def random_actions(cfg: SpreadConfig, rng: np.random.Generator) -> np.ndarray:
+    """Uniform random actions for one step: int [N], or float32 [N, 5] in [0, 1]."""
     if cfg.continuous_actions:
         return rng.random((cfg.n_agents, 5)).astype(np.float32)
     return rng.integers(0, 5, cfg.n_agents)
@@ -59,7 +64,7 @@ class EpisodeGap:
 
 
 def compare_episode(
-    cfg: SpreadConfig, seed: int, dtype: str, resync: bool = False, **env_kwargs
+    cfg: SpreadConfig, seed: int, dtype: str, resync: bool = False, **env_kwargs: Any
 ) -> EpisodeGap:
     """Run one mpe2 episode and SpreadEnv beside it from the same start and actions.
 
@@ -74,7 +79,7 @@ def compare_episode(
     gap = EpisodeGap()
     names = list(ref.agents)
     ref_obs = np.stack([obs[a] for a in names])
-    gap.update(np.abs(ours_obs[0].double().numpy() - ref_obs).max(), 0.0, 0.0)
+    gap.update(float(np.abs(ours_obs[0].double().cpu().numpy() - ref_obs).max()), 0.0, 0.0)
     rng = np.random.default_rng(seed + 1000)
     for t in range(cfg.max_cycles):
         if resync:
@@ -85,16 +90,17 @@ def compare_episode(
         ref_obs = np.stack([obs[a] for a in names])
         ref_rew = np.array([rew[a] for a in names])
         ref_state = ref.state()
-        final = info["final_obs"][0].double().numpy()
+        final = info["final_obs"][0].double().cpu().numpy()
         gap.update(
-            np.abs(final - ref_obs).max(),
-            np.abs(reward[0].double().numpy() - ref_rew).max(),
-            np.abs(final.reshape(-1) - ref_state).max(),
+            float(np.abs(final - ref_obs).max()),
+            float(np.abs(reward[0].double().cpu().numpy() - ref_rew).max()),
+            float(np.abs(final.reshape(-1) - ref_state).max()),
         )
         gap.contacts += float(info["collisions"][0])
         last = t == cfg.max_cycles - 1
-        assert bool(truncated[0]) == last == all(trunc.values()), f"episode end differs at {t}"
-        assert not bool(terminated[0])
-    assert not ref.agents, "mpe2 should have ended the episode"
+        if not bool(truncated[0]) == last == all(trunc.values()) or bool(terminated[0]):
+            raise AssertionError(f"episode ends differ at step {t + 1} of {cfg.max_cycles}")
+    if ref.agents:
+        raise AssertionError("mpe2 did not end the episode after max_cycles steps")
     gap.compiled = ours.compiled
     return gap

@@ -1,0 +1,36 @@
+"""How far SpreadEnv drifts from mpe2 over whole episodes, by dtype, N and episode length.
+
+    python benchmarks/parity_drift.py [--seeds 20]
+
+For each setting, runs mpe2's simple_spread_v3 and SpreadEnv from the same start with the same
+random actions, without re-syncing, and prints the largest observation/reward gap over all steps
+and seeds, plus the largest gap of single re-synced transitions. Figures for docs/env.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from spreadlab.envs.parity import compare_episode
+from spreadlab.envs.spread import SpreadConfig
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20, help="episodes per setting (20)")
+    args = parser.parse_args()
+    print("| dtype | N | steps | whole episode, max gap | one transition, max gap |")
+    print("|---|---:|---:|---:|---:|")
+    for dtype in ("float64", "float32"):
+        for n in (1, 2, 3, 5, 10):
+            for steps in (25, 100):
+                cfg = SpreadConfig(n_agents=n, max_cycles=steps)
+                free = [compare_episode(cfg, s, dtype) for s in range(args.seeds)]
+                synced = [compare_episode(cfg, s, dtype, resync=True) for s in range(args.seeds)]
+                gap = max(max(g.obs, g.reward) for g in free)
+                step_gap = max(max(g.obs, g.reward) for g in synced)
+                print(f"| {dtype} | {n} | {steps} | {gap:.1e} | {step_gap:.1e} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
