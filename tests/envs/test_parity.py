@@ -13,8 +13,8 @@ import itertools
 
 import pytest
 
-from spreadlab.envs.spread import SpreadConfig
 from spreadlab.envs.parity import compare_episode
+from spreadlab.envs.spread import SpreadConfig
 
 AGENT_COUNTS = [1, 2, 3, 5, 10]
 LOCAL_RATIOS = [0.0, 0.5, 1.0]

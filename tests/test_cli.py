@@ -1,0 +1,96 @@
+"""The spreadlab command: one-line errors with exit status 2, and a real (tiny) benchmark run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from spreadlab.bench import Measurement, check_targets, format_table
+from spreadlab.cli import main
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        ([], "arguments are required: COMMAND"),
+        (["bench"], "arguments are required: TARGET"),
+        (["bench", "env", "--envs", "0"], "expected integers >= 1"),
+        (["bench", "env", "--agents", "three"], "expected integers separated by commas"),
+        (["bench", "env", "--seconds", "-1"], "expected a number > 0"),
+        (["bench", "env", "--device", "tpu"], "device must be one of cpu, cuda, mps"),
+        (["bench", "env", "--compile", "maybe"], "invalid choice"),
+        (["fly"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_give_one_line_and_exit_2(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("spreadlab: error: ") and message in err
+    assert len(err.splitlines()) == 1, err
+
+
+def test_console_script_reports_without_traceback():
+    proc = subprocess.run(
+        [sys.executable, "-m", "spreadlab.cli", "bench", "env", "--envs", "x"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_bench_env_measures_every_system(capsys):
+    argv = [
+        "bench",
+        "env",
+        "--agents",
+        "2",
+        "--envs",
+        "1,4",
+        "--seconds",
+        "0.05",
+        "--compile",
+        "off",
+        "--no-vmas",
+        "--json",
+    ]
+    assert main(argv) == 0
+    out = capsys.readouterr()
+    rows = json.loads(out.out)
+    systems = [(r["system"], r["num_envs"]) for r in rows]
+    assert systems == [
+        ("mpe2 parallel_env", 1),
+        ("spreadlab pettingzoo backend", 8),
+        ("spreadlab SpreadEnv, eager", 1),
+        ("spreadlab SpreadEnv, eager", 4),
+    ]
+    assert all(r["steps_per_s"] > 0 for r in rows)
+    mpe2 = rows[0]["steps_per_s"]
+    for r in rows:
+        assert r["ratio_to_mpe2"] == pytest.approx(r["steps_per_s"] / mpe2)
+    assert "SpreadEnv E=4 eager" in out.err, "progress goes to stderr"
+
+
+def test_targets_are_judged_from_the_rows():
+    def row(system, n, e, rate):
+        return Measurement(system, n, e, rate, 0.0)
+
+    rows = [
+        row("mpe2 parallel_env", 3, 1, 4000.0),
+        row("spreadlab SpreadEnv, eager", 3, 16384, 3_000_000.0),
+        row("spreadlab SpreadEnv, compiled", 3, 16384, 5_000_000.0),
+        row("VMAS simple_spread", 3, 16384, 2_000_000.0),
+        row("spreadlab SpreadEnv, compiled", 10, 4096, 400_000.0),
+    ]
+    verdicts = check_targets(rows)
+    # The best SpreadEnv figure counts: 5M / 4k = 1,250x; 5M / 2M = 2.5x VMAS; 400k < 500k.
+    assert verdicts == [
+        "met    N=3, E=16,384: 1,250x mpe2 (target 1,000x)",
+        "MISSED N=3, E=16,384: 2.5x VMAS (target 3x)",
+        "MISSED N=10, E=4,096: 400,000 steps/s (target 500k)",
+    ]
+    assert "| VMAS simple_spread | 3 | 16,384 | 2,000,000 |" in format_table(rows)
