@@ -342,3 +342,12 @@ def test_pair_and_dense_contact_forms_agree():
         dense = spread._contact_force_dense(pos)
         torch.testing.assert_close(spread.contact_force(pos), dense, rtol=1e-12, atol=1e-12)
         assert n == 1 or dense.abs().max() > 1.0, "the sample should contain real contacts"
+
+
+def test_uniform_set_state_steps_end_the_episode_on_time():
+    env = SpreadEnv(SpreadConfig(n_agents=2, max_cycles=5), num_envs=3, seed=0)
+    s = env.state
+    env.set_state(s.agent_pos.clone(), s.agent_vel.clone(), s.landmark_pos.clone(), steps=3)
+    ends = [bool(env.step(torch.zeros((3, 2), dtype=torch.int64))[3].all()) for _ in range(7)]
+    assert ends == [False, True, False, False, False, False, True]
+    assert env.steps.tolist() == [0, 0, 0]

@@ -19,6 +19,7 @@ Shapes: E = environments, N = agents, L = landmarks, D = observation size.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -148,8 +149,14 @@ def action_force(actions: Tensor, continuous: bool, dtype: torch.dtype) -> Tenso
         a = actions.permute(1, 2, 0)  # [N, 5, E]
         push = torch.stack((a[:, 2] - a[:, 1], a[:, 4] - a[:, 3]), dim=1)  # [N, 2, E]
         return push.to(dtype) * SENSITIVITY
-    table = torch.tensor(ACTION_DIRECTIONS, dtype=dtype, device=actions.device) * SENSITIVITY
+    table = _direction_table(dtype, actions.device)
     return table[actions.t()].permute(0, 2, 1)  # [N, E, 2] -> [N, 2, E]
+
+
+@functools.lru_cache(maxsize=16)
+def _direction_table(dtype: torch.dtype, device: torch.device) -> Tensor:
+    """The five control forces ``[5, 2]``, built once per dtype and device (no copy per step)."""
+    return torch.tensor(ACTION_DIRECTIONS, dtype=dtype, device=device) * SENSITIVITY
 
 
 def pairwise(agent_pos: Tensor) -> tuple[Tensor, Tensor]:
@@ -381,6 +388,9 @@ class SpreadEnv:
             num_envs, self.config, self._generator, self.dtype
         )
         self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        # While every env is at the same step (always, unless set_state said otherwise), the host
+        # knows when episodes end and needs no device sync to find out.
+        self._lockstep: int | None = 0
         self._episode_return = torch.zeros(
             (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
         )
@@ -434,6 +444,7 @@ class SpreadEnv:
             self.num_envs, self.config, self._generator, self.dtype
         )
         self._steps.zero_()
+        self._lockstep = 0
         self._episode_return.zero_()
         self._obs = observe_state(self._pos, self._vel, self._landmarks)
         return self._obs
@@ -462,6 +473,7 @@ class SpreadEnv:
         steps_t = checked[3].to(self.device)
         self._pos, self._vel, self._landmarks = tensors
         self._steps = steps_t
+        self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
         self._episode_return.zero_()
         self._obs = observe_state(self._pos, self._vel, self._landmarks)
         return self._obs
@@ -483,7 +495,13 @@ class SpreadEnv:
         out = self._run_transition(self._pos, self._vel, self._landmarks, force)
         self._steps += 1
         self._episode_return += out.reward
-        truncated = self._steps >= self.config.max_cycles
+        if self._lockstep is not None:
+            self._lockstep += 1
+            everyone = self._lockstep >= self.config.max_cycles
+            truncated = torch.full((self.num_envs,), everyone, device=self.device)
+        else:
+            truncated = self._steps >= self.config.max_cycles
+            everyone = False
         terminated = torch.zeros_like(truncated)
         info = {
             "final_obs": out.obs,
@@ -494,8 +512,11 @@ class SpreadEnv:
             "collisions": out.collisions,
         }
         self._pos, self._vel, self._obs = out.agent_pos, out.agent_vel, out.obs
-        if bool(truncated.any()):
-            self._auto_reset(truncated)
+        if everyone:
+            self._auto_reset(truncated, everyone=True)
+            self._lockstep = 0
+        elif self._lockstep is None and bool(truncated.any()):
+            self._auto_reset(truncated, everyone=False)
         return self._obs, out.reward, terminated, truncated, info
 
     # -- internals ----------------------------------------------------------------------------
@@ -514,16 +535,22 @@ class SpreadEnv:
             self._compiled = False
             return transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
 
-    def _auto_reset(self, done: Tensor) -> None:
-        """Start new episodes where ``done`` [E]; the generator advances the same either way."""
+    def _auto_reset(self, done: Tensor, everyone: bool) -> None:
+        """Start new episodes where ``done`` [E] (``everyone``: all of them). The generator
+        advances by one full draw either way, so what it yields next does not depend on which
+        envs finished."""
         pos, vel, landmarks = sample_state(self.num_envs, self.config, self._generator, self.dtype)
-        if not bool(done.all()):
-            mask = done.view(1, 1, -1)  # envs-last
-            pos = torch.where(mask, pos, self._pos)
-            vel = torch.where(mask, vel, self._vel)
-            landmarks = torch.where(mask, landmarks, self._landmarks)
-        self._pos, self._vel, self._landmarks = pos, vel, landmarks
-        fresh_obs = observe_state(pos, vel, landmarks)
+        if everyone:
+            self._pos, self._vel, self._landmarks = pos, vel, landmarks
+            self._obs = observe_state(pos, vel, landmarks)
+            self._steps.zero_()
+            self._episode_return.zero_()
+            return
+        mask = done.view(1, 1, -1)  # envs-last
+        self._pos = torch.where(mask, pos, self._pos)
+        self._vel = torch.where(mask, vel, self._vel)
+        self._landmarks = torch.where(mask, landmarks, self._landmarks)
+        fresh_obs = observe_state(self._pos, self._vel, self._landmarks)
         self._obs = torch.where(done.view(-1, 1, 1), fresh_obs, self._obs)
         self._steps.masked_fill_(done, 0)
         self._episode_return.masked_fill_(done.view(-1, 1), 0.0)
