@@ -24,6 +24,7 @@ from torch import Tensor
 
 from spreadlab.envs.spread import (
     N_ACTIONS,
+    BatchedEnv,
     SpreadConfig,
     SpreadEnv,
     SpreadState,
@@ -32,8 +33,6 @@ from spreadlab.envs.spread import (
     check_state,
     contacts_per_agent,
     pairwise,
-    resolve_device,
-    resolve_dtype,
     to_envs_last,
 )
 
@@ -59,7 +58,7 @@ def make_reference_env(config: SpreadConfig) -> Any:
     return ss.pad_action_space_v0(env)
 
 
-class PettingZooSpreadEnv:
+class PettingZooSpreadEnv(BatchedEnv):
     """The reference simple_spread (mpe2 + SuperSuit) behind ``SpreadEnv``'s batched API.
 
     Env ``e`` is first reset with seed ``seed + e``; later episodes continue that env's own
@@ -75,41 +74,10 @@ class PettingZooSpreadEnv:
         seed: int = 0,
         dtype: str | torch.dtype = "float32",
     ) -> None:
-        self.config = config if config is not None else SpreadConfig()
-        if not isinstance(self.config, SpreadConfig):
-            raise ValueError(f"config must be a SpreadConfig, got {type(config).__name__}")
-        _check_int("num_envs", num_envs, 1)
-        _check_int("seed", seed, 0)
-        self.num_envs = num_envs
-        self.device = resolve_device(device)
-        self.dtype = resolve_dtype(dtype)
+        super().__init__(config, num_envs, device, seed, dtype)
         self.envs = [make_reference_env(self.config) for _ in range(num_envs)]
         self.agents: list[str] = list(self.envs[0].possible_agents)
-        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        self._episode_return = torch.zeros(
-            (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
-        )
         self.reset(seed)
-
-    @property
-    def n_agents(self) -> int:
-        return self.config.n_agents
-
-    @property
-    def obs_dim(self) -> int:
-        return self.config.obs_dim
-
-    @property
-    def state_dim(self) -> int:
-        return self.config.state_dim
-
-    @property
-    def n_actions(self) -> int:
-        return N_ACTIONS
-
-    @property
-    def steps(self) -> Tensor:
-        return self._steps
 
     @property
     def state(self) -> SpreadState:
@@ -136,13 +104,6 @@ class PettingZooSpreadEnv:
         self._steps.zero_()
         self._episode_return.zero_()
         self._obs = self._tensor(np.stack(rows))
-        return self._obs
-
-    def global_state(self) -> Tensor:
-        """All observations concatenated, ``[E, N * D]`` (what mpe2's ``state()`` returns)."""
-        return self._obs.reshape(self.num_envs, self.config.state_dim)
-
-    def observations(self) -> Tensor:
         return self._obs
 
     def set_state(

@@ -347,24 +347,18 @@ def resolve_dtype(dtype: str | torch.dtype) -> torch.dtype:
 TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float], Transition]
 
 
-class SpreadEnv:
-    """E simple_spread worlds stepped at once, with auto-reset.
-
-    ``step`` returns ``(obs [E, N, D], reward [E, N], terminated [E], truncated [E], info)``.
-    Episodes end only by truncation, after exactly ``max_cycles`` steps; at that step the
-    returned observation is the first of the next episode and ``info`` holds the finished
-    episode's data (see ``step``). Same ``seed`` -> same episodes.
-    """
+class BatchedEnv:
+    """What every backend shares: settings, E, device and dtype, counters, and the views a trainer
+    reads (``observations``, ``global_state``). Subclasses implement ``reset``, ``step``,
+    ``set_state`` and ``state`` with the contract documented on ``SpreadEnv``."""
 
     def __init__(
         self,
-        config: SpreadConfig | None = None,
-        num_envs: int = 1,
-        device: str | torch.device = "cpu",
-        seed: int = 0,
-        dtype: str | torch.dtype = "float32",
-        compile: bool = False,
-        check_actions: bool = True,
+        config: SpreadConfig | None,
+        num_envs: int,
+        device: str | torch.device,
+        seed: int,
+        dtype: str | torch.dtype,
     ) -> None:
         self.config = config if config is not None else SpreadConfig()
         if not isinstance(self.config, SpreadConfig):
@@ -374,29 +368,15 @@ class SpreadEnv:
         self.num_envs = num_envs
         self.device = resolve_device(device)
         self.dtype = resolve_dtype(dtype)
-        self.check_actions = bool(check_actions)
-        self._seed = seed
-        self._generator = torch.Generator(device=self.device)
-        self._generator.manual_seed(seed)
-        self._transition: TransitionFn = transition
-        self._compiled = False
-        if compile:
-            self._transition = _try_compile(transition)
-            self._compiled = self._transition is not transition
-        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
-        self._pos, self._vel, self._landmarks = sample_state(
-            num_envs, self.config, self._generator, self.dtype
-        )
         self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        # While every env is at the same step (always, unless set_state said otherwise), the host
-        # knows when episodes end and needs no device sync to find out.
-        self._lockstep: int | None = 0
         self._episode_return = torch.zeros(
             (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
         )
-        self._obs = observe_state(self._pos, self._vel, self._landmarks)
-
-    # -- properties ---------------------------------------------------------------------------
+        self._obs = torch.zeros(
+            (num_envs, self.config.n_agents, self.config.obs_dim),
+            dtype=self.dtype,
+            device=self.device,
+        )
 
     @property
     def n_agents(self) -> int:
@@ -416,6 +396,58 @@ class SpreadEnv:
         return N_ACTIONS
 
     @property
+    def steps(self) -> Tensor:
+        """Steps taken in each env's current episode, ``[E]`` int64."""
+        return self._steps
+
+    def observations(self) -> Tensor:
+        """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
+        return self._obs
+
+    def global_state(self) -> Tensor:
+        """What a centralized critic sees, ``[E, N * D]``: all observations concatenated (the
+        same as mpe2's ``state()``)."""
+        return self._obs.reshape(self.num_envs, self.config.state_dim)
+
+
+class SpreadEnv(BatchedEnv):
+    """E simple_spread worlds stepped at once, with auto-reset.
+
+    ``step`` returns ``(obs [E, N, D], reward [E, N], terminated [E], truncated [E], info)``.
+    Episodes end only by truncation, after exactly ``max_cycles`` steps; at that step the
+    returned observation is the first of the next episode and ``info`` holds the finished
+    episode's data (see ``step``). Same ``seed`` -> same episodes.
+    """
+
+    def __init__(
+        self,
+        config: SpreadConfig | None = None,
+        num_envs: int = 1,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        dtype: str | torch.dtype = "float32",
+        compile: bool = False,
+        check_actions: bool = True,
+    ) -> None:
+        super().__init__(config, num_envs, device, seed, dtype)
+        self.check_actions = bool(check_actions)
+        self._generator = torch.Generator(device=self.device)
+        self._generator.manual_seed(seed)
+        self._transition: TransitionFn = transition
+        self._compiled = False
+        if compile:
+            self._transition = _try_compile(transition)
+            self._compiled = self._transition is not transition
+        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
+        self._pos, self._vel, self._landmarks = sample_state(
+            num_envs, self.config, self._generator, self.dtype
+        )
+        # While every env is at the same step (always, unless set_state said otherwise), the host
+        # knows when episodes end and needs no device sync to find out.
+        self._lockstep: int | None = 0
+        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+
+    @property
     def compiled(self) -> bool:
         """Whether the transition runs through ``torch.compile`` (False after a fallback)."""
         return self._compiled
@@ -427,18 +459,12 @@ class SpreadEnv:
             to_envs_first(self._pos), to_envs_first(self._vel), to_envs_first(self._landmarks)
         )
 
-    @property
-    def steps(self) -> Tensor:
-        """Steps taken in each env's current episode, ``[E]`` int64."""
-        return self._steps
-
     # -- API ----------------------------------------------------------------------------------
 
     def reset(self, seed: int | None = None) -> Tensor:
         """Start new episodes in every env; with ``seed``, restart the generator first."""
         if seed is not None:
             _check_int("seed", seed, 0)
-            self._seed = seed
             self._generator.manual_seed(seed)
         self._pos, self._vel, self._landmarks = sample_state(
             self.num_envs, self.config, self._generator, self.dtype
@@ -447,14 +473,6 @@ class SpreadEnv:
         self._lockstep = 0
         self._episode_return.zero_()
         self._obs = observe_state(self._pos, self._vel, self._landmarks)
-        return self._obs
-
-    def global_state(self) -> Tensor:
-        """What a centralized critic sees, ``[E, N * D]``: all observations concatenated."""
-        return self._obs.reshape(self.num_envs, self.config.state_dim)
-
-    def observations(self) -> Tensor:
-        """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
         return self._obs
 
     def set_state(
@@ -663,6 +681,7 @@ def _try_compile(fn: TransitionFn) -> TransitionFn:
 
 
 __all__ = [
+    "BatchedEnv",
     "SpreadConfig",
     "SpreadEnv",
     "SpreadState",
