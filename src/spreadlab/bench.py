@@ -252,5 +252,8 @@ def _action_pool(
 
 
 def _sync(device: torch.device) -> None:
+    """Wait for queued device work, so that timings cover it."""
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+    elif device.type == "mps":
+        torch.mps.synchronize()

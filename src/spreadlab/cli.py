@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -21,6 +22,7 @@ from typing import NoReturn
 from spreadlab import __version__
 
 EXIT_USAGE = 2
+EXIT_FAILURE = 1
 
 
 class UsageError(Exception):
@@ -51,9 +53,14 @@ def _positive_float(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return value
+
+
+def _first_line(err: BaseException) -> str:
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else type(err).__name__
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -141,6 +148,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ValueError) as err:
         print(f"spreadlab: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except MemoryError:
+        print("spreadlab: error: out of memory (try fewer envs or agents)", file=sys.stderr)
+        return EXIT_FAILURE
+    except RuntimeError as err:  # torch reports allocation and device failures this way
+        print(f"spreadlab: error: {_first_line(err)}", file=sys.stderr)
+        return EXIT_FAILURE
     except KeyboardInterrupt:
         print("spreadlab: interrupted", file=sys.stderr)
         return 130

@@ -70,3 +70,29 @@ def test_compiled_env_matches_mpe2():
         gap = compare_episode(cfg, seed, "float64", compile=True)
         assert gap.compiled, "the compiled path fell back to eager"
         assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"
+
+
+@pytest.mark.parametrize(
+    ("n_agents", "n_landmarks", "local_ratio"),
+    [(2, 4, 0.5), (3, 1, 0.3), (1, 3, 1.0), (4, 2, 0.0), (5, 8, 0.5)],
+)
+@pytest.mark.parametrize("continuous", [False, True])
+def test_float64_other_landmark_counts_match_mpe2(n_agents, n_landmarks, local_ratio, continuous):
+    cfg = SpreadConfig(
+        n_agents=n_agents,
+        n_landmarks=n_landmarks,
+        local_ratio=local_ratio,
+        continuous_actions=continuous,
+    )
+    for seed in range(2):
+        gap = compare_episode(cfg, seed, "float64")
+        assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"
+
+
+@pytest.mark.parametrize("n_agents", [1, 3, 5])
+def test_continuous_actions_outside_the_box_are_clipped_like_mpe2(n_agents):
+    # Actions in [-0.5, 1.5]: about half of all values lie outside [0, 1] and get clipped.
+    cfg = SpreadConfig(n_agents=n_agents, continuous_actions=True)
+    for seed in range(3):
+        gap = compare_episode(cfg, seed, "float64", spill=0.5)
+        assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"

@@ -115,3 +115,16 @@ def test_parallel_env_rejects_bad_actions():
         par.step({a: 1.5 for a in par.agents})
     with pytest.raises(ValueError, match=r"in 0\.\.4"):
         par.step({a: 9 for a in par.agents})
+
+
+def test_reference_runs_with_neighbouring_seeds_share_no_env():
+    a = PettingZooSpreadEnv(SpreadConfig(), num_envs=4, seed=0).observations()
+    b = PettingZooSpreadEnv(SpreadConfig(), num_envs=4, seed=1).observations()
+    for i in range(4):
+        for j in range(4):
+            assert not torch.equal(a[i], b[j]), (i, j)
+
+
+def test_reference_backend_takes_actions_with_gradients():
+    ref = PettingZooSpreadEnv(SpreadConfig(continuous_actions=True), num_envs=2)
+    ref.step(torch.sigmoid(torch.zeros((2, 3, 5), requires_grad=True)))

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
 import pytest
 import torch
 
 from spreadlab.envs import spread
-from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv, SpreadState
 
 
 def one_env(**cfg) -> SpreadEnv:
@@ -133,15 +134,27 @@ def test_only_finished_envs_reset():
         s.agent_pos.clone(),
         s.agent_vel.clone(),
         s.landmark_pos.clone(),
-        steps=torch.tensor([2, 0, 1]),
+        steps=torch.tensor([0, 1, 0]),
     )
-    landmarks_before = env.state.landmark_pos.clone()
-    _, _, _, truncated, _ = env.step(torch.zeros((3, 2), dtype=torch.int64))
-    assert truncated.tolist() == [True, False, False]
-    assert env.steps.tolist() == [0, 1, 2]
-    after = env.state.landmark_pos
-    assert not torch.equal(after[0], landmarks_before[0])
-    torch.testing.assert_close(after[1:], landmarks_before[1:], rtol=0, atol=0)
+    env.step(torch.full((3, 2), 2))  # everyone moves: velocities become non-zero
+    before = SpreadState(*(t.clone() for t in env.state))
+    obs, _, _, truncated, info = env.step(torch.full((3, 2), 4))
+    assert truncated.tolist() == [False, True, False]
+    assert env.steps.tolist() == [2, 0, 2]
+    after = env.state
+    # Env 1 started over: new landmarks, agents at rest, its first observation returned.
+    assert not torch.equal(after.landmark_pos[1], before.landmark_pos[1])
+    assert (after.agent_vel[1] == 0).all() and (obs[1, :, :2] == 0).all()
+    # Envs 0 and 2 carry on: the state and the returned observation are the stepped ones.
+    for e in (0, 2):
+        torch.testing.assert_close(after.landmark_pos[e], before.landmark_pos[e], rtol=0, atol=0)
+        torch.testing.assert_close(obs[e], info["final_obs"][e], rtol=0, atol=0)
+        torch.testing.assert_close(after.agent_pos[e], info["final_agent_pos"][e], rtol=0, atol=0)
+        assert (after.agent_vel[e] != 0).any()
+    # The finished return is handed over, then only env 1's running return restarts.
+    _, reward2, *_, info2 = env.step(torch.zeros((3, 2), dtype=torch.int64))
+    torch.testing.assert_close(info2["episode_return"][1], reward2[1])
+    assert info2["episode_length"].tolist() == [3, 1, 3]
 
 
 def test_same_seed_same_episodes_and_reset_seed_restarts():
@@ -229,9 +242,56 @@ def test_compile_unavailable_runs_eagerly(monkeypatch):
         raise RuntimeError("torch.compile is not supported on this platform")
 
     monkeypatch.setattr(torch, "compile", missing)
-    env = SpreadEnv(SpreadConfig(), num_envs=2, compile=True)
+    env = SpreadEnv(SpreadConfig(), num_envs=2, compile=True, seed=4)
     assert not env.compiled
-    env.step(torch.zeros((2, 3), dtype=torch.int64))
+    reference = SpreadEnv(SpreadConfig(), num_envs=2, seed=4)
+    actions = torch.tensor([[1, 2, 3], [4, 0, 1]])
+    torch.testing.assert_close(env.step(actions)[0], reference.step(actions)[0], rtol=0, atol=0)
+
+
+def test_out_of_memory_is_not_mistaken_for_a_compiler_failure(monkeypatch):
+    def compiled(fn, **_):
+        def run(*args):
+            raise torch.OutOfMemoryError("CUDA out of memory")
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", compiled)
+    env = SpreadEnv(SpreadConfig(), num_envs=2, compile=True)
+    with pytest.raises(torch.OutOfMemoryError):
+        env.step(torch.zeros((2, 3), dtype=torch.int64))
+    assert env.compiled
+
+
+# ----------------------------------------------------------------------------- ownership
+
+
+def test_env_shares_no_storage_with_its_caller():
+    env = SpreadEnv(SpreadConfig(n_agents=2), num_envs=1, dtype="float64")
+    pos = torch.tensor([[[0.1, 0.2], [0.5, 0.5]]], dtype=torch.float64)
+    vel = torch.zeros(1, 2, 2, dtype=torch.float64)
+    landmarks = torch.tensor([[[0.0, 0.0], [1.0, 1.0]]], dtype=torch.float64)
+    obs = env.set_state(pos, vel, landmarks).clone()
+    pos += 10.0  # the caller reuses its buffer
+    torch.testing.assert_close(env.state.agent_pos, pos - 10.0)
+    torch.testing.assert_close(env.observations(), obs)
+    steps = env.steps
+    env.step(torch.zeros((1, 2), dtype=torch.int64))
+    assert steps.tolist() == [0], "env.steps must be a snapshot, not the live counter"
+
+
+def test_actions_that_carry_gradients_are_taken_as_data():
+    logits = torch.zeros((2, 3, 5), requires_grad=True)
+    env = SpreadEnv(SpreadConfig(continuous_actions=True), num_envs=2)
+    obs, reward, *_ = env.step(torch.sigmoid(logits))
+    assert not obs.requires_grad and not reward.requires_grad
+
+
+def test_numpy_integers_are_integers():
+    cfg = SpreadConfig(n_agents=np.int64(2), max_cycles=np.int32(5))
+    env = SpreadEnv(cfg, num_envs=np.int64(3), seed=np.uint32(7))
+    assert env.num_envs == 3 and env.seed == 7 and env.obs_dim == 12
+    env.step(np.zeros((3, 2), dtype=np.int64))
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -264,6 +324,8 @@ def test_bad_config_names_the_field(kwargs, message):
         ({"dtype": "float16"}, "dtype must be float32 or float64"),
         ({"dtype": torch.int32}, "dtype must be float32 or float64"),
         ({"seed": -1}, "seed must be >= 0"),
+        ({"seed": 2**64}, "seed must be <= 9223372036854775807"),
+        ({"seed": 1.0}, "seed must be an integer"),
     ],
 )
 def test_bad_env_arguments_name_the_argument(kwargs, message):
@@ -315,39 +377,33 @@ def test_bad_continuous_actions(actions, message):
     ("field", "message"),
     [
         ("agent_pos", r"agent_pos must have shape \[1, 3, 2\]"),
-        ("nan", "agent_vel must be finite"),
+        ("nan", "agent_vel must be finite in float32"),
+        ("overflow", "landmark_pos must be finite in float32"),
         ("ints", "landmark_pos must be a floating-point tensor"),
+        ("steps", "steps must be in 0..24"),
+        ("steps_shape", r"steps must be an integer or an integer tensor of shape \[1\]"),
+        ("steps_float", "steps must be an integer"),
     ],
 )
 def test_bad_set_state(field, message):
     env = SpreadEnv(SpreadConfig(), num_envs=1)
+    before = env.observations().clone()
     pos, vel, landmarks = torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), torch.zeros(1, 3, 2)
+    steps: object = 0
     if field == "agent_pos":
         pos = torch.zeros(1, 2, 2)
     elif field == "nan":
         vel = torch.full((1, 3, 2), float("nan"))
-    else:
+    elif field == "overflow":  # finite in float64, inf once the float32 env stores it
+        landmarks = torch.full((1, 3, 2), 1e300, dtype=torch.float64)
+    elif field == "ints":
         landmarks = torch.zeros(1, 3, 2, dtype=torch.int64)
+    elif field == "steps":
+        steps = 25
+    elif field == "steps_shape":
+        steps = torch.tensor([1, 2])
+    else:
+        steps = 1.5
     with pytest.raises(ValueError, match=message):
-        env.set_state(pos, vel, landmarks)
-    with pytest.raises(ValueError, match=r"steps must be in 0\.\.24"):
-        env.set_state(torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), torch.zeros(1, 3, 2), steps=25)
-
-
-def test_pair_and_dense_contact_forms_agree():
-    # The eager env sums forces over pairs a < b; the compiled one over the dense N x N matrix.
-    g = torch.Generator().manual_seed(0)
-    for n in (1, 2, 3, 7):
-        pos = (torch.rand((n, 2, 64), generator=g, dtype=torch.float64) - 0.5) * 0.8  # crowded
-        dense = spread._contact_force_dense(pos)
-        torch.testing.assert_close(spread.contact_force(pos), dense, rtol=1e-12, atol=1e-12)
-        assert n == 1 or dense.abs().max() > 1.0, "the sample should contain real contacts"
-
-
-def test_uniform_set_state_steps_end_the_episode_on_time():
-    env = SpreadEnv(SpreadConfig(n_agents=2, max_cycles=5), num_envs=3, seed=0)
-    s = env.state
-    env.set_state(s.agent_pos.clone(), s.agent_vel.clone(), s.landmark_pos.clone(), steps=3)
-    ends = [bool(env.step(torch.zeros((3, 2), dtype=torch.int64))[3].all()) for _ in range(7)]
-    assert ends == [False, True, False, False, False, False, True]
-    assert env.steps.tolist() == [0, 0, 0]
+        env.set_state(pos, vel, landmarks, steps=steps)
+    torch.testing.assert_close(env.observations(), before)

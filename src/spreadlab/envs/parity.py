@@ -17,18 +17,41 @@ import torch
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 from mpe2 import simple_spread_v3
+from mpe2._mpe_utils.core import Landmark
+from pettingzoo.utils.env_logger import EnvLogger
 
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
 
-def make_mpe2(cfg: SpreadConfig) -> Any:
-    """mpe2's parallel simple_spread_v3 with the settings of ``cfg`` (one landmark per agent)."""
-    return simple_spread_v3.parallel_env(
+def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
+    """mpe2's parallel simple_spread_v3 with the settings of ``cfg``, reset with ``seed``.
+
+    mpe2 builds one landmark per agent. For ``n_landmarks != n_agents`` the world's landmark list
+    is cut or extended (new ones placed uniformly in [-1, 1]^2, like mpe2's own): its scenario
+    code loops over ``world.landmarks`` for observations and rewards, so this is the same task
+    with L landmarks, computed by mpe2.
+    """
+    env = simple_spread_v3.parallel_env(
         N=cfg.n_agents,
         local_ratio=cfg.local_ratio,
         max_cycles=cfg.max_cycles,
         continuous_actions=cfg.continuous_actions,
     )
+    env.reset(seed=seed)
+    world = env.unwrapped.world
+    extra = cfg.num_landmarks - len(world.landmarks)
+    if extra < 0:
+        world.landmarks = world.landmarks[: cfg.num_landmarks]
+    rng = np.random.default_rng(seed)
+    for i in range(extra):
+        landmark = Landmark()
+        landmark.name = f"landmark {cfg.n_agents + i}"
+        landmark.collide = False
+        landmark.movable = False
+        landmark.state.p_pos = rng.uniform(-1, 1, world.dim_p)
+        landmark.state.p_vel = np.zeros(world.dim_p)
+        world.landmarks.append(landmark)
+    return env
 
 
 def mpe2_state(env: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -40,10 +63,12 @@ def mpe2_state(env: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return torch.tensor(pos), torch.tensor(vel), torch.tensor(landmarks)
 
 
-def random_actions(cfg: SpreadConfig, rng: np.random.Generator) -> np.ndarray:
-    """Uniform random actions for one step: int [N], or float32 [N, 5] in [0, 1]."""
+def random_actions(cfg: SpreadConfig, rng: np.random.Generator, spill: float = 0.0) -> np.ndarray:
+    """Uniform random actions for one step: int [N], or float32 [N, 5] in [-spill, 1 + spill]
+    (values outside [0, 1] exercise the clipping)."""
     if cfg.continuous_actions:
-        return rng.random((cfg.n_agents, 5)).astype(np.float32)
+        low, high = -spill, 1.0 + spill
+        return (low + (high - low) * rng.random((cfg.n_agents, 5))).astype(np.float32)
     return rng.integers(0, 5, cfg.n_agents)
 
 
@@ -64,28 +89,37 @@ class EpisodeGap:
 
 
 def compare_episode(
-    cfg: SpreadConfig, seed: int, dtype: str, resync: bool = False, **env_kwargs: Any
+    cfg: SpreadConfig,
+    seed: int,
+    dtype: str,
+    resync: bool = False,
+    spill: float = 0.0,
+    **env_kwargs: Any,
 ) -> EpisodeGap:
     """Run one mpe2 episode and SpreadEnv beside it from the same start and actions.
 
     ``resync=False``: SpreadEnv runs free for the whole episode (errors accumulate).
     ``resync=True``: before each step SpreadEnv is put into mpe2's exact state, so each
-    gap measures one transition. Also checks that both end after exactly max_cycles steps.
+    gap measures one transition. ``spill`` widens continuous actions beyond [0, 1]. Also checks
+    that both end after exactly max_cycles steps.
     """
-    ref = make_mpe2(cfg)
-    obs, _ = ref.reset(seed=seed)
+    ref = make_mpe2(cfg, seed)
     ours = SpreadEnv(cfg, num_envs=1, dtype=dtype, **env_kwargs)
     ours_obs = ours.set_state(*mpe2_state(ref))
     gap = EpisodeGap()
     names = list(ref.agents)
-    ref_obs = np.stack([obs[a] for a in names])
+    ref_obs = np.stack([ref.unwrapped.observe(a) for a in names])
     gap.update(float(np.abs(ours_obs[0].double().cpu().numpy() - ref_obs).max()), 0.0, 0.0)
     rng = np.random.default_rng(seed + 1000)
     for t in range(cfg.max_cycles):
         if resync:
             ours.set_state(*mpe2_state(ref), steps=t)
-        act = random_actions(cfg, rng)
-        obs, rew, _, trunc, _ = ref.step({a: act[i] for i, a in enumerate(names)})
+        act = random_actions(cfg, rng, spill)
+        EnvLogger.suppress_output()  # mpe2 warns on every clipped action; clipping is the point
+        try:
+            obs, rew, _, trunc, _ = ref.step({a: act[i] for i, a in enumerate(names)})
+        finally:
+            EnvLogger.unsuppress_output()
         _, reward, terminated, truncated, info = ours.step(torch.as_tensor(act)[None])
         ref_obs = np.stack([obs[a] for a in names])
         ref_rew = np.array([rew[a] for a in names])

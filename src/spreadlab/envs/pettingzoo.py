@@ -23,6 +23,7 @@ from pettingzoo import ParallelEnv
 from torch import Tensor
 
 from spreadlab.envs.spread import (
+    MAX_SEED,
     N_ACTIONS,
     BatchedEnv,
     SpreadConfig,
@@ -61,7 +62,8 @@ def make_reference_env(config: SpreadConfig) -> Any:
 class PettingZooSpreadEnv(BatchedEnv):
     """The reference simple_spread (mpe2 + SuperSuit) behind ``SpreadEnv``'s batched API.
 
-    Env ``e`` is first reset with seed ``seed + e``; later episodes continue that env's own
+    Env ``e`` is first reset with the e-th seed spawned from ``seed`` by numpy's ``SeedSequence``
+    (so runs with seeds s and s + 1 share no env); later episodes continue that env's own
     generator, as a PettingZoo user looping over ``reset()`` would. Observations are mpe2's
     float32 values (converted to ``dtype``); rewards are mpe2's float64 values.
     """
@@ -94,12 +96,15 @@ class PettingZooSpreadEnv(BatchedEnv):
         return torch.tensor(values, dtype=self.dtype, device=self.device)
 
     def reset(self, seed: int | None = None) -> Tensor:
-        """Reset every env; env ``e`` gets ``seed + e`` when a seed is given."""
+        """Reset every env; with ``seed``, each env restarts from its own seed spawned from it."""
+        env_seeds: list[int | None] = [None] * self.num_envs
         if seed is not None:
-            _check_int("seed", seed, 0)
+            self.seed = _check_int("seed", seed, 0, MAX_SEED)
+            children = np.random.SeedSequence(self.seed).spawn(self.num_envs)
+            env_seeds = [int(child.generate_state(1, np.uint64)[0] >> 1) for child in children]
         rows = []
-        for e, env in enumerate(self.envs):
-            obs, _ = env.reset(seed=None if seed is None else seed + e)
+        for env, env_seed in zip(self.envs, env_seeds, strict=True):
+            obs, _ = env.reset(seed=env_seed)
             rows.append(self._stack(obs))
         self._steps.zero_()
         self._episode_return.zero_()
@@ -114,7 +119,9 @@ class PettingZooSpreadEnv(BatchedEnv):
         steps: Tensor | int = 0,
     ) -> Tensor:
         """Write a state into the mpe2 worlds (float64, as mpe2 stores it); returns observations."""
-        checked = check_state(self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps)
+        checked = check_state(
+            self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps, self.dtype
+        )
         pos, vel, landmarks = (t.numpy() for t in checked[:3])
         steps_t = checked[3]
         for e, env in enumerate(self.envs):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -92,11 +93,24 @@ class SpreadConfig:
         return self.n_agents * self.obs_dim
 
 
-def _check_int(name: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
+def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
+    """``value`` as a Python int in [minimum, maximum], or a ValueError naming ``name``.
+
+    Accepts anything integer-like (numpy integers too), never bools or floats."""
+    if isinstance(value, bool):
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    try:
+        number = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
+    if number < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {number}")
+    if maximum is not None and number > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {number}")
+    return number
+
+
+MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes a signed 64-bit integer
 
 
 class SpreadState(NamedTuple):
@@ -179,7 +193,9 @@ def contact_force(agent_pos: Tensor) -> Tensor:
     or not (the softplus makes far pairs contribute ~0). Landmarks do not collide in simple_spread.
     Like mpe2's loop, we visit each unordered pair once: half the work of the full N x N matrix.
     """
-    if torch.compiler.is_compiling():
+    if torch.compiler.is_compiling() or agent_pos.device.type != "cpu":
+        # Compiled: the dense form fuses into one loop. On CUDA, index_add_ uses atomic adds,
+        # whose order varies from run to run; the dense sum does not (same seed, same episodes).
         return _contact_force_dense(agent_pos)
     n = agent_pos.shape[0]
     first, second = torch.triu_indices(n, n, offset=1, device=agent_pos.device)  # P = N(N-1)/2
@@ -363,11 +379,12 @@ class BatchedEnv:
         self.config = config if config is not None else SpreadConfig()
         if not isinstance(self.config, SpreadConfig):
             raise ValueError(f"config must be a SpreadConfig, got {type(config).__name__}")
-        _check_int("num_envs", num_envs, 1)
-        _check_int("seed", seed, 0)
-        self.num_envs = num_envs
+        self.num_envs = _check_int("num_envs", num_envs, 1)
+        self.seed = _check_int("seed", seed, 0, MAX_SEED)
         self.device = resolve_device(device)
         self.dtype = resolve_dtype(dtype)
+        if self.device.type == "mps" and self.dtype == torch.float64:
+            raise ValueError("dtype float64 is not supported on device mps; use float32")
         self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self._episode_return = torch.zeros(
             (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
@@ -397,8 +414,8 @@ class BatchedEnv:
 
     @property
     def steps(self) -> Tensor:
-        """Steps taken in each env's current episode, ``[E]`` int64."""
-        return self._steps
+        """Steps taken in each env's current episode, ``[E]`` int64 (a copy)."""
+        return self._steps.clone()
 
     def observations(self) -> Tensor:
         """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
@@ -432,7 +449,7 @@ class SpreadEnv(BatchedEnv):
         super().__init__(config, num_envs, device, seed, dtype)
         self.check_actions = bool(check_actions)
         self._generator = torch.Generator(device=self.device)
-        self._generator.manual_seed(seed)
+        self._generator.manual_seed(self.seed)
         self._transition: TransitionFn = transition
         self._compiled = False
         if compile:
@@ -464,8 +481,8 @@ class SpreadEnv(BatchedEnv):
     def reset(self, seed: int | None = None) -> Tensor:
         """Start new episodes in every env; with ``seed``, restart the generator first."""
         if seed is not None:
-            _check_int("seed", seed, 0)
-            self._generator.manual_seed(seed)
+            self.seed = _check_int("seed", seed, 0, MAX_SEED)
+            self._generator.manual_seed(self.seed)
         self._pos, self._vel, self._landmarks = sample_state(
             self.num_envs, self.config, self._generator, self.dtype
         )
@@ -484,9 +501,14 @@ class SpreadEnv(BatchedEnv):
     ) -> Tensor:
         """Put every env into a given state (for tests and replays); returns the observations.
 
-        ``steps`` is how far into its episode each env is (default 0: a fresh episode).
+        ``steps`` is how far into its episode each env is (default 0: a fresh episode). Episode
+        returns restart at zero, so with ``steps > 0`` the ``episode_return`` reported when that
+        episode ends covers only the steps since ``set_state``. The env copies the inputs.
         """
-        checked = check_state(self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps)
+        checked = check_state(
+            self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps, self.dtype
+        )
+        # check_state copied the inputs, so the env never shares storage with the caller.
         tensors = [to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]]
         steps_t = checked[3].to(self.device)
         self._pos, self._vel, self._landmarks = tensors
@@ -508,6 +530,10 @@ class SpreadEnv(BatchedEnv):
         [E, N, 2], ``final_landmark_pos`` [E, L, 2], ``episode_return`` [E, N] (per-agent sums
         of rewards), ``episode_length`` [E], and ``collisions`` [E] (touching pairs after this
         step, for every env).
+
+        The returned tensors are the env's own and must be treated as read-only: where no episode
+        ended, ``obs`` is the same tensor as ``info["final_obs"]`` and the one behind
+        ``observations()`` and ``global_state()``. Clone before changing them in place.
         """
         force = self._action_force(actions)
         out = self._run_transition(self._pos, self._vel, self._landmarks, force)
@@ -547,7 +573,9 @@ class SpreadEnv(BatchedEnv):
             return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
         try:
             return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
-        except Exception as err:  # the compiler (not the model) failed: fall back to eager
+        except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
+            raise  # not the compiler's fault: eager would fail the same way
+        except Exception as err:  # the compiler failed (no C++ toolchain, ...): run eagerly
             log.warning("torch.compile failed (%s); running the env eagerly", _first_line(err))
             self._transition = transition
             self._compiled = False
@@ -587,9 +615,11 @@ def check_state(
     agent_vel: Tensor,
     landmark_pos: Tensor,
     steps: Tensor | int = 0,
+    dtype: torch.dtype = torch.float64,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Validated ``set_state`` inputs: float64 CPU ``[E, N, 2]``, ``[E, N, 2]``, ``[E, L, 2]``
-    and int64 ``steps`` ``[E]`` in 0..max_cycles-1."""
+    """Validated copies of ``set_state`` inputs: float64 CPU ``[E, N, 2]``, ``[E, N, 2]``,
+    ``[E, L, 2]`` (finite also in ``dtype``, the env's) and int64 ``steps`` ``[E]`` in
+    0..max_cycles-1 (one integer for all envs, or one per env)."""
     e, n, num_l = num_envs, cfg.n_agents, cfg.num_landmarks
     out = []
     for name, value, shape in (
@@ -602,14 +632,19 @@ def check_state(
             raise ValueError(f"{name} must have shape {list(shape)}, got {list(t.shape)}")
         if not t.is_floating_point():
             raise ValueError(f"{name} must be a floating-point tensor, got {t.dtype}")
-        t = t.detach().to(device="cpu", dtype=torch.float64)
-        if not bool(torch.isfinite(t).all()):
-            raise ValueError(f"{name} must be finite (no NaN or inf)")
+        t = t.detach().to(device="cpu", dtype=torch.float64, copy=True)
+        if not bool(torch.isfinite(t.to(dtype)).all()):
+            raise ValueError(f"{name} must be finite in {str(dtype).removeprefix('torch.')}")
         out.append(t)
     steps_t = torch.as_tensor(steps)
-    if steps_t.is_floating_point() or steps_t.dtype == torch.bool or steps_t.dim() > 1:
-        raise ValueError(f"steps must be an integer or an integer tensor [{e}]")
-    steps_t = steps_t.to("cpu", torch.int64).expand(e).clone()
+    if (
+        steps_t.is_floating_point()
+        or steps_t.dtype == torch.bool
+        or steps_t.dim() > 1
+        or steps_t.numel() not in (1, e)
+    ):
+        raise ValueError(f"steps must be an integer or an integer tensor of shape [{e}]")
+    steps_t = steps_t.to("cpu", torch.int64).reshape(-1).expand(e).clone()
     if bool(((steps_t < 0) | (steps_t >= cfg.max_cycles)).any()):
         raise ValueError(f"steps must be in 0..{cfg.max_cycles - 1}")
     return out[0], out[1], out[2], steps_t
@@ -630,10 +665,14 @@ def check_actions(
     Discrete indices outside 0..4 are an error (never clamped or wrapped). Continuous values are
     clipped to [0, 1] exactly as mpe2's ``ClipOutOfBoundsWrapper`` does (``np.clip`` to the Box);
     NaN is an error. ``check_values=False`` skips the two value checks (one device sync each) for
-    callers that produce valid actions by construction; shape and dtype are always checked.
+    callers that produce valid actions by construction; shape and dtype are always checked. Without
+    the checks a bad index is undefined behaviour: on CPU, -1 indexes the last action (a silent
+    +y) and 5 raises IndexError; on CUDA it is a device-side assert that ends the process.
     """
     if not isinstance(actions, Tensor):
         actions = torch.as_tensor(actions)
+    # Actions are data to the env: no autograd graph may ride into its state.
+    actions = actions.detach()
     if actions.device != device:
         actions = actions.to(device)
     if cfg.continuous_actions:
