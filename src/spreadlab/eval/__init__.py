@@ -1,0 +1,1 @@
+"""Evaluation: the metrics every algorithm is scored by (``metrics``)."""
