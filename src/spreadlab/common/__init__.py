@@ -1,0 +1,1 @@
+"""Shared, tested parts of every algorithm: networks, returns, normalisation."""

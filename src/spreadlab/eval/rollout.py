@@ -1,0 +1,52 @@
+"""Deterministic evaluation rollouts: E fresh episodes at once, recorded as ``metrics.Episodes``.
+
+A policy here is any callable ``obs [E, N, D] -> (actions [E, N], probs [E, N, 5] | None)``, so
+learned agents, scripted planners and random play are scored the same way. Evaluation envs are
+seeded apart from training envs (same seed -> same evaluation episodes, whatever was trained).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.eval.metrics import Episodes
+
+Policy = Callable[[Tensor], tuple[Tensor, Tensor | None]]
+
+EVAL_SEED_OFFSET = 1_000_003
+"""Evaluation seed = training seed + this, so evaluation episodes never replay training ones."""
+
+
+@torch.no_grad()
+def rollout_episodes(
+    policy: Policy,
+    env_cfg: SpreadConfig,
+    episodes: int,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+) -> Episodes:
+    """Play ``episodes`` whole episodes (``max_cycles`` steps each) in one batched env."""
+    env = SpreadEnv(env_cfg, num_envs=episodes, device=device, seed=seed + EVAL_SEED_OFFSET)
+    obs = env.reset()
+    landmarks = env.state.landmark_pos.cpu().numpy().copy()
+    pos, rewards, actions, probs = [], [], [], []
+    for _ in range(env_cfg.max_cycles):
+        act, p = policy(obs)
+        obs, reward, _, _, info = env.step(act)
+        pos.append(info["final_agent_pos"].cpu().numpy().copy())
+        rewards.append(reward.cpu().numpy())
+        actions.append(act.cpu().numpy())
+        if p is not None:
+            probs.append(p.cpu().numpy())
+    return Episodes(
+        agent_pos=np.stack(pos, axis=1),
+        landmark_pos=landmarks,
+        rewards=np.stack(rewards, axis=1),
+        actions=np.stack(actions, axis=1),
+        probs=np.stack(probs, axis=1) if probs else None,
+    )
