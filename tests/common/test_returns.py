@@ -30,12 +30,21 @@ def test_gae_bootstraps_through_truncation_and_stops_at_the_boundary():
     expected = [d0 + g * lam * d1, d1, d2 + g * lam * d3, d3]
     assert adv[:, 0].tolist() == pytest.approx(expected)
     values = v[:, 0].tolist()
-    assert ret[:, 0].tolist() == pytest.approx([a + b for a, b in zip(expected, values, strict=True)])
+    assert ret[:, 0].tolist() == pytest.approx(
+        [a + b for a, b in zip(expected, values, strict=True)]
+    )
 
 
 def test_termination_zeroes_the_bootstrap():
-    adv, _ = gae(column(1.0), column(0.5), column(100.0), torch.tensor([[True]]),
-                 torch.tensor([[True]]), 0.99, 0.95)
+    adv, _ = gae(
+        column(1.0),
+        column(0.5),
+        column(100.0),
+        torch.tensor([[True]]),
+        torch.tensor([[True]]),
+        0.99,
+        0.95,
+    )
     assert adv.item() == pytest.approx(0.5)  # 1 - 0.5, the 100 is ignored
 
 

@@ -80,8 +80,9 @@ class IPPOAgent(nn.Module):
         groups = 1 if self.share else n
         ident = n if self.share else 0
         critic_in = (env_cfg.state_dim if self.centralized else d) + ident
-        self.actor = GroupedMLP(groups, d + ident, N_ACTIONS, cfg.hidden, cfg.layers,
-                                cfg.activation, out_gain=0.01)
+        self.actor = GroupedMLP(
+            groups, d + ident, N_ACTIONS, cfg.hidden, cfg.layers, cfg.activation, out_gain=0.01
+        )
         self.critic = GroupedMLP(groups, critic_in, 1, cfg.hidden, cfg.layers, cfg.activation)
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
         self.register_buffer("agent_id", torch.eye(n))
@@ -102,10 +103,7 @@ class IPPOAgent(nn.Module):
     def value(self, obs_n: Tensor) -> Tensor:
         """Per-agent values ``[B, N]`` from normalised observations ``[B, N, D]``."""
         b, n, d = obs_n.shape
-        if self.centralized:
-            critic_in = obs_n.reshape(b, 1, n * d).expand(b, n, n * d)
-        else:
-            critic_in = obs_n
+        critic_in = obs_n.reshape(b, 1, n * d).expand(b, n, n * d) if self.centralized else obs_n
         return self.critic(self._with_id(critic_in)).squeeze(-1)
 
     @torch.no_grad()
@@ -149,22 +147,30 @@ def collect(
             if bool(truncated.any()):
                 episode_returns.append(info["episode_return"][truncated].sum(-1))
         final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
-        next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(t_len, env.num_envs, -1)
+        next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(
+            t_len, env.num_envs, -1
+        )
         values = torch.stack(val_l)
         n = env.n_agents
         terminated = torch.stack(term_l).unsqueeze(-1).expand(-1, -1, n)
         ended = torch.stack(end_l).unsqueeze(-1).expand(-1, -1, n)
-        advantages, returns = gae(torch.stack(rew_l), values, next_values, terminated, ended,
-                                  cfg.gamma, cfg.gae_lambda)
+        advantages, returns = gae(
+            torch.stack(rew_l), values, next_values, terminated, ended, cfg.gamma, cfg.gae_lambda
+        )
     if agent.obs_norm is not None:
         agent.obs_norm.update(final)
-    return Rollout(torch.stack(obs_l), torch.stack(act_l), torch.stack(logp_l), values,
-                   advantages, returns)
+    return Rollout(
+        torch.stack(obs_l), torch.stack(act_l), torch.stack(logp_l), values, advantages, returns
+    )
 
 
 def ppo_update(
-    agent: IPPOAgent, optimizer: torch.optim.Optimizer, batch: Rollout, cfg: IPPOConfig,
-    entropy_coef: float, generator: torch.Generator,
+    agent: IPPOAgent,
+    optimizer: torch.optim.Optimizer,
+    batch: Rollout,
+    cfg: IPPOConfig,
+    entropy_coef: float,
+    generator: torch.Generator,
 ) -> dict[str, float]:
     """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks."""
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
@@ -172,8 +178,13 @@ def ppo_update(
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
     size = obs.shape[0]
     mb = max(1, size // cfg.minibatches)
-    stats = {"loss/policy": 0.0, "loss/value": 0.0, "loss/entropy": 0.0, "loss/approx_kl": 0.0,
-             "loss/clip_frac": 0.0}
+    stats = {
+        "loss/policy": 0.0,
+        "loss/value": 0.0,
+        "loss/entropy": 0.0,
+        "loss/approx_kl": 0.0,
+        "loss/clip_frac": 0.0,
+    }
     count = 0
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator, device="cpu").to(obs.device)
@@ -214,10 +225,17 @@ def train(
     compile_env: bool = True,
     on_iteration: Callable[[int, IPPOAgent, dict[str, float]], None] | None = None,
 ) -> IPPOAgent:
-    """Train for ``env_steps`` joint env steps; ``on_iteration(i, agent, row)`` after each update."""
+    """Train for ``env_steps`` joint env steps; calls ``on_iteration(i, agent, row)`` after each
+    update with that iteration's ``train/``, ``loss/`` and ``time/`` values."""
     torch.manual_seed(seed)
-    env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, device=device, seed=seed,
-                    compile=compile_env, check_actions=False)
+    env = SpreadEnv(
+        env_cfg,
+        num_envs=cfg.num_envs,
+        device=device,
+        seed=seed,
+        compile=compile_env,
+        check_actions=False,
+    )
     agent = IPPOAgent(env_cfg, cfg).to(env.device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=1e-5)
     generator = torch.Generator().manual_seed(seed)

@@ -50,7 +50,9 @@ class GroupedMLP(nn.Module):
     ) -> None:
         super().__init__()
         if activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
+            raise ValueError(
+                f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}"
+            )
         blocks: list[nn.Module] = []
         width = n_in
         for _ in range(layers):
@@ -86,7 +88,9 @@ class RunningNorm(nn.Module):
         total = self.count + n
         delta = batch_mean - self.mean
         self.mean += delta * n / total
-        self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
+        self.var = (
+            self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        ) / total
         self.count = total
 
     def forward(self, x: Tensor) -> Tensor:
