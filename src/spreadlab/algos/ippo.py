@@ -67,6 +67,24 @@ class IPPOConfig:
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
 
+    def __post_init__(self) -> None:
+        for name in ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.layers < 0:
+            raise ValueError(f"layers must be >= 0, got {self.layers}")
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"activation must be one of tanh, relu, got {self.activation!r}")
+        for name in ("lr", "clip", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("value_coef", "entropy_coef", "entropy_coef_final"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("gamma", "gae_lambda"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+
 
 class IPPOAgent(nn.Module):
     """Actors and critics for N agents (shared or independent weights)."""

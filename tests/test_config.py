@@ -1,0 +1,85 @@
+"""The config loader: types, key paths in every error, YAML problems, override order."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from spreadlab.algos.ippo import IPPOConfig
+from spreadlab.config import ConfigError, build, load_yaml, merge, parse_overrides
+from spreadlab.envs.spread import SpreadConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Section:
+    env: SpreadConfig = dataclasses.field(default_factory=SpreadConfig)
+    algo: IPPOConfig = dataclasses.field(default_factory=IPPOConfig)
+    seed: int = 0
+    note: str | None = None
+
+
+def test_overrides_are_typed_by_the_field():
+    values = parse_overrides(
+        [
+            "env.n_agents=5",
+            "algo.lr=3e-4",
+            "algo.share_parameters=false",
+            "seed=2",
+            "note=none",
+            "env.n_landmarks=7",
+        ]
+    )
+    cfg = build(Section, values)
+    assert cfg.env.n_agents == 5 and cfg.env.n_landmarks == 7
+    assert cfg.algo.lr == 3e-4 and cfg.algo.share_parameters is False
+    assert cfg.seed == 2 and cfg.note is None
+    assert cfg.algo.hidden == IPPOConfig().hidden, "untouched keys keep their defaults"
+
+
+def test_later_sources_win():
+    preset = {"algo": {"lr": 0.1, "epochs": 3}}
+    from_file = {"algo": {"lr": 0.2}}
+    cli = parse_overrides(["algo.lr=0.3"])
+    cfg = build(Section, merge(merge(preset, from_file), cli))
+    assert cfg.algo.lr == 0.3 and cfg.algo.epochs == 3
+
+
+@pytest.mark.parametrize(
+    ("pairs", "message"),
+    [
+        (["algo.lr=0"], "algo.lr must be > 0, got 0.0"),
+        (["algo.lr=-1e-3"], "algo.lr must be > 0"),
+        (["algo.lr=nan"], "algo.lr: must be a finite number"),
+        (["algo.lr=fast"], "algo.lr: must be a number, got 'fast'"),
+        (["env.n_agents=0"], "env.n_agents must be >= 1, got 0"),
+        (["env.n_agents=2.5"], "env.n_agents: must be an integer, got '2.5'"),
+        (["env.local_ratio=2"], r"env.local_ratio must be in \[0, 1\]"),
+        (["algo.share_parameters=maybe"], "algo.share_parameters: must be true or false"),
+        (["env.n_agent=3"], "env.n_agent: unknown key"),
+        (["bogus=1"], "bogus: unknown key"),
+        (["algo.gamma=1.5"], r"algo.gamma must be in \[0, 1\]"),
+        (["env=3"], "env: expected a section"),
+        (["algo.lr"], "algo.lr: expected key=value"),
+    ],
+)
+def test_bad_values_name_the_key_path(pairs, message):
+    with pytest.raises(ConfigError, match=message):
+        build(Section, parse_overrides(pairs))
+
+
+def test_yaml_problems_are_one_line_errors(tmp_path):
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("env:\n  n_agents: [3\n")
+    with pytest.raises(ConfigError, match=r"broken.yaml: not valid YAML \(line \d+\)"):
+        load_yaml(broken)
+    listing = tmp_path / "list.yaml"
+    listing.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="expected a mapping"):
+        load_yaml(listing)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_yaml(tmp_path / "missing.yaml")
+    good = tmp_path / "good.yaml"
+    good.write_text("env:\n  n_agents: 4\nalgo:\n  lr: 0.0005\n")
+    cfg = build(Section, load_yaml(good))
+    assert cfg.env.n_agents == 4 and cfg.algo.lr == 0.0005
