@@ -407,3 +407,20 @@ def test_bad_set_state(field, message):
     with pytest.raises(ValueError, match=message):
         env.set_state(pos, vel, landmarks, steps=steps)
     torch.testing.assert_close(env.observations(), before)
+
+
+def test_state_dict_resumes_exactly_across_auto_resets():
+    cfg = SpreadConfig(n_agents=3, max_cycles=6)
+    g = torch.Generator().manual_seed(1)
+    actions = [torch.randint(0, 5, (4, 3), generator=g) for _ in range(20)]
+    env = SpreadEnv(cfg, num_envs=4, seed=2)
+    for a in actions[:8]:
+        env.step(a)
+    saved = env.state_dict()
+    expected = [env.step(a)[0] for a in actions[8:]]
+    restored = SpreadEnv(cfg, num_envs=4, seed=99)
+    restored.load_state_dict(saved)
+    for a, want in zip(actions[8:], expected, strict=True):
+        torch.testing.assert_close(restored.step(a)[0], want, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"env state agent_pos: expected shape \[3, 2, 5\]"):
+        SpreadEnv(cfg, num_envs=5).load_state_dict(saved)

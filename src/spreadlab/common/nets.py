@@ -71,6 +71,10 @@ class RunningNorm(nn.Module):
     Stored as buffers, so they travel with ``state_dict`` into checkpoints.
     """
 
+    mean: Tensor
+    var: Tensor
+    count: Tensor
+
     def __init__(self, size: int, clip: float = 10.0, eps: float = 1e-8) -> None:
         super().__init__()
         self.clip = clip

@@ -492,6 +492,47 @@ class SpreadEnv(BatchedEnv):
         self._obs = observe_state(self._pos, self._vel, self._landmarks)
         return self._obs
 
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where the env is (for checkpoints): the state,
+        the counters and the generator, as CPU tensors and ints."""
+        return {
+            "agent_pos": self._pos.cpu().clone(),
+            "agent_vel": self._vel.cpu().clone(),
+            "landmark_pos": self._landmarks.cpu().clone(),
+            "steps": self._steps.cpu().clone(),
+            "episode_return": self._episode_return.cpu().clone(),
+            "obs": self._obs.cpu().clone(),
+            "lockstep": -1 if self._lockstep is None else self._lockstep,
+            "generator": self._generator.get_state().cpu(),
+            "seed": self.seed,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` saved (same config, E and dtype), or raise ValueError."""
+        expected = {
+            "agent_pos": tuple(self._pos.shape),
+            "agent_vel": tuple(self._vel.shape),
+            "landmark_pos": tuple(self._landmarks.shape),
+            "steps": tuple(self._steps.shape),
+            "episode_return": tuple(self._episode_return.shape),
+            "obs": tuple(self._obs.shape),
+        }
+        for key, shape in expected.items():
+            value = state.get(key)
+            if not isinstance(value, Tensor) or tuple(value.shape) != shape:
+                got = None if not isinstance(value, Tensor) else list(value.shape)
+                raise ValueError(f"env state {key}: expected shape {list(shape)}, got {got}")
+        self._pos = state["agent_pos"].to(self.device, self.dtype).clone()
+        self._vel = state["agent_vel"].to(self.device, self.dtype).clone()
+        self._landmarks = state["landmark_pos"].to(self.device, self.dtype).clone()
+        self._steps = state["steps"].to(self.device, torch.int64).clone()
+        self._episode_return = state["episode_return"].to(self.device, self.dtype).clone()
+        self._obs = state["obs"].to(self.device, self.dtype).clone()
+        lockstep = int(state["lockstep"])
+        self._lockstep = None if lockstep < 0 else lockstep
+        self._generator.set_state(state["generator"].to(self._generator.get_state().device))
+        self.seed = int(state["seed"])
+
     def set_state(
         self,
         agent_pos: Tensor,
