@@ -1,7 +1,8 @@
 """The ``spreadlab`` command.
 
-Commands so far: ``bench env`` (environment throughput beside mpe2 and VMAS). Training,
-evaluation and reports arrive with their issues; each is a subcommand here.
+Commands: ``train`` (a run directory from a config), ``eval`` (score a run's policy),
+``bench env`` (environment throughput beside mpe2 and VMAS). Reports, comparisons and sweeps
+arrive with their issues; each is a subcommand here.
 
 Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
 traceback.
@@ -48,6 +49,114 @@ def _int_list(text: str) -> list[int]:
     return values
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _keys_help() -> str:
+    """Every config key with its default and meaning, for ``spreadlab train --help``."""
+    import dataclasses
+
+    from spreadlab.algos import ALGOS
+    from spreadlab.config import PRESETS, EnvSettings, LogSettings, TrainSettings, field_docs
+
+    lines = [
+        "top-level keys:",
+        f"  algo=NAME            algorithm: {', '.join(ALGOS)} (default ippo)",
+        f"  preset=NAME          {', '.join(PRESETS)} (default fast)",
+        "  seed=INT             seeds networks, envs and evaluation (default 0)",
+    ]
+    sections: list[tuple[str, type]] = [
+        ("env", EnvSettings),
+        ("train", TrainSettings),
+        ("log", LogSettings),
+    ]
+    sections += [("algo", algo.config) for algo in ALGOS.values()]
+    for name, cls in sections:
+        lines.append(f"\n{name}.* ({cls.__name__}):")
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else "?"
+            lines.append(f"  {name}.{f.name}={default}")
+            if f.name in docs:
+                lines.append(f"      {docs[f.name]}")
+    lines.append(
+        "\npreset=paper changes: "
+        + ", ".join(
+            f"{section}.{k}={v}"
+            for section, values in PRESETS["paper"].items()
+            for k, v in values.items()
+            if k != "name"
+        )
+    )
+    return "\n".join(lines)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.config import load_yaml, resolve
+    from spreadlab.training import RunPaths, architecture_changes, read_status, train_run
+
+    if args.resume:
+        if args.config or args.run_dir:
+            raise UsageError("--resume takes the run's own config; drop --config and --run-dir")
+        paths = RunPaths(Path(args.resume))
+        if not paths.config.is_file():
+            raise UsageError(f"{args.resume}: not a run directory (no config.yaml)")
+        saved = resolve(load_yaml(paths.config), [])
+        cfg = resolve(load_yaml(paths.config), args.overrides)
+        changed = architecture_changes(saved, cfg)
+        if changed:
+            raise UsageError(
+                f"cannot resume with changed keys {', '.join(changed)}: they define "
+                "the networks or the env; start a new run instead"
+            )
+        status = read_status(paths).get("status")
+        if status == "finished" and cfg == saved:
+            print(f"spreadlab: {args.resume} has finished; nothing to resume", file=sys.stderr)
+            return 0
+        if cfg != saved:
+            import yaml
+
+            from spreadlab.common.checkpoint import atomic_write
+
+            atomic_write(paths.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
+        return train_run(cfg, paths.root, resume=True)
+    cfg = resolve(load_yaml(args.config) if args.config else {}, args.overrides)
+    run_dir = (
+        Path(args.run_dir)
+        if args.run_dir
+        else Path("runs")
+        / (f"{cfg.algo_name}-{cfg.preset}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+    )
+    print(f"spreadlab: run directory {run_dir}", file=sys.stderr)
+    return train_run(cfg, run_dir)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.training import evaluate_run
+
+    summary = evaluate_run(Path(args.run_dir), args.episodes, greedy=not args.sampled)
+    if args.json:
+        from spreadlab.training import to_json
+
+        print(to_json(summary))
+        return 0
+    width = max(len(k) for k in summary)
+    for key, value in summary.items():
+        print(f"{key:<{width}}  {value:.4f}")
+    return 0
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -72,6 +181,45 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"spreadlab {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     commands.required = True
+
+    train = commands.add_parser(
+        "train",
+        help="train a policy into a run directory",
+        description="Train into a run directory (config.yaml, metrics.jsonl, checkpoints/, "
+        "eval/, status.json). Settings come from the preset, then --config, then KEY=VALUE "
+        "overrides (dotted keys, e.g. env.n_agents=5 algo.lr=3e-4 seed=2).",
+        epilog=_keys_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    train.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
+    train.add_argument("--config", help="a YAML file of settings")
+    train.add_argument(
+        "--run-dir", help="where the run goes (default: runs/<algo>-<preset>-s<seed>-<time>)"
+    )
+    train.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue a run from its last valid checkpoint (exactly)",
+    )
+    train.set_defaults(handler=_train)
+
+    evaluate = commands.add_parser(
+        "eval",
+        help="evaluate a run's policy and save the episodes",
+        description="Roll out a run's latest valid checkpoint on fresh seeded episodes, print the "
+        "metrics (DESIGN.md names) and save the episodes under RUN_DIR/eval/.",
+    )
+    evaluate.add_argument("run_dir", metavar="RUN_DIR")
+    evaluate.add_argument("--episodes", type=_positive_int, default=1000, help="episodes (1000)")
+    evaluate.add_argument(
+        "--sampled",
+        action="store_true",
+        help="sample actions from the policy instead of taking the most likely",
+    )
+    evaluate.add_argument(
+        "--json", action="store_true", help="print one JSON object of metrics on stdout"
+    )
+    evaluate.set_defaults(handler=_eval)
 
     bench = commands.add_parser("bench", help="measure throughput (prints figures)")
     targets = bench.add_subparsers(dest="target", metavar="TARGET", parser_class=_Parser)

@@ -10,6 +10,7 @@ the YAML file, then command-line overrides (later wins).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import types
 import typing
@@ -18,6 +19,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
+
+from spreadlab.envs.spread import SpreadConfig, resolve_device
 
 T = TypeVar("T")
 
@@ -172,3 +175,208 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 def _join(path: str, name: str) -> str:
     return f"{path}.{name}" if path else name
+
+
+# ----------------------------------------------------------------------------- run configs
+#
+# These sit below the loader so that the loader stays generic; the algorithm registry is imported
+# lazily by ``resolve`` (algorithm modules never import this one).
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSettings(SpreadConfig):
+    """The task (every ``SpreadConfig`` field) and where it runs."""
+
+    backend: str = "torch"
+    """torch (the batched SpreadEnv) or pettingzoo (mpe2 + SuperSuit, the paper's pipeline)."""
+    device: str = "cpu"
+    """Torch device for the env and the networks: cpu, cuda, cuda:1, ..."""
+    dtype: str = "float32"
+    """Env arithmetic: float32 or float64 (the networks use float32)."""
+    compile: bool = True
+    """torch.compile the env step (torch backend); falls back to eager where it cannot."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.backend not in ("torch", "pettingzoo"):
+            raise ValueError(f"backend must be one of torch, pettingzoo, got {self.backend!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        resolve_device(self.device)
+
+    def task(self) -> SpreadConfig:
+        """The plain task settings (what the env itself takes)."""
+        names = [f.name for f in dataclasses.fields(SpreadConfig)]
+        return SpreadConfig(**{n: getattr(self, n) for n in names})
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainSettings:
+    """Budget, evaluation and checkpoint cadence (the same keys for every algorithm)."""
+
+    env_steps: int = 8_000_000
+    """Total joint env steps over all parallel envs (one joint step: every agent acts once)."""
+    eval_every: int = 20
+    """Evaluate every this many iterations (and always at the end); 0: only at the end."""
+    eval_episodes: int = 200
+    """Episodes per evaluation during training (greedy and sampled policy each)."""
+    final_eval_episodes: int = 1000
+    """Episodes of the final evaluation, saved under eval/."""
+    checkpoint_every: int = 10
+    """Checkpoint every this many iterations (and at the end and on SIGINT/SIGTERM)."""
+    keep_checkpoints: int = 2
+    """How many verified checkpoints to keep."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "env_steps",
+            "eval_episodes",
+            "final_eval_episodes",
+            "checkpoint_every",
+            "keep_checkpoints",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LogSettings:
+    """What a run reports while it runs."""
+
+    progress: str = "auto"
+    """auto (a live bar on a terminal, plain lines otherwise), bar, lines or off."""
+    tensorboard: bool = False
+    """Also write TensorBoard event files under the run directory (needs tensorboard)."""
+
+    def __post_init__(self) -> None:
+        if self.progress not in ("auto", "bar", "lines", "off"):
+            raise ValueError(
+                f"progress must be one of auto, bar, lines, off, got {self.progress!r}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything a run needs: ``config.yaml`` in a run directory is this, resolved."""
+
+    algo_name: str
+    algo: Any
+    preset: str = "fast"
+    seed: int = 0
+    env: EnvSettings = dataclasses.field(default_factory=EnvSettings)
+    train: TrainSettings = dataclasses.field(default_factory=TrainSettings)
+    log: LogSettings = dataclasses.field(default_factory=LogSettings)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The nested dict written to config.yaml (``resolve`` reads it back unchanged)."""
+        return {
+            "algo": {"name": self.algo_name, **dataclasses.asdict(self.algo)},
+            "preset": self.preset,
+            "seed": self.seed,
+            "env": dataclasses.asdict(self.env),
+            "train": dataclasses.asdict(self.train),
+            "log": dataclasses.asdict(self.log),
+        }
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
+    "fast": {"algo": {"name": "ippo"}},
+    # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
+    # documented in docs/training.md.
+    "paper": {
+        "algo": {
+            "name": "ippo",
+            "num_envs": 1,
+            "rollout_steps": 25,
+            "hidden": 128,
+            "layers": 1,
+            "activation": "relu",
+            "share_parameters": False,
+            "centralized_critic": True,
+            "normalize_obs": False,
+            "lr": 1e-3,
+            "anneal_lr": False,
+            "epochs": 4,
+            "minibatches": 1,
+            "clip": 0.2,
+            "value_coef": 0.5,
+            "entropy_coef": 0.01,
+            "entropy_coef_final": 0.01,
+            "gamma": 0.99,
+            "advantage": "mc",
+            "bootstrap_truncation": False,
+            "normalize_advantages": False,
+            "max_grad_norm": None,
+        },
+        "env": {"backend": "pettingzoo", "compile": False},
+        "train": {"env_steps": 37_500, "eval_every": 100, "checkpoint_every": 100},
+    },
+}
+TOP_LEVEL = ("algo", "preset", "seed", "env", "train", "log")
+
+
+def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
+    """Defaults <- preset <- file <- overrides, typed and validated; a ConfigError otherwise."""
+    from spreadlab.algos import ALGOS
+
+    user = merge(_normalise_algo(dict(file_values)), _normalise_algo(parse_overrides(overrides)))
+    unknown = sorted(set(user) - set(TOP_LEVEL))
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown key (known: {', '.join(TOP_LEVEL)})")
+    preset = coerce(str, user.get("preset", "fast"), "preset")
+    if preset not in PRESETS:
+        raise ConfigError(f"preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    merged = merge(PRESETS[preset], user)
+    algo_values = dict(merged.get("algo", {}))
+    name = coerce(str, algo_values.pop("name", "ippo"), "algo")
+    if name not in ALGOS:
+        raise ConfigError(f"algo: unknown algorithm {name!r} (known: {', '.join(ALGOS)})")
+    seed = coerce(int, merged.get("seed", 0), "seed")
+    if not 0 <= seed <= 2**63 - 1:
+        raise ConfigError(f"seed: must be in 0..2**63-1, got {seed}")
+    return RunConfig(
+        algo_name=name,
+        algo=build(ALGOS[name].config, algo_values, "algo"),
+        preset=preset,
+        seed=seed,
+        env=build(EnvSettings, merged.get("env", {}), "env"),
+        train=build(TrainSettings, merged.get("train", {}), "train"),
+        log=build(LogSettings, merged.get("log", {}), "log"),
+    )
+
+
+def _normalise_algo(values: dict[str, Any]) -> dict[str, Any]:
+    """``algo: ippo`` (a name) is short for ``algo: {name: ippo}``."""
+    algo = values.get("algo")
+    if algo is not None and not isinstance(algo, Mapping):
+        values = {**values, "algo": {"name": algo}}
+    return values
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The one-line docstring under each field of a dataclass (for ``--help``), by name."""
+    import ast
+    import inspect
+
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(inspect.getsource(klass).strip())
+        except (OSError, TypeError, SyntaxError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for stmt, nxt in itertools.pairwise(body):
+            if (
+                isinstance(stmt, ast.AnnAssign)
+                and isinstance(stmt.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[stmt.target.id] = " ".join(nxt.value.value.split())
+    return docs

@@ -128,3 +128,22 @@ def test_reference_runs_with_neighbouring_seeds_share_no_env():
 def test_reference_backend_takes_actions_with_gradients():
     ref = PettingZooSpreadEnv(SpreadConfig(continuous_actions=True), num_envs=2)
     ref.step(torch.sigmoid(torch.zeros((2, 3, 5), requires_grad=True)))
+
+
+def test_reference_state_dict_resumes_exactly_through_a_weights_only_load():
+    import io
+
+    cfg = SpreadConfig(max_cycles=5)
+    env = PettingZooSpreadEnv(cfg, num_envs=2, seed=1)
+    g = torch.Generator().manual_seed(0)
+    actions = [torch.randint(0, 5, (2, 3), generator=g) for _ in range(20)]
+    for a in actions[:7]:
+        env.step(a)
+    buffer = io.BytesIO()
+    torch.save(env.state_dict(), buffer)
+    saved = torch.load(io.BytesIO(buffer.getvalue()), weights_only=True)
+    expected = [env.step(a)[0] for a in actions[7:]]  # crosses two auto-resets
+    restored = PettingZooSpreadEnv(cfg, num_envs=2, seed=5)
+    restored.load_state_dict(saved)
+    for a, want in zip(actions[7:], expected, strict=True):
+        torch.testing.assert_close(restored.step(a)[0], want, rtol=0, atol=0)

@@ -12,16 +12,17 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 from torch.distributions import Categorical
 
 from spreadlab.common.nets import GroupedMLP, RunningNorm
-from spreadlab.common.returns import gae
-from spreadlab.envs.spread import N_ACTIONS, SpreadConfig, SpreadEnv
+from spreadlab.common.returns import discounted_returns, gae
+from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
+from spreadlab.eval.rollout import Policy
 
 
 @dataclass(frozen=True)
@@ -63,9 +64,16 @@ class IPPOConfig:
     gamma: float = 0.99
     """Discount."""
     gae_lambda: float = 0.95
-    """GAE lambda."""
-    max_grad_norm: float = 0.5
-    """Global gradient-norm clip."""
+    """GAE lambda (used when ``advantage`` is gae)."""
+    advantage: str = "gae"
+    """gae, or mc: discounted Monte Carlo return minus V(s) (the paper's Eq. 9-10)."""
+    bootstrap_truncation: bool = True
+    """At a time-limit truncation, bootstrap from V(final observation); False treats the end of an
+    episode as terminal (what plain Monte Carlo returns over an episode do)."""
+    normalize_advantages: bool = True
+    """Standardise advantages per minibatch."""
+    max_grad_norm: float | None = 0.5
+    """Global gradient-norm clip; None for no clipping."""
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"):
@@ -75,9 +83,13 @@ class IPPOConfig:
             raise ValueError(f"layers must be >= 0, got {self.layers}")
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"activation must be one of tanh, relu, got {self.activation!r}")
-        for name in ("lr", "clip", "max_grad_norm"):
+        for name in ("lr", "clip"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
+        if self.advantage not in ("gae", "mc"):
+            raise ValueError(f"advantage must be one of gae, mc, got {self.advantage!r}")
         for name in ("value_coef", "entropy_coef", "entropy_coef_final"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -124,12 +136,6 @@ class IPPOAgent(nn.Module):
         critic_in = obs_n.reshape(b, 1, n * d).expand(b, n, n * d) if self.centralized else obs_n
         return self.critic(self._with_id(critic_in)).squeeze(-1)
 
-    @torch.no_grad()
-    def act(self, obs: Tensor, greedy: bool = False) -> Tensor:
-        """Actions ``[B, N]`` for raw observations (what a deployed agent does)."""
-        logits = self.logits(self.normalize(obs))
-        return logits.argmax(-1) if greedy else Categorical(logits=logits).sample()
-
 
 @dataclass
 class Rollout:
@@ -139,23 +145,33 @@ class Rollout:
     values: Tensor  # [T, E, N]
     advantages: Tensor  # [T, E, N]
     returns: Tensor  # [T, E, N]
+    episode_returns: Tensor  # [K] team returns of the episodes that ended in this rollout
+
+
+def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
+    """Categorical sample ``[B, N]`` from logits ``[B, N, 5]`` with an explicit generator (so a
+    checkpoint can capture it and evaluation cannot disturb it)."""
+    probs = torch.softmax(logits, dim=-1).reshape(-1, N_ACTIONS)
+    return torch.multinomial(probs, 1, generator=generator).view(logits.shape[:-1])
 
 
 def collect(
-    agent: IPPOAgent, env: SpreadEnv, cfg: IPPOConfig, episode_returns: list[Tensor]
+    agent: IPPOAgent, env: BatchedEnv, cfg: IPPOConfig, generator: torch.Generator
 ) -> Rollout:
-    """Run ``rollout_steps`` steps in every env and compute GAE targets."""
+    """Run ``rollout_steps`` steps in every env and compute the advantage targets."""
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
-    obs_l, act_l, logp_l, val_l, rew_l, term_l, end_l, final_l = ([] for _ in range(8))
+    obs_l, act_l, logp_l, val_l, rew_l, term_l, end_l, final_l, done_returns = (
+        [] for _ in range(9)
+    )
     with torch.no_grad():
         for _ in range(t_len):
             obs_n = agent.normalize(obs_raw)
-            dist = Categorical(logits=agent.logits(obs_n))
-            actions = dist.sample()
+            logits = agent.logits(obs_n)
+            actions = sample(logits, generator)
             obs_l.append(obs_n)
             act_l.append(actions)
-            logp_l.append(dist.log_prob(actions))
+            logp_l.append(Categorical(logits=logits, validate_args=False).log_prob(actions))
             val_l.append(agent.value(obs_n))
             obs_raw, reward, terminated, truncated, info = env.step(actions)
             rew_l.append(reward)
@@ -163,22 +179,34 @@ def collect(
             end_l.append(terminated | truncated)
             final_l.append(info["final_obs"])
             if bool(truncated.any()):
-                episode_returns.append(info["episode_return"][truncated].sum(-1))
+                done_returns.append(info["episode_return"][truncated].sum(-1))
         final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
-        next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(
-            t_len, env.num_envs, -1
-        )
+        shape = (t_len, env.num_envs, env.n_agents)
+        next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(shape)
         values = torch.stack(val_l)
-        n = env.n_agents
-        terminated = torch.stack(term_l).unsqueeze(-1).expand(-1, -1, n)
-        ended = torch.stack(end_l).unsqueeze(-1).expand(-1, -1, n)
-        advantages, returns = gae(
-            torch.stack(rew_l), values, next_values, terminated, ended, cfg.gamma, cfg.gae_lambda
-        )
+        ended = torch.stack(end_l).unsqueeze(-1).expand(shape)
+        # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
+        terminal = ended if not cfg.bootstrap_truncation else torch.stack(term_l)
+        terminal = terminal.unsqueeze(-1).expand(shape) if terminal.dim() == 2 else terminal
+        rewards = torch.stack(rew_l)
+        if cfg.advantage == "gae":
+            advantages, returns = gae(
+                rewards, values, next_values, terminal, ended, cfg.gamma, cfg.gae_lambda
+            )
+        else:
+            returns = discounted_returns(rewards, next_values, terminal, ended, cfg.gamma)
+            advantages = returns - values
     if agent.obs_norm is not None:
         agent.obs_norm.update(final)
+    episode_returns = torch.cat(done_returns) if done_returns else rewards.new_zeros(0)
     return Rollout(
-        torch.stack(obs_l), torch.stack(act_l), torch.stack(logp_l), values, advantages, returns
+        torch.stack(obs_l),
+        torch.stack(act_l),
+        torch.stack(logp_l),
+        values,
+        advantages,
+        returns,
+        episode_returns,
     )
 
 
@@ -196,25 +224,20 @@ def ppo_update(
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
     size = obs.shape[0]
     mb = max(1, size // cfg.minibatches)
-    stats = {
-        "loss/policy": 0.0,
-        "loss/value": 0.0,
-        "loss/entropy": 0.0,
-        "loss/approx_kl": 0.0,
-        "loss/clip_frac": 0.0,
-    }
+    sums = dict.fromkeys(("policy", "value", "entropy", "approx_kl", "clip_frac", "grad_norm"), 0.0)
     count = 0
     for _ in range(cfg.epochs):
-        order = torch.randperm(size, generator=generator, device="cpu").to(obs.device)
+        order = torch.randperm(size, generator=generator).to(obs.device)
         for start in range(0, size - mb + 1, mb):
             idx = order[start : start + mb]
-            dist = Categorical(logits=agent.logits(obs[idx]))
+            dist = Categorical(logits=agent.logits(obs[idx]), validate_args=False)
             logp = dist.log_prob(actions[idx])
             adv = adv_all[idx]
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            if cfg.normalize_advantages:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
             log_ratio = logp - old_logp[idx]
             ratio = log_ratio.exp()
-            # Clipped surrogate, Schulman et al. (2017) Eq. 7.
+            # Clipped surrogate, Schulman et al. (2017) Eq. 7 (the paper's Eq. 11).
             surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
             policy_loss = -surrogate.mean()
             value_loss = 0.5 * (agent.value(obs[idx]) - ret_all[idx]).pow(2).mean()
@@ -222,65 +245,103 @@ def ppo_update(
             loss = policy_loss + cfg.value_coef * value_loss - entropy_coef * entropy
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+            clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
+            grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip)
             optimizer.step()
             with torch.no_grad():
-                stats["loss/policy"] += float(policy_loss)
-                stats["loss/value"] += float(value_loss)
-                stats["loss/entropy"] += float(entropy)
-                stats["loss/approx_kl"] += float(((ratio - 1) - log_ratio).mean())
-                stats["loss/clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                sums["policy"] += float(policy_loss)
+                sums["value"] += float(value_loss)
+                sums["entropy"] += float(entropy)
+                sums["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
+                sums["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                sums["grad_norm"] += float(grad_norm)
             count += 1
-    return {k: v / max(count, 1) for k, v in stats.items()}
+    return {f"loss/{k}": v / max(count, 1) for k, v in sums.items()}
 
 
-def train(
-    env_cfg: SpreadConfig,
-    cfg: IPPOConfig,
-    env_steps: int,
-    seed: int = 0,
-    device: str = "cpu",
-    compile_env: bool = True,
-    on_iteration: Callable[[int, IPPOAgent, dict[str, float]], None] | None = None,
-) -> IPPOAgent:
-    """Train for ``env_steps`` joint env steps; calls ``on_iteration(i, agent, row)`` after each
-    update with that iteration's ``train/``, ``loss/`` and ``time/`` values."""
-    torch.manual_seed(seed)
-    env = SpreadEnv(
-        env_cfg,
-        num_envs=cfg.num_envs,
-        device=device,
-        seed=seed,
-        compile=compile_env,
-        check_actions=False,
-    )
-    agent = IPPOAgent(env_cfg, cfg).to(env.device)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=1e-5)
-    generator = torch.Generator().manual_seed(seed)
-    per_iteration = cfg.num_envs * cfg.rollout_steps
-    iterations = max(1, math.ceil(env_steps / per_iteration))
-    start = time.perf_counter()
-    for i in range(iterations):
-        progress = i / iterations
+class IPPOTrainer:
+    """One IPPO run: ``iterate()`` does one rollout and one update; everything it needs to
+    continue exactly is in ``state_dict()``."""
+
+    def __init__(self, env: BatchedEnv, cfg: IPPOConfig, env_steps: int, seed: int) -> None:
+        self.env = env
+        self.cfg = cfg
+        self.env_cfg = env.config
+        torch.manual_seed(seed)  # network initialisation
+        self.agent = IPPOAgent(env.config, cfg).to(env.device)
+        self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5)
+        self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
+        self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
+        self.steps_per_iteration = env.num_envs * cfg.rollout_steps
+        self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
+        self.iteration = 0
+
+    @property
+    def env_steps(self) -> int:
+        return self.iteration * self.steps_per_iteration
+
+    def iterate(self) -> dict[str, float]:
+        """One rollout and one PPO update; returns that iteration's train/, loss/, time/ values."""
+        cfg = self.cfg
+        progress = self.iteration / self.iterations
         if cfg.anneal_lr:
-            for group in optimizer.param_groups:
+            for group in self.optimizer.param_groups:
                 group["lr"] = cfg.lr * (1.0 - progress)
         entropy_coef = cfg.entropy_coef + (cfg.entropy_coef_final - cfg.entropy_coef) * progress
-        finished: list[Tensor] = []
         t0 = time.perf_counter()
-        batch = collect(agent, env, cfg, finished)
+        batch = collect(self.agent, self.env, cfg, self.action_generator)
         t1 = time.perf_counter()
-        row = ppo_update(agent, optimizer, batch, cfg, entropy_coef, generator)
+        row = ppo_update(self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator)
         t2 = time.perf_counter()
-        if finished:
-            team = torch.cat(finished)
-            row["train/team_return"] = float(team.mean())
-            row["train/agent_return"] = float(team.mean()) / env_cfg.n_agents
-        row["train/env_steps"] = float((i + 1) * per_iteration)
+        self.iteration += 1
+        if batch.episode_returns.numel():
+            team = float(batch.episode_returns.mean())
+            row["train/team_return"] = team
+            row["train/agent_return"] = team / self.env_cfg.n_agents
+            row["train/episodes"] = float(batch.episode_returns.numel())
+        row["train/lr"] = self.optimizer.param_groups[0]["lr"]
+        row["train/entropy_coef"] = entropy_coef
         row["time/rollout_s"] = t1 - t0
         row["time/update_s"] = t2 - t1
-        row["time/elapsed_s"] = t2 - start
-        row["time/env_steps_per_s"] = (i + 1) * per_iteration / (t2 - start)
-        if on_iteration is not None:
-            on_iteration(i, agent, row)
-    return agent
+        return row
+
+    def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
+        """The current decentralised policy for evaluation: obs -> (actions, probabilities)."""
+        agent = self.agent
+
+        @torch.no_grad()
+        def act(obs: Tensor) -> tuple[Tensor, Tensor]:
+            logits = agent.logits(agent.normalize(obs))
+            probs = torch.softmax(logits, dim=-1)
+            if greedy:
+                return logits.argmax(-1), probs
+            assert generator is not None, "a sampled policy needs its own generator"
+            return sample(logits, generator), probs
+
+        return act
+
+    def parameters_finite(self) -> bool:
+        return all(bool(torch.isfinite(p).all()) for p in self.agent.parameters())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "action_generator": self.action_generator.get_state().cpu(),
+            "env": self.env.state_dict(),
+            "iteration": self.iteration,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.action_generator.set_state(state["action_generator"])
+        self.env.load_state_dict(state["env"])
+        self.iteration = int(state["iteration"])
+
+
+def make_trainer(env: BatchedEnv, cfg: IPPOConfig, env_steps: int, seed: int) -> IPPOTrainer:
+    """The registry's entry point (see ``spreadlab.algos.ALGOS``)."""
+    return IPPOTrainer(env, cfg, env_steps, seed)

@@ -91,9 +91,11 @@ class PettingZooSpreadEnv(BatchedEnv):
             self._read(worlds, "landmarks", "p_pos"),
         )
 
-    def _read(self, worlds: list[Any], group: str, field: str) -> Tensor:
+    def _read(
+        self, worlds: list[Any], group: str, field: str, dtype: torch.dtype | None = None
+    ) -> Tensor:
         values = np.array([[getattr(x.state, field) for x in getattr(w, group)] for w in worlds])
-        return torch.tensor(values, dtype=self.dtype, device=self.device)
+        return torch.tensor(values, dtype=dtype or self.dtype, device=self.device)
 
     def reset(self, seed: int | None = None) -> Tensor:
         """Reset every env; with ``seed``, each env restarts from its own seed spawned from it."""
@@ -110,6 +112,36 @@ class PettingZooSpreadEnv(BatchedEnv):
         self._episode_return.zero_()
         self._obs = self._tensor(np.stack(rows))
         return self._obs
+
+    def state_dict(self) -> dict[str, Any]:
+        """The mpe2 worlds, their generators and our counters (for checkpoints)."""
+        worlds = [env.unwrapped.world for env in self.envs]
+        exact = torch.float64  # mpe2's own precision, so a restored world is the same world
+        return {
+            "agent_pos": self._read(worlds, "agents", "p_pos", exact).cpu(),
+            "agent_vel": self._read(worlds, "agents", "p_vel", exact).cpu(),
+            "landmark_pos": self._read(worlds, "landmarks", "p_pos", exact).cpu(),
+            "steps": self._steps.cpu().clone(),
+            "episode_return": self._episode_return.cpu().clone(),
+            "obs": self._obs.cpu().clone(),
+            "np_random": [_bit_generator_state(env.unwrapped.np_random) for env in self.envs],
+            "seed": self.seed,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` saved (same config and E)."""
+        if len(state["np_random"]) != self.num_envs:
+            raise ValueError(
+                f"env state: saved {len(state['np_random'])} envs, this backend has {self.num_envs}"
+            )
+        self.set_state(
+            state["agent_pos"], state["agent_vel"], state["landmark_pos"], state["steps"]
+        )
+        for env, rng_state in zip(self.envs, state["np_random"], strict=True):
+            env.unwrapped.np_random.bit_generator.state = rng_state
+        self._episode_return = state["episode_return"].to(self.device, self.dtype).clone()
+        self._obs = state["obs"].to(self.device, self.dtype).clone()
+        self.seed = int(state["seed"])
 
     def set_state(
         self,
@@ -312,3 +344,9 @@ class SpreadParallelEnv(ParallelEnv):
     def _obs_dict(self, obs: Tensor) -> dict[str, np.ndarray]:
         rows = obs[0].to(torch.float32).cpu().numpy()
         return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+
+
+def _bit_generator_state(rng: np.random.Generator) -> dict[str, Any]:
+    """A numpy generator's state as plain dicts and ints (what a weights-only load accepts)."""
+    state: dict[str, Any] = dict(rng.bit_generator.state)
+    return state

@@ -1,0 +1,31 @@
+"""The algorithm registry: name -> (config class, trainer factory).
+
+A trainer factory takes ``(env, config, env_steps, seed)`` and returns an object with
+``iterate() -> dict``, ``iterations``, ``iteration``, ``env_steps``, ``policy(greedy, generator)``,
+``parameters_finite()``, ``state_dict()`` and ``load_state_dict()``; ``spreadlab.training`` drives
+any of them the same way (run directory, evaluation, checkpoints, resume).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+from spreadlab.algos import ippo
+
+
+class Algo(NamedTuple):
+    config: type
+    make_trainer: Callable[..., Any]
+    summary: str
+
+
+ALGOS: dict[str, Algo] = {
+    "ippo": Algo(
+        ippo.IPPOConfig,
+        ippo.make_trainer,
+        "independent PPO actors, per-agent critics on the global state",
+    ),
+}
+
+__all__ = ["ALGOS", "Algo"]

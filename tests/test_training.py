@@ -1,0 +1,188 @@
+"""Training runs end to end: the run directory, exact resume after SIGKILL, SIGTERM, failures."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from spreadlab.common.checkpoint import list_checkpoints
+
+TINY = [
+    "algo.num_envs=32",
+    "train.env_steps=12800",
+    "train.eval_every=4",
+    "train.eval_episodes=20",
+    "train.final_eval_episodes=20",
+    "train.checkpoint_every=3",
+    "env.compile=false",
+    "log.progress=lines",
+    "algo.epochs=2",
+    "algo.minibatches=2",
+    "seed=5",
+]  # 16 iterations of 32 envs x 25 steps
+
+
+def spreadlab(*args: str, wait: bool = True) -> subprocess.Popen | subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "spreadlab.cli", *args]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    if not wait:
+        return subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        )
+    return subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+
+
+def rows(run: Path) -> list[dict]:
+    """metrics.jsonl without the wall-clock keys (those differ between any two runs)."""
+    out = []
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        out.append({k: v for k, v in row.items() if not k.startswith("time/")})
+    return out
+
+
+def wait_for_rows(run: Path, count: int, proc: subprocess.Popen, timeout: float = 120) -> None:
+    deadline = time.time() + timeout
+    path = run / "metrics.jsonl"
+    while time.time() < deadline:
+        if path.exists() and len(path.read_text().splitlines()) >= count:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"run ended early: {proc.stderr.read() if proc.stderr else ''}")
+        time.sleep(0.02)
+    raise AssertionError("timed out waiting for metrics rows")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("ref") / "run"
+    done = spreadlab("train", "--run-dir", str(run), *TINY)
+    assert done.returncode == 0, done.stderr
+    return run
+
+
+def test_run_directory_holds_what_design_says(reference):
+    status = json.loads((reference / "status.json").read_text())
+    assert status["status"] == "finished" and status["iteration"] == 16
+    assert (reference / "config.yaml").read_text().startswith("algo:")
+    got = rows(reference)
+    assert [r["iteration"] for r in got] == list(range(1, 17))
+    assert all(set(r) >= {"train/env_steps", "loss/policy", "loss/value"} for r in got)
+    evaluated = [r["iteration"] for r in got if "eval/success" in r]
+    assert evaluated == [4, 8, 12, 16]
+    assert {"eval/coverage", "eval/team_return", "eval/sampled/success"} <= set(got[3])
+    names = [p.name for p in list_checkpoints(reference / "checkpoints")]
+    assert names == ["ckpt_00000015.pt", "ckpt_00000016.pt"]
+    final = json.loads((reference / "eval" / "final_greedy.json").read_text())
+    assert final["episodes"] == 20 and 0.0 <= final["success"] <= 1.0
+    assert (reference / "eval" / "final_greedy.npz").stat().st_size > 0
+
+
+@pytest.mark.parametrize("kill_after_rows", [2, 7])
+def test_sigkill_then_resume_reproduces_the_rows(reference, tmp_path, kill_after_rows):
+    run = tmp_path / "run"
+    proc = spreadlab("train", "--run-dir", str(run), *TINY, wait=False)
+    wait_for_rows(run, kill_after_rows, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    resumed = spreadlab("train", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    assert rows(run) == rows(reference)
+    assert json.loads((run / "status.json").read_text())["status"] == "finished"
+
+
+def test_sigterm_checkpoints_and_stops_as_interrupted(reference, tmp_path):
+    run = tmp_path / "run"
+    proc = spreadlab("train", "--run-dir", str(run), *TINY, wait=False)
+    wait_for_rows(run, 5, proc)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    assert proc.returncode == 130
+    status = json.loads((run / "status.json").read_text())
+    assert status["status"] == "interrupted" and "SIGTERM" in status["reason"]
+    newest = list_checkpoints(run / "checkpoints")[-1]
+    assert int(newest.stem.split("_")[1]) == status["iteration"]
+    resumed = spreadlab("train", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    assert rows(run) == rows(reference)
+
+
+def test_corrupt_newest_checkpoint_falls_back_to_the_previous(reference, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    newest = list_checkpoints(run / "checkpoints")[-1]
+    newest.write_bytes(newest.read_bytes()[:1000])
+    (run / "status.json").write_text('{"status": "interrupted"}')
+    resumed = spreadlab("train", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "skipping ckpt_00000016.pt: checksum mismatch" in resumed.stderr
+    assert "resuming from ckpt_00000015.pt" in resumed.stderr
+    assert rows(run) == rows(reference)
+
+
+def test_resume_refuses_a_changed_architecture(reference):
+    done = spreadlab("train", "--resume", str(reference), "algo.hidden=32", "env.n_agents=4")
+    assert done.returncode == 2
+    assert "cannot resume with changed keys env.n_agents, algo.hidden" in done.stderr
+    assert done.stderr.count("\n") == 1
+
+
+def test_existing_run_is_never_overwritten(reference):
+    before = (reference / "metrics.jsonl").read_text()
+    done = spreadlab("train", "--run-dir", str(reference), *TINY)
+    assert done.returncode == 2 and "already holds a run" in done.stderr
+    assert (reference / "metrics.jsonl").read_text() == before
+
+
+def test_divergence_fails_the_run_without_a_poisoned_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    done = spreadlab(
+        "train",
+        "--run-dir",
+        str(run),
+        *TINY,
+        "algo.lr=1e30",
+        "algo.max_grad_norm=none",
+        "algo.anneal_lr=false",
+    )
+    assert done.returncode == 1
+    status = json.loads((run / "status.json").read_text())
+    assert status["status"] == "failed" and "non-finite" in status["reason"]
+    assert "failed: non-finite" in done.stderr
+    # Whatever checkpoints exist verified as finite when written (save refuses NaN/inf).
+    for path in list_checkpoints(run / "checkpoints"):
+        import torch
+
+        payload = torch.load(path, weights_only=True)
+        params = payload["trainer"]["agent"]
+        assert all(torch.isfinite(t).all() for t in params.values() if t.is_floating_point())
+
+
+def test_eval_command_prints_design_metric_names(reference):
+    done = spreadlab("eval", str(reference), "--episodes", "30", "--json")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert {
+        "success",
+        "success_any",
+        "coverage",
+        "team_return",
+        "agent_return",
+        "collisions",
+        "inter_agent_distance",
+        "entropy",
+        "time_to_success",
+    } <= set(summary)
+    assert summary["episodes"] == 30
+    assert (reference / "eval" / "greedy_30.npz").exists()
+    missing = spreadlab("eval", str(reference / "nope"))
+    assert missing.returncode == 2 and "not a run directory" in missing.stderr
