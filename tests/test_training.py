@@ -186,3 +186,30 @@ def test_eval_command_prints_design_metric_names(reference):
     assert (reference / "eval" / "greedy_30.npz").exists()
     missing = spreadlab("eval", str(reference / "nope"))
     assert missing.returncode == 2 and "not a run directory" in missing.stderr
+
+
+def test_tensorboard_events_hold_the_rows(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = tmp_path / "run"
+    done = spreadlab(
+        "train", "--run-dir", str(run), *TINY, "train.env_steps=3200", "log.tensorboard=true"
+    )
+    assert done.returncode == 0, done.stderr
+    events = EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    values = [e.value for e in events.Scalars("loss/value")]
+    expected = [r["loss/value"] for r in rows(run)]
+    assert values == pytest.approx(expected, rel=1e-6)
+    assert [e.step for e in events.Scalars("loss/value")] == [800, 1600, 2400, 3200]
+
+
+def test_tensorboard_missing_is_a_clear_error_before_any_file(tmp_path, monkeypatch):
+    from spreadlab.config import resolve
+    from spreadlab.training import RunError, train_run
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
+    run = tmp_path / "run"
+    with pytest.raises(RunError, match=r"needs the tensorboard package"):
+        train_run(resolve({}, [*TINY, "log.tensorboard=true"]), run)
+    assert not run.exists()

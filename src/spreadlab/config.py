@@ -248,7 +248,7 @@ class LogSettings:
     progress: str = "auto"
     """auto (a live bar on a terminal, plain lines otherwise), bar, lines or off."""
     tensorboard: bool = False
-    """Also write TensorBoard event files under the run directory (needs tensorboard)."""
+    """Also write TensorBoard event files to <run>/tensorboard (extra: spreadlab[tensorboard])."""
 
     def __post_init__(self) -> None:
         if self.progress not in ("auto", "bar", "lines", "off"):

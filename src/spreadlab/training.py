@@ -224,21 +224,11 @@ def train_run(
         raise RunError(
             f"{run_dir} already holds a run; use --resume {run_dir} or another --run-dir"
         )
+    writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
     paths.root.mkdir(parents=True, exist_ok=True)
     if not resume:
         atomic_write(paths.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
-    algo = ALGOS[cfg.algo_name]
-    env_options = {"compile": cfg.env.compile, "check_actions": False}
-    env = make_env(
-        cfg.env.task(),
-        backend=cfg.env.backend,
-        num_envs=cfg.algo.num_envs,
-        device=cfg.env.device,
-        seed=cfg.seed,
-        dtype=cfg.env.dtype,
-        **(env_options if cfg.env.backend == "torch" else {}),
-    )
-    trainer = algo.make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
+    trainer = build_trainer(cfg)
     say = Progress(
         cfg.log.progress, total=trainer.iterations * trainer.steps_per_iteration, stream=stream
     )
@@ -258,6 +248,12 @@ def train_run(
             r for r in _metrics_rows(paths.metrics) if r.get("iteration", 0) <= trainer.iteration
         ]
     _rewrite_metrics(paths.metrics, rows)
+    # purge_step drops events a killed run logged after its checkpoint, as rows are dropped.
+    board = (
+        writer_class(str(paths.root / "tensorboard"), purge_step=trainer.env_steps or None)
+        if writer_class is not None
+        else None
+    )
     write_status(paths, "running", iteration=trainer.iteration)
     start = time.perf_counter()
     start_steps = trainer.env_steps
@@ -291,6 +287,11 @@ def train_run(
             log.write(to_json(row) + "\n")
             log.flush()
             os.fsync(log.fileno())
+            if board is not None:
+                for key, value in row.items():
+                    if key != "iteration" and isinstance(value, float) and math.isfinite(value):
+                        board.add_scalar(key, value, trainer.env_steps)
+                board.flush()
             if last or i % cfg.train.checkpoint_every == 0 or stop.signal is not None:
                 try:
                     _checkpoint(paths, trainer, cfg)
@@ -310,6 +311,8 @@ def train_run(
                 say.message(f"interrupted at iteration {i}; continue with --resume {run_dir}")
                 return EXIT_INTERRUPTED
     say.close()
+    if board is not None:
+        board.close()
     episodes, final = evaluate(trainer, cfg, cfg.train.final_eval_episodes, True, 0)
     paths.eval.mkdir(exist_ok=True)
     save_episodes(paths.eval / "final_greedy.npz", episodes)
@@ -327,6 +330,18 @@ def train_run(
         f"coverage {final['coverage']:.3f}, agent return {final['agent_return']:.2f}"
     )
     return EXIT_OK
+
+
+def _tensorboard_writer() -> Any:
+    """TensorBoard's SummaryWriter, or a RunError saying how to get it (before any file exists)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise RunError(
+            "log.tensorboard=true needs the tensorboard package: "
+            "pip install 'spreadlab[tensorboard]'"
+        ) from None
+    return SummaryWriter
 
 
 def build_trainer(cfg: RunConfig) -> Any:

@@ -1,0 +1,96 @@
+"""Training throughput and time-to-success, in one run.
+
+    python benchmarks/train_throughput.py [--seconds 20] [--success-budget 8000000] [--skip-success]
+
+Prints, measured here one after the other:
+1. env steps/s of training (rollouts + updates, evaluation excluded) for the paper preset on the
+   pettingzoo backend and on the torch backend, and for the fast preset;
+2. for the fast preset trained with its full budget: the wall-clock (training only) and env steps
+   at which the greedy policy first reaches success 0.8 and 0.9 on 1,000 evaluation episodes
+   (checked every ``--eval-every`` iterations), and the final success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from spreadlab.config import resolve
+from spreadlab.training import build_trainer, evaluate
+
+
+def throughput(overrides: list[str], seconds: float) -> tuple[float, int]:
+    """Training env steps/s over about ``seconds`` of iterations (after one warm-up iteration)."""
+    cfg = resolve({}, overrides)
+    trainer = build_trainer(cfg)
+    trainer.iterate()  # compile, allocate
+    start, steps0 = time.perf_counter(), trainer.env_steps
+    while time.perf_counter() - start < seconds and trainer.iteration < trainer.iterations:
+        trainer.iterate()
+    return (trainer.env_steps - steps0) / (time.perf_counter() - start), trainer.env_steps - steps0
+
+
+def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> None:
+    cfg = resolve({}, overrides)
+    trainer = build_trainer(cfg)
+    train_time = 0.0
+    reached: dict[float, tuple[float, int]] = {}
+    success = 0.0
+    while trainer.iteration < trainer.iterations:
+        t0 = time.perf_counter()
+        trainer.iterate()
+        train_time += time.perf_counter() - t0
+        if trainer.iteration % eval_every and trainer.iteration != trainer.iterations:
+            continue
+        _, summary = evaluate(trainer, cfg, episodes, greedy=True, salt=0)
+        success = summary["success"]
+        for target in (0.8, 0.9):
+            if success >= target and target not in reached:
+                reached[target] = (train_time, trainer.env_steps)
+        print(
+            f"  {trainer.env_steps:>10,} steps  {train_time:7.1f} s  greedy success {success:.3f}",
+            flush=True,
+        )
+    print(
+        f"\nfast preset, budget {trainer.env_steps:,} env steps, {train_time:.0f} s of training;"
+        f" final greedy success {success:.3f} ({episodes} episodes)"
+    )
+    for target in (0.8, 0.9):
+        if target in reached:
+            seconds, steps = reached[target]
+            print(f"  success >= {target}: after {seconds:.0f} s, {steps:,} env steps")
+        else:
+            print(f"  success >= {target}: not reached within the budget")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="timing per throughput row")
+    parser.add_argument(
+        "--success-budget",
+        type=int,
+        default=None,
+        help="train.env_steps for the time-to-success run (preset default)",
+    )
+    parser.add_argument("--eval-every", type=int, default=20, help="iterations between checks")
+    parser.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
+    parser.add_argument("--skip-success", action="store_true", help="throughput rows only")
+    args = parser.parse_args()
+    rows = [
+        ("paper preset, pettingzoo backend", ["preset=paper"]),
+        ("paper preset, torch backend", ["preset=paper", "env.backend=torch", "env.compile=false"]),
+        ("fast preset (torch, compiled)", ["preset=fast"]),
+    ]
+    print("| configuration | training env steps/s | steps timed |")
+    print("|---|---:|---:|")
+    for name, overrides in rows:
+        rate, steps = throughput(overrides, args.seconds)
+        print(f"| {name} | {rate:,.0f} | {steps:,} |", flush=True)
+    if not args.skip_success:
+        print("\ntime to success, fast preset:")
+        extra = [f"train.env_steps={args.success_budget}"] if args.success_budget else []
+        time_to_success(["preset=fast", *extra], args.eval_every, args.episodes)
+
+
+if __name__ == "__main__":
+    main()
