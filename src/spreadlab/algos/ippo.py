@@ -29,7 +29,7 @@ from spreadlab.eval.rollout import Policy
 class IPPOConfig:
     """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset)."""
 
-    num_envs: int = 1024
+    num_envs: int = 256
     """Parallel envs per rollout."""
     rollout_steps: int = 25
     """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""

@@ -1,0 +1,82 @@
+"""IPPO learns, both presets run, and the pieces that define it behave as written."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer
+from spreadlab.config import resolve
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.eval.metrics import compute_metrics
+from spreadlab.eval.rollout import rollout_episodes
+from spreadlab.training import build_trainer
+
+
+def random_policy(obs):
+    return torch.randint(0, 5, obs.shape[:2]), None
+
+
+def test_ippo_beats_random_on_a_small_task():
+    env_cfg = SpreadConfig(n_agents=1)
+    cfg = IPPOConfig(num_envs=64, epochs=4, minibatches=2, lr=3e-3)
+    env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=0, check_actions=False)
+    trainer = IPPOTrainer(env, cfg, env_steps=64 * 25 * 60, seed=0)
+    while trainer.iteration < trainer.iterations:
+        trainer.iterate()
+    learned = compute_metrics(rollout_episodes(trainer.policy(greedy=True), env_cfg, 200)).summary()
+    rand = compute_metrics(rollout_episodes(random_policy, env_cfg, 200)).summary()
+    # One agent, one landmark: random play scores about -17 per episode; heading for the
+    # landmark and stopping there scores far better.
+    assert learned["agent_return"] > rand["agent_return"] + 5.0, (learned, rand)
+    assert learned["success_any"] > rand["success_any"] + 0.3
+
+
+@pytest.mark.parametrize("share", [True, False])
+def test_grouped_networks_keep_agents_apart_or_together(share):
+    env_cfg = SpreadConfig(n_agents=3)
+    agent = IPPOAgent(env_cfg, IPPOConfig(share_parameters=share, normalize_obs=False))
+    obs = torch.randn(4, 3, env_cfg.obs_dim)
+    logits = agent.logits(obs)
+    # Changing agent 2's observation may only change agent 2's logits (decentralised actors).
+    changed = obs.clone()
+    changed[:, 2] += 1.0
+    after = agent.logits(changed)
+    torch.testing.assert_close(after[:, :2], logits[:, :2])
+    assert not torch.allclose(after[:, 2], logits[:, 2])
+    # Centralised critics see everyone: agent 0's value moves when agent 2's observation does.
+    assert not torch.allclose(agent.value(changed)[:, 0], agent.value(obs)[:, 0])
+    groups = agent.actor.net[0].groups
+    assert groups == (1 if share else 3)
+
+
+def test_paper_preset_is_the_paper_network_on_the_reference_backend():
+    cfg = resolve({}, ["preset=paper", "train.env_steps=50"])
+    trainer = build_trainer(cfg)
+    assert type(trainer.env).__name__ == "PettingZooSpreadEnv"
+    actor = trainer.agent.actor.net
+    # Linear(18, 128) - ReLU - Linear(128, 5), one per agent, no agent id.
+    assert [tuple(m.weight.shape) for m in actor if hasattr(m, "weight")] == [
+        (3, 18, 128),
+        (3, 128, 5),
+    ]
+    assert isinstance(actor[1], torch.nn.ReLU)
+    critic = trainer.agent.critic.net
+    assert [tuple(m.weight.shape) for m in critic if hasattr(m, "weight")] == [
+        (3, 54, 128),
+        (3, 128, 1),
+    ]
+    row = trainer.iterate()  # one update per episode
+    assert trainer.iterations == 2 and trainer.iteration == 1
+    assert row["train/episodes"] == 1.0 and "loss/policy" in row
+
+
+def test_fast_preset_iterates_on_the_compiled_env():
+    cfg = resolve({}, ["algo.num_envs=16", "train.env_steps=800"])
+    trainer = build_trainer(cfg)
+    assert trainer.env.compiled
+    row = trainer.iterate()
+    assert row["train/episodes"] == 16.0
+    assert dataclasses.asdict(cfg.algo)["share_parameters"] is True
