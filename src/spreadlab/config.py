@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 
 import yaml
 
+from spreadlab.common import validation as check
 from spreadlab.envs.spread import SpreadConfig, resolve_device
 
 T = TypeVar("T")
@@ -198,10 +199,8 @@ class EnvSettings(SpreadConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.backend not in ("torch", "pettingzoo"):
-            raise ValueError(f"backend must be one of torch, pettingzoo, got {self.backend!r}")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        check.one_of(self, "backend", ("torch", "pettingzoo"))
+        check.one_of(self, "dtype", ("float32", "float64"))
         resolve_device(self.device)
 
     def task(self) -> SpreadConfig:
@@ -228,17 +227,15 @@ class TrainSettings:
     """How many verified checkpoints to keep."""
 
     def __post_init__(self) -> None:
-        for name in (
+        names = (
             "env_steps",
             "eval_episodes",
             "final_eval_episodes",
             "checkpoint_every",
             "keep_checkpoints",
-        ):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+        )
+        check.at_least(self, names, 1)
+        check.at_least(self, ("eval_every",), 0)
 
 
 @dataclasses.dataclass(frozen=True)

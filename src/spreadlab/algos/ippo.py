@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 from torch.distributions import Categorical
 
+from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm
 from spreadlab.common.returns import discounted_returns, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
@@ -76,26 +77,15 @@ class IPPOConfig:
     """Global gradient-norm clip; None for no clipping."""
 
     def __post_init__(self) -> None:
-        for name in ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.layers < 0:
-            raise ValueError(f"layers must be >= 0, got {self.layers}")
-        if self.activation not in ("tanh", "relu"):
-            raise ValueError(f"activation must be one of tanh, relu, got {self.activation!r}")
-        for name in ("lr", "clip"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
+        check.at_least(self, ("layers",), 0)
+        check.at_least(self, ("value_coef", "entropy_coef", "entropy_coef_final"), 0)
+        check.positive(self, ("lr", "clip"))
+        check.in_unit_interval(self, ("gamma", "gae_lambda"))
+        check.one_of(self, "activation", ("tanh", "relu"))
+        check.one_of(self, "advantage", ("gae", "mc"))
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
-        if self.advantage not in ("gae", "mc"):
-            raise ValueError(f"advantage must be one of gae, mc, got {self.advantage!r}")
-        for name in ("value_coef", "entropy_coef", "entropy_coef_final"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("gamma", "gae_lambda"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
 
 class IPPOAgent(nn.Module):
