@@ -213,7 +213,7 @@ class EnvSettings(SpreadConfig):
 class TrainSettings:
     """Budget, evaluation and checkpoint cadence (the same keys for every algorithm)."""
 
-    env_steps: int = 8_000_000
+    env_steps: int = 10_000_000
     """Total joint env steps over all parallel envs (one joint step: every agent acts once)."""
     eval_every: int = 20
     """Evaluate every this many iterations (and always at the end); 0: only at the end."""
@@ -307,6 +307,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "bootstrap_truncation": False,
             "normalize_advantages": False,
             "max_grad_norm": None,
+            "clip_per_network": False,
         },
         "env": {"backend": "pettingzoo", "compile": False},
         "train": {"env_steps": 37_500, "eval_every": 100, "checkpoint_every": 100},

@@ -58,7 +58,7 @@ class IPPOConfig:
     """PPO ratio clip epsilon."""
     value_coef: float = 0.5
     """Weight of the value loss."""
-    entropy_coef: float = 0.005
+    entropy_coef: float = 0.01
     """Entropy bonus at the start (annealed linearly to ``entropy_coef_final``)."""
     entropy_coef_final: float = 0.0
     """Entropy bonus at the end of the budget."""
@@ -74,7 +74,9 @@ class IPPOConfig:
     normalize_advantages: bool = True
     """Standardise advantages per minibatch."""
     max_grad_norm: float | None = 0.5
-    """Global gradient-norm clip; None for no clipping."""
+    """Gradient-norm clip; None for no clipping."""
+    clip_per_network: bool = True
+    """Clip the actor's and the critic's gradients separately instead of their joint norm."""
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
@@ -236,7 +238,14 @@ def ppo_update(
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
-            grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip)
+            if cfg.clip_per_network:
+                # Actor and critic are separate networks: clipping them apart keeps a large value
+                # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
+                actor_norm = nn.utils.clip_grad_norm_(agent.actor.parameters(), clip)
+                critic_norm = nn.utils.clip_grad_norm_(agent.critic.parameters(), clip)
+                grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
+            else:
+                grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip)
             optimizer.step()
             with torch.no_grad():
                 sums["policy"] += float(policy_loss)
