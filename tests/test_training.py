@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -213,3 +214,78 @@ def test_tensorboard_missing_is_a_clear_error_before_any_file(tmp_path, monkeypa
     with pytest.raises(RunError, match=r"needs the tensorboard package"):
         train_run(resolve({}, [*TINY, "log.tensorboard=true"]), run)
     assert not run.exists()
+
+
+def test_resume_refuses_env_defining_changes_and_keeps_the_config(reference):
+    before = (reference / "config.yaml").read_text()
+    for override in (
+        "env.backend=pettingzoo",
+        "env.max_cycles=30",
+        "seed=6",
+        "algo.rollout_steps=10",
+    ):
+        done = spreadlab("train", "--resume", str(reference), override)
+        assert done.returncode == 2, (override, done.stderr)
+        assert "cannot resume with changed keys" in done.stderr and "Traceback" not in done.stderr
+    assert (reference / "config.yaml").read_text() == before
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["env.continuous_actions=true"], "env.continuous_actions must be false for algo ippo"),
+        (["algo.minibatches=100000"], "algo.minibatches must be <= num_envs x rollout_steps"),
+        (["env.backend=pettingzoo", "env.n_landmarks=4"], "n_landmarks must equal n_agents"),
+    ],
+)
+def test_settings_the_trainer_cannot_run_are_refused_before_any_file(tmp_path, args, message):
+    run = tmp_path / "run"
+    done = spreadlab("train", "--run-dir", str(run), *TINY, *args)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+    assert done.stderr.strip().count("\n") == 0
+    assert not run.exists()
+
+
+def test_run_dir_that_is_a_file_is_a_one_line_error(tmp_path):
+    target = tmp_path / "file"
+    target.write_text("not a run")
+    done = spreadlab("train", "--run-dir", str(target), *TINY)
+    assert done.returncode == 2 and "is not a directory" in done.stderr
+    assert target.read_text() == "not a run"
+
+
+def test_a_crash_inside_the_loop_marks_the_run_failed(tmp_path, monkeypatch):
+    from spreadlab.algos.ippo import IPPOTrainer
+    from spreadlab.config import resolve
+    from spreadlab.training import train_run
+
+    def boom(self):
+        raise RuntimeError("device lost\nsecond line")
+
+    monkeypatch.setattr(IPPOTrainer, "iterate", boom)
+    run = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="device lost"):
+        train_run(resolve({}, TINY), run)
+    status = json.loads((run / "status.json").read_text())
+    assert status["status"] == "failed" and status["reason"] == "RuntimeError: device lost"
+
+
+def test_float64_env_trains_with_float32_networks():
+    from spreadlab.config import resolve
+    from spreadlab.training import build_trainer
+
+    trainer = build_trainer(resolve({}, [*TINY, "env.dtype=float64"]))
+    row = trainer.iterate()
+    assert math.isfinite(row["loss/policy"])
+
+
+def test_resumed_constant_lr_comes_from_the_config():
+    from spreadlab.config import resolve
+    from spreadlab.training import build_trainer
+
+    first = build_trainer(resolve({}, [*TINY, "algo.anneal_lr=false", "algo.lr=5e-4"]))
+    first.iterate()
+    second = build_trainer(resolve({}, [*TINY, "algo.anneal_lr=false", "algo.lr=2e-4"]))
+    second.load_state_dict(first.state_dict())
+    second.iterate()
+    assert second.optimizer.param_groups[0]["lr"] == 2e-4

@@ -122,13 +122,7 @@ def _train(args: argparse.Namespace) -> int:
         if status == "finished" and cfg == saved:
             print(f"spreadlab: {args.resume} has finished; nothing to resume", file=sys.stderr)
             return 0
-        if cfg != saved:
-            import yaml
-
-            from spreadlab.common.checkpoint import atomic_write
-
-            atomic_write(paths.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
-        return train_run(cfg, paths.root, resume=True)
+        return train_run(cfg, paths.root, resume=True, write_config=cfg != saved)
     cfg = resolve(load_yaml(args.config) if args.config else {}, args.overrides)
     run_dir = (
         Path(args.run_dir)
@@ -136,7 +130,6 @@ def _train(args: argparse.Namespace) -> int:
         else Path("runs")
         / (f"{cfg.algo_name}-{cfg.preset}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
     )
-    print(f"spreadlab: run directory {run_dir}", file=sys.stderr)
     return train_run(cfg, run_dir)
 
 
@@ -296,6 +289,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ValueError) as err:
         print(f"spreadlab: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as err:  # a path that cannot be read or written
+        print(f"spreadlab: error: {err}", file=sys.stderr)
+        return EXIT_FAILURE
     except MemoryError:
         print("spreadlab: error: out of memory (try fewer envs or agents)", file=sys.stderr)
         return EXIT_FAILURE

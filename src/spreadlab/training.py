@@ -42,19 +42,28 @@ from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.progress import Progress
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
-ARCHITECTURE_KEYS = (
+RESUME_FIXED_KEYS = (
     "algo_name",
+    "seed",
     "env.n_agents",
     "env.n_landmarks",
+    "env.local_ratio",
+    "env.max_cycles",
     "env.continuous_actions",
+    "env.backend",
+    "env.device",
+    "env.dtype",
+    "algo.num_envs",
+    "algo.rollout_steps",
     "algo.hidden",
     "algo.layers",
     "algo.activation",
     "algo.share_parameters",
     "algo.centralized_critic",
     "algo.normalize_obs",
-    "algo.num_envs",
 )
+"""Keys a resumed run must keep: they define the env, the networks, the step count or the
+evaluation episodes. Others (a larger ``train.env_steps``, ``log.*``, learning rates) may change."""
 
 
 class RunError(ValueError):
@@ -114,7 +123,7 @@ def read_status(paths: RunPaths) -> dict[str, Any]:
 
 
 def architecture_changes(old: RunConfig, new: RunConfig) -> list[str]:
-    """Keys whose change would make a checkpoint unusable (network or env shapes)."""
+    """The ``RESUME_FIXED_KEYS`` that differ between two configs."""
 
     def get(cfg: RunConfig, key: str) -> Any:
         node: Any = cfg
@@ -122,7 +131,7 @@ def architecture_changes(old: RunConfig, new: RunConfig) -> list[str]:
             node = getattr(node, part)
         return node
 
-    return [k for k in ARCHITECTURE_KEYS if get(old, k) != get(new, k)]
+    return [k for k in RESUME_FIXED_KEYS if get(old, k) != get(new, k)]
 
 
 def evaluate(
@@ -136,7 +145,7 @@ def evaluate(
     generator = None
     if not greedy:
         device = torch.device(cfg.env.device)
-        generator = torch.Generator(device=device).manual_seed(cfg.seed * 7919 + salt)
+        generator = torch.Generator(device=device).manual_seed((cfg.seed * 7919 + salt) % 2**63)
     policy = trainer.policy(greedy=greedy, generator=generator)
     recorded = rollout_episodes(
         policy, cfg.env.task(), episodes, seed=cfg.seed, device=cfg.env.device
@@ -216,18 +225,26 @@ def _non_finite_loss(row: dict[str, float]) -> str | None:
 
 
 def train_run(
-    cfg: RunConfig, run_dir: Path, resume: bool = False, stream: TextIO | None = None
+    cfg: RunConfig,
+    run_dir: Path,
+    resume: bool = False,
+    stream: TextIO | None = None,
+    write_config: bool = False,
 ) -> int:
-    """Train ``cfg`` into ``run_dir`` (or continue it with ``resume``); returns the exit status."""
+    """Train ``cfg`` into ``run_dir`` (or continue it with ``resume``); returns the exit status.
+
+    Everything that can reject the request (the directory, the config, the trainer, the
+    checkpoint) is checked before anything is written. ``write_config`` (with ``resume``) replaces
+    config.yaml by ``cfg`` once the checkpoint has loaded, for overrides such as a larger budget.
+    """
     paths = RunPaths(run_dir)
+    if paths.root.exists() and not paths.root.is_dir():
+        raise RunError(f"{run_dir} exists and is not a directory")
     if not resume and paths.root.exists() and any(paths.root.iterdir()):
         raise RunError(
             f"{run_dir} already holds a run; use --resume {run_dir} or another --run-dir"
         )
     writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
-    paths.root.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        atomic_write(paths.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
     trainer = build_trainer(cfg)
     say = Progress(
         cfg.log.progress, total=trainer.iterations * trainer.steps_per_iteration, stream=stream
@@ -241,31 +258,66 @@ def train_run(
             path, payload, refused = found
             for reason in refused:
                 say.message(f"skipping {reason}")
-            trainer.load_state_dict(payload["trainer"])
-            set_rng_states(payload["rng"])
+            try:
+                trainer.load_state_dict(payload["trainer"])
+                set_rng_states(payload["rng"])
+            except (KeyError, ValueError, RuntimeError) as err:
+                raise RunError(
+                    f"{path.name} does not fit this config ({_first_line(err)})"
+                ) from None
             say.message(f"resuming from {path.name} (iteration {trainer.iteration})")
         rows = [
             r for r in _metrics_rows(paths.metrics) if r.get("iteration", 0) <= trainer.iteration
         ]
-    _rewrite_metrics(paths.metrics, rows)
-    # purge_step drops events a killed run logged after its checkpoint, as rows are dropped.
+    try:
+        paths.root.mkdir(parents=True, exist_ok=True)
+        if not resume or write_config:
+            atomic_write(paths.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
+        _rewrite_metrics(paths.metrics, rows)
+    except OSError as err:
+        raise RunError(f"{run_dir}: cannot write ({err.strerror or err})") from None
+    if not resume:
+        say.message(f"run directory {run_dir}")
+    # purge_step hides events a killed run logged after its checkpoint (steps >= purge_step), as
+    # its rows are dropped; the checkpoint's own row, at env_steps, stays.
     board = (
-        writer_class(str(paths.root / "tensorboard"), purge_step=trainer.env_steps or None)
+        writer_class(str(paths.root / "tensorboard"), purge_step=trainer.env_steps + 1)
         if writer_class is not None
         else None
     )
     write_status(paths, "running", iteration=trainer.iteration)
+    try:
+        with _Stop() as stop:
+            code = _loop(cfg, paths, trainer, say, board, stop)
+            if code is None:
+                _final_evaluation(cfg, paths, trainer, say)
+                code = EXIT_OK
+        return code
+    except BaseException as err:
+        state = "interrupted" if isinstance(err, KeyboardInterrupt) else "failed"
+        if read_status(paths).get("status") == "running":
+            write_status(paths, state, reason=_first_line(err), iteration=trainer.iteration)
+        raise
+    finally:
+        say.close()
+        if board is not None:
+            board.close()
+
+
+def _loop(
+    cfg: RunConfig, paths: RunPaths, trainer: Any, say: Progress, board: Any, stop: _Stop
+) -> int | None:
+    """Iterate to the budget; an exit status if the run stops early, else None."""
     start = time.perf_counter()
     start_steps = trainer.env_steps
     last_eval: dict[str, float] = {}
-    with _Stop() as stop, open(paths.metrics, "a") as log:
+    with open(paths.metrics, "a") as log:
         while trainer.iteration < trainer.iterations:
             row = trainer.iterate()
             bad = _non_finite_loss(row)
             if bad is not None or not trainer.parameters_finite():
                 reason = f"non-finite {bad or 'parameters'} at iteration {trainer.iteration}"
                 write_status(paths, "failed", reason=reason, iteration=trainer.iteration)
-                say.close()
                 say.message(f"failed: {reason}")
                 return EXIT_FAILED
             i = trainer.iteration
@@ -296,23 +348,18 @@ def train_run(
                 try:
                     _checkpoint(paths, trainer, cfg)
                 except CheckpointError as err:
-                    say.close()
                     say.message(f"failed: {err}")
                     return EXIT_FAILED
             say.update(trainer.env_steps, row, last_eval)
             if stop.signal is not None and not last:
-                write_status(
-                    paths,
-                    "interrupted",
-                    iteration=i,
-                    reason=f"signal {signal.Signals(stop.signal).name}",
-                )
-                say.close()
-                say.message(f"interrupted at iteration {i}; continue with --resume {run_dir}")
+                name = signal.Signals(stop.signal).name
+                write_status(paths, "interrupted", iteration=i, reason=f"signal {name}")
+                say.message(f"interrupted at iteration {i}; continue with --resume {paths.root}")
                 return EXIT_INTERRUPTED
-    say.close()
-    if board is not None:
-        board.close()
+    return None
+
+
+def _final_evaluation(cfg: RunConfig, paths: RunPaths, trainer: Any, say: Progress) -> None:
     episodes, final = evaluate(trainer, cfg, cfg.train.final_eval_episodes, True, 0)
     paths.eval.mkdir(exist_ok=True)
     save_episodes(paths.eval / "final_greedy.npz", episodes)
@@ -329,7 +376,11 @@ def train_run(
         f"{cfg.train.final_eval_episodes} episodes: success {final['success']:.3f}, "
         f"coverage {final['coverage']:.3f}, agent return {final['agent_return']:.2f}"
     )
-    return EXIT_OK
+
+
+def _first_line(err: BaseException) -> str:
+    lines = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
 
 
 def _tensorboard_writer() -> Any:

@@ -117,3 +117,13 @@ def test_kill_during_writes_leaves_a_valid_checkpoint(tmp_path):
         assert found is not None
         path, loaded, _ = found
         assert float(loaded["w"][0]) == int(path.stem.split("_")[1])
+
+
+def test_pruning_never_deletes_the_checkpoint_just_written(tmp_path):
+    save_checkpoint(tmp_path, 10, payload(10.0), keep=1)
+    # A torn file from an abandoned timeline, numbered above what resume continues from.
+    (tmp_path / "ckpt_00000020.pt").write_bytes(b"torn")
+    save_checkpoint(tmp_path, 15, payload(15.0), keep=1)
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["ckpt_00000015.pt"]
+    path, loaded, _ = latest_valid(tmp_path)
+    assert path.name == "ckpt_00000015.pt" and loaded["weights"]["w"][0] == 15.0

@@ -67,3 +67,16 @@ def test_plain_monte_carlo_returns_without_bootstrap():
     none = torch.zeros(3, 1, dtype=torch.bool)
     ret = discounted_returns(r, torch.zeros(3, 1, dtype=torch.float64), none, end, 0.9)
     assert ret[:, 0].tolist() == pytest.approx([1 + 0.9 * 2, 2.0, 3.0])
+
+
+def test_returns_bootstrap_where_the_rollout_stops_mid_episode():
+    # Two steps, no episode end: G1 = -1 + 0.99 * (-10); G0 = -1 + 0.99 * G1 — as GAE(lambda=1).
+    r = column(-1.0, -1.0)
+    nv = column(-10.0, -10.0)
+    none = torch.zeros(2, 1, dtype=torch.bool)
+    ret = discounted_returns(r, nv, none, none, 0.99)
+    g1 = -1 + 0.99 * -10
+    assert ret[:, 0].tolist() == pytest.approx([-1 + 0.99 * g1, g1])
+    # GAE(lambda=1) returns agree when the values are consistent (V(s1) = next_values[0]).
+    _, gae_returns = gae(r, column(0.0, -10.0), nv, none, none, 0.99, 1.0)
+    torch.testing.assert_close(gae_returns, ret)

@@ -73,8 +73,10 @@ def test_a_miss_by_a_hair_is_a_miss():
 def test_failure_classes():
     # Contention: agents 0 and 1 both nearest to landmark 0, landmark 2 uncovered.
     assert classify_failure(dist([[0.0, 0.0], [0.2, 0.0], [1.0, 0.0]])) == "contention"
-    # Far: each agent nearest to its own landmark, but agent 2 is 1.5 away from all of them.
+    # Far: agent 2 is 1.5+ away from every landmark; it wins over contention, which its
+    # nearest landmark (shared with agent 0) would otherwise suggest.
     assert classify_failure(dist([[0.0, 0.0], [1.0, 0.0], [-1.5, 2.5]])) == "far"
+    assert classify_failure(dist([[0.0, 0.0], [1.0, 0.0], [-2.0, -0.2]])) == "far"
     # Indecision: spread over distinct landmarks, agent 2 hovering 0.15 from landmark 2.
     assert classify_failure(dist([[0.0, 0.0], [1.0, 0.0], [0.0, 1.15]])) == "indecision"
 

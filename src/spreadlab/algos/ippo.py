@@ -116,6 +116,8 @@ class IPPOAgent(nn.Module):
         return torch.cat((x, ident), dim=-1)
 
     def normalize(self, obs: Tensor) -> Tensor:
+        """Networks run in float32 whatever the env computes in (float64 envs included)."""
+        obs = obs.to(torch.float32)
         return obs if self.obs_norm is None else self.obs_norm(obs)
 
     def logits(self, obs_n: Tensor) -> Tensor:
@@ -263,6 +265,13 @@ class IPPOTrainer:
     continue exactly is in ``state_dict()``."""
 
     def __init__(self, env: BatchedEnv, cfg: IPPOConfig, env_steps: int, seed: int) -> None:
+        if env.config.continuous_actions:
+            raise ValueError("env.continuous_actions must be false for algo ippo (discrete only)")
+        if cfg.minibatches > env.num_envs * cfg.rollout_steps:
+            raise ValueError(
+                f"algo.minibatches must be <= num_envs x rollout_steps "
+                f"({env.num_envs * cfg.rollout_steps}), got {cfg.minibatches}"
+            )
         self.env = env
         self.cfg = cfg
         self.env_cfg = env.config
@@ -283,9 +292,10 @@ class IPPOTrainer:
         """One rollout and one PPO update; returns that iteration's train/, loss/, time/ values."""
         cfg = self.cfg
         progress = self.iteration / self.iterations
-        if cfg.anneal_lr:
-            for group in self.optimizer.param_groups:
-                group["lr"] = cfg.lr * (1.0 - progress)
+        # Set every iteration (not only when annealing), so a resumed run uses the config's lr.
+        lr = cfg.lr * (1.0 - progress) if cfg.anneal_lr else cfg.lr
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         entropy_coef = cfg.entropy_coef + (cfg.entropy_coef_final - cfg.entropy_coef) * progress
         t0 = time.perf_counter()
         batch = collect(self.agent, self.env, cfg, self.action_generator)

@@ -100,10 +100,25 @@ def save_checkpoint(folder: Path, iteration: int, payload: dict[str, Any], keep:
     atomic_write(path, data)
     atomic_write(path.with_suffix(".sha256"), hashlib.sha256(data).hexdigest().encode() + b"\n")
     load_checkpoint(path)  # read back and verify before anything older goes
-    for old in list_checkpoints(folder)[:-keep]:
-        old.unlink(missing_ok=True)
-        old.with_suffix(".sha256").unlink(missing_ok=True)
+    for stale in prunable(folder, iteration, keep):
+        stale.unlink(missing_ok=True)
+        stale.with_suffix(".sha256").unlink(missing_ok=True)
     return path
+
+
+def prunable(folder: Path, iteration: int, keep: int) -> list[Path]:
+    """Checkpoints to delete once ``iteration``'s has verified: every one numbered above it (an
+    abandoned timeline, e.g. a torn file from before a resume) and all but the newest ``keep``
+    at or below it. The one just written is never among them."""
+    found = list_checkpoints(folder)
+    newer = [p for p in found if _number(p) > iteration]
+    older = [p for p in found if _number(p) <= iteration]
+    return newer + older[: max(len(older) - max(keep, 1), 0)]
+
+
+def _number(path: Path) -> int:
+    match = PATTERN.match(path.name)
+    return int(match.group(1)) if match else -1
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
@@ -131,8 +146,7 @@ def list_checkpoints(folder: Path) -> list[Path]:
     """Checkpoint files in ``folder``, oldest first (by iteration)."""
     if not folder.is_dir():
         return []
-    found = [p for p in folder.iterdir() if PATTERN.match(p.name)]
-    return sorted(found, key=lambda p: int(PATTERN.match(p.name).group(1)))  # type: ignore[union-attr]
+    return sorted((p for p in folder.iterdir() if PATTERN.match(p.name)), key=_number)
 
 
 def latest_valid(folder: Path) -> tuple[Path, dict[str, Any], list[str]] | None:

@@ -48,12 +48,14 @@ def discounted_returns(
     gamma: float,
 ) -> Tensor:
     """Monte Carlo discounted returns ``G_t = r_t + gamma * G_{t+1}`` within each episode, shapes
-    ``[T, ...]``. At a truncation the tail is ``gamma * V(final)`` when ``next_values`` is given
-    that way; pass zeros for the paper's plain returns (no bootstrap)."""
+    ``[T, ...]``. Where an episode ends the tail is ``gamma * V(final)`` unless ``terminated``
+    (the paper's plain returns mark every end terminal); where the rollout stops mid-episode the
+    tail is ``gamma * next_values[T-1]``."""
     not_terminal = 1.0 - terminated.to(rewards.dtype)
     carry_on = 1.0 - episode_end.to(rewards.dtype)
     out = torch.empty_like(rewards)
-    running = torch.zeros_like(rewards[0])
+    # A rollout that stops mid-episode bootstraps from V of the state it reached, as GAE does.
+    running = next_values[-1].clone()
     for t in range(rewards.shape[0] - 1, -1, -1):
         tail = carry_on[t] * running + (1.0 - carry_on[t]) * next_values[t] * not_terminal[t]
         running = rewards[t] + gamma * tail

@@ -28,7 +28,7 @@ N_ACTIONS = 5
 VISITATION_RANGE = 2.0
 """The visitation histogram covers [-2, 2]^2 (reset draws from [-1, 1]^2)."""
 VISITATION_BINS = 40
-FAILURE_CLASSES = ("contention", "far", "indecision")
+FAILURE_CLASSES = ("far", "contention", "indecision")
 
 
 @dataclass(frozen=True)
@@ -151,19 +151,19 @@ def is_success(dist: np.ndarray, delta: float = DELTA) -> bool:
 def classify_failure(dist: np.ndarray, delta: float = DELTA, far: float = FAR_RADIUS) -> str:
     """One class for a failed final state ``[N, L]``, checked in this order:
 
-    * ``contention``: two agents share a nearest landmark while some landmark is uncovered
-      (no agent within ``delta``) — they went for the same target;
-    * ``far``: some agent ends farther than ``far`` from every landmark;
+    * ``far``: some agent ends farther than ``far`` from every landmark (it never joined in);
+    * ``contention``: two agents are at the same landmark — nearest to it and within ``far`` —
+      while some landmark is uncovered (no agent within ``delta``): they went for one target;
     * ``indecision``: otherwise — the agents are spread over distinct landmarks and near them, yet
       at least one is not inside ``delta`` at the end (it hovers or oscillates without settling).
     """
+    if (dist.min(axis=1) > far).any():
+        return "far"
     nearest = dist.argmin(axis=1)  # [N]
     shared = np.unique(nearest).size < nearest.size
     uncovered = not (dist < delta).any(axis=0).all()
     if shared and uncovered:
         return "contention"
-    if (dist.min(axis=1) > far).any():
-        return "far"
     return "indecision"
 
 
