@@ -21,6 +21,7 @@ from dataclasses import asdict
 from typing import NoReturn
 
 from spreadlab import __version__
+from spreadlab.common.errors import first_line
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -160,11 +161,6 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _first_line(err: BaseException) -> str:
-    lines = str(err).strip().splitlines()
-    return lines[0] if lines else type(err).__name__
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="spreadlab",
@@ -296,7 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("spreadlab: error: out of memory (try fewer envs or agents)", file=sys.stderr)
         return EXIT_FAILURE
     except RuntimeError as err:  # torch reports allocation and device failures this way
-        print(f"spreadlab: error: {_first_line(err)}", file=sys.stderr)
+        print(f"spreadlab: error: {first_line(err)}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print("spreadlab: interrupted", file=sys.stderr)

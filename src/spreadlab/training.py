@@ -13,12 +13,12 @@ checkpoint and replays from it, so a run killed at any moment and resumed writes
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
 import signal
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -35,6 +35,7 @@ from spreadlab.common.checkpoint import (
     save_checkpoint,
     set_rng_states,
 )
+from spreadlab.common.errors import first_line
 from spreadlab.config import RunConfig
 from spreadlab.envs import make_env
 from spreadlab.eval.metrics import Episodes, compute_metrics
@@ -70,29 +71,16 @@ class RunError(ValueError):
     """A run that cannot start or resume as asked (reported as one line, exit status 2)."""
 
 
-@dataclass
 class RunPaths:
-    root: Path
+    """The files of a run directory (DESIGN.md, "Run directory")."""
 
-    @property
-    def config(self) -> Path:
-        return self.root / "config.yaml"
-
-    @property
-    def metrics(self) -> Path:
-        return self.root / "metrics.jsonl"
-
-    @property
-    def status(self) -> Path:
-        return self.root / "status.json"
-
-    @property
-    def checkpoints(self) -> Path:
-        return self.root / "checkpoints"
-
-    @property
-    def eval(self) -> Path:
-        return self.root / "eval"
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.config = root / "config.yaml"
+        self.metrics = root / "metrics.jsonl"
+        self.status = root / "status.json"
+        self.checkpoints = root / "checkpoints"
+        self.eval = root / "eval"
 
 
 def to_json(value: Any, indent: int | None = None) -> str:
@@ -163,12 +151,9 @@ def save_episodes(path: Path, episodes: Episodes) -> None:
     }
     if episodes.probs is not None:
         arrays["probs"] = episodes.probs
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as handle:
-        np.savez_compressed(handle, **arrays)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    atomic_write(path, buffer.getvalue())
 
 
 def load_episodes(path: Path) -> Episodes:
@@ -263,7 +248,7 @@ def train_run(
                 set_rng_states(payload["rng"])
             except (KeyError, ValueError, RuntimeError) as err:
                 raise RunError(
-                    f"{path.name} does not fit this config ({_first_line(err)})"
+                    f"{path.name} does not fit this config ({first_line(err)})"
                 ) from None
             say.message(f"resuming from {path.name} (iteration {trainer.iteration})")
         rows = [
@@ -296,7 +281,7 @@ def train_run(
     except BaseException as err:
         state = "interrupted" if isinstance(err, KeyboardInterrupt) else "failed"
         if read_status(paths).get("status") == "running":
-            write_status(paths, state, reason=_first_line(err), iteration=trainer.iteration)
+            write_status(paths, state, reason=first_line(err), iteration=trainer.iteration)
         raise
     finally:
         say.close()
@@ -376,11 +361,6 @@ def _final_evaluation(cfg: RunConfig, paths: RunPaths, trainer: Any, say: Progre
         f"{cfg.train.final_eval_episodes} episodes: success {final['success']:.3f}, "
         f"coverage {final['coverage']:.3f}, agent return {final['agent_return']:.2f}"
     )
-
-
-def _first_line(err: BaseException) -> str:
-    lines = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
 
 
 def _tensorboard_writer() -> Any:

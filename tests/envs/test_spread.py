@@ -424,3 +424,10 @@ def test_state_dict_resumes_exactly_across_auto_resets():
         torch.testing.assert_close(restored.step(a)[0], want, rtol=0, atol=0)
     with pytest.raises(ValueError, match=r"env state agent_pos: expected shape \[3, 2, 5\]"):
         SpreadEnv(cfg, num_envs=5).load_state_dict(saved)
+
+
+def test_off_diagonal_keeps_each_row_in_order_without_its_diagonal():
+    for n in (1, 2, 3, 5):
+        pairs = torch.arange(n * n * 2).reshape(n, n, 2)
+        mask = ~torch.eye(n, dtype=torch.bool)
+        torch.testing.assert_close(spread.off_diagonal(pairs), pairs[mask].reshape(n, n - 1, 2))

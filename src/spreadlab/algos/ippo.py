@@ -180,8 +180,8 @@ def collect(
         values = torch.stack(val_l)
         ended = torch.stack(end_l).unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
-        terminal = ended if not cfg.bootstrap_truncation else torch.stack(term_l)
-        terminal = terminal.unsqueeze(-1).expand(shape) if terminal.dim() == 2 else terminal
+        terminated = torch.stack(term_l).unsqueeze(-1).expand(shape)
+        terminal = terminated if cfg.bootstrap_truncation else ended
         rewards = torch.stack(rew_l)
         if cfg.advantage == "gae":
             advantages, returns = gae(

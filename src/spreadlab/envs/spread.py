@@ -29,6 +29,8 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
+from spreadlab.common.errors import first_line
+
 log = logging.getLogger(__name__)
 
 # World constants of mpe2: core.World.__init__, simple_spread.Scenario.make_world and
@@ -197,14 +199,19 @@ def contact_force(agent_pos: Tensor) -> Tensor:
         # Compiled: the dense form fuses into one loop. On CUDA, index_add_ uses atomic adds,
         # whose order varies from run to run; the dense sum does not (same seed, same episodes).
         return _contact_force_dense(agent_pos)
-    n = agent_pos.shape[0]
-    first, second = torch.triu_indices(n, n, offset=1, device=agent_pos.device)  # P = N(N-1)/2
+    first, second = _pair_indices(agent_pos.shape[0])  # P = N(N-1)/2
     delta = agent_pos[first] - agent_pos[second]  # [P, 2, E]: pos_a - pos_b
     dist = _norm(delta)  # [P, E]
     penetration = torch.nn.functional.softplus(-(dist - 2 * AGENT_SIZE) / CONTACT_MARGIN)
     push = delta * (CONTACT_FORCE * CONTACT_MARGIN * penetration / dist).unsqueeze(1)
     force = torch.zeros_like(agent_pos)
     return force.index_add_(0, first, push).index_add_(0, second, push, alpha=-1)
+
+
+@functools.lru_cache(maxsize=64)
+def _pair_indices(n: int) -> Tensor:
+    """The unordered pairs a < b of N agents, ``[2, P]`` (CPU; the pair form runs on CPU only)."""
+    return torch.triu_indices(n, n, offset=1)
 
 
 def _contact_force_dense(agent_pos: Tensor) -> Tensor:
@@ -238,8 +245,7 @@ def observe(
     Other agents appear in index order without the observer; their comm is zero (silent agents).
     """
     n, _, e = agent_pos.shape
-    off_diagonal = ~torch.eye(n, dtype=torch.bool, device=agent_pos.device)
-    other_rel = agent_rel[off_diagonal]  # [N(N-1), 2, E], row-major: for each i, every j != i
+    other_rel = off_diagonal(agent_rel)  # [N, N-1, 2, E]: for each i, every j != i in order
     comm = agent_pos.new_zeros(n, COMM_DIM * (n - 1), e)
     parts = (
         agent_vel,
@@ -254,6 +260,20 @@ def observe(
     # Eagerly, writing the concatenation straight into the [E, N, D] result fuses the transpose.
     torch.cat(parts, dim=1, out=obs.permute(1, 2, 0))
     return obs
+
+
+def off_diagonal(pairs: Tensor) -> Tensor:
+    """``[N, N, ...] -> [N, N-1, ...]``: each row without its diagonal element, order kept.
+
+    In row-major order the diagonal sits every N + 1 elements from the first: dropping the first
+    element and viewing the rest as rows of N + 1 puts every remaining diagonal element last in
+    its row. Views and one copy; no mask or index tensor (a boolean mask would make CUDA wait for
+    the host on every step).
+    """
+    n = pairs.shape[0]
+    rest = pairs.shape[2:]
+    flat = pairs.reshape(n * n, *rest)[1:]
+    return flat.reshape(n - 1, n + 1, *rest)[:, :n].reshape(n, n - 1, *rest)
 
 
 def reward(landmark_dist: Tensor, agent_dist: Tensor, local_ratio: float) -> tuple[Tensor, Tensor]:
@@ -275,10 +295,9 @@ def contacts_per_agent(agent_dist: Tensor) -> Tensor:
 
     ``agent_dist`` is ``[N, N, E]``; touching means a distance below the sum of the sizes, 0.3.
     """
-    n = agent_dist.shape[0]
-    off_diagonal = ~torch.eye(n, dtype=torch.bool, device=agent_dist.device).unsqueeze(-1)
-    touching = (agent_dist < 2 * AGENT_SIZE) & off_diagonal  # [N, N, E]
-    return touching.sum(dim=1).to(agent_dist.dtype)
+    # Every agent "touches" itself (its distance to itself is exactly 0): subtract that one.
+    touching = agent_dist < 2 * AGENT_SIZE  # [N, N, E]
+    return touching.sum(dim=1).to(agent_dist.dtype) - 1.0
 
 
 def _landmark_rel(agent_pos: Tensor, landmark_pos: Tensor) -> Tensor:
@@ -617,7 +636,7 @@ class SpreadEnv(BatchedEnv):
         except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
             raise  # not the compiler's fault: eager would fail the same way
         except Exception as err:  # the compiler failed (no C++ toolchain, ...): run eagerly
-            log.warning("torch.compile failed (%s); running the env eagerly", _first_line(err))
+            log.warning("torch.compile failed (%s); running the env eagerly", first_line(err))
             self._transition = transition
             self._compiled = False
             return transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
@@ -743,11 +762,6 @@ def check_actions(
     return actions.long()
 
 
-def _first_line(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {text[0] if text else ''}"
-
-
 def _try_compile(fn: TransitionFn) -> TransitionFn:
     """``torch.compile(fn)``, or ``fn`` itself where this torch cannot compile."""
     try:
@@ -756,7 +770,7 @@ def _try_compile(fn: TransitionFn) -> TransitionFn:
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
         return torch.compile(fn, dynamic=False, fullgraph=True)
     except Exception as err:
-        log.warning("torch.compile unavailable (%s); running the env eagerly", _first_line(err))
+        log.warning("torch.compile unavailable (%s); running the env eagerly", first_line(err))
         return fn
 
 
@@ -774,6 +788,7 @@ __all__ = [
     "integrate",
     "observe",
     "observe_state",
+    "off_diagonal",
     "pairwise",
     "reward",
     "sample_state",
