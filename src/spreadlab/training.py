@@ -61,6 +61,7 @@ RESUME_FIXED_KEYS = (
     "algo.activation",
     "algo.share_parameters",
     "algo.centralized_critic",
+    "algo.critic_heads",
     "algo.normalize_obs",
 )
 """Keys a resumed run must keep: they define the env, the networks, the step count or the

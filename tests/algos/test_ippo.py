@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer
+from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer, sample
 from spreadlab.config import resolve
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
@@ -50,6 +50,28 @@ def test_grouped_networks_keep_agents_apart_or_together(share):
     assert not torch.allclose(agent.value(changed)[:, 0], agent.value(obs)[:, 0])
     groups = agent.actor.net[0].groups
     assert groups == (1 if share else 3)
+
+
+def test_critic_heads_give_every_agent_its_own_value_of_the_global_state():
+    env_cfg = SpreadConfig(n_agents=3)
+    agent = IPPOAgent(env_cfg, IPPOConfig(critic_heads=True, normalize_obs=False))
+    obs = torch.randn(4, 3, env_cfg.obs_dim)
+    values = agent.value(obs)
+    assert values.shape == (4, 3)
+    # One trunk on the global state, one output row per agent.
+    assert tuple(agent.critic.net[0].weight.shape) == (1, 3 * env_cfg.obs_dim, 64)
+    assert tuple(agent.critic.net[-1].weight.shape) == (1, 64, 3)
+    torch.testing.assert_close(values, agent.critic(obs.flatten(1))[:, 0])
+    with pytest.raises(ValueError, match="critic_heads needs centralized_critic"):
+        IPPOConfig(critic_heads=True, centralized_critic=False)
+
+
+def test_sampling_follows_the_policy_probabilities():
+    logits = torch.tensor([[[2.0, -1.0, 0.0, 1.0, -3.0]]]).expand(200_000, 1, 5)
+    actions = sample(logits, torch.Generator().manual_seed(0))
+    freq = torch.bincount(actions.flatten(), minlength=5) / actions.numel()
+    # 5 sigma of a binomial proportion at n = 200k is under 0.006.
+    torch.testing.assert_close(freq, torch.softmax(logits[0, 0], -1), atol=0.006, rtol=0)
 
 
 def test_paper_preset_is_the_paper_network_on_the_reference_backend():

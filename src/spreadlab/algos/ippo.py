@@ -17,7 +17,6 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.distributions import Categorical
 
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm
@@ -44,6 +43,10 @@ class IPPOConfig:
     """One actor and one critic for all agents, with a one-hot agent id as input."""
     centralized_critic: bool = True
     """Critic sees the global state (all observations); False: only the agent's own."""
+    critic_heads: bool = False
+    """One centralised critic network with a value head per agent (the agents' critics share
+    everything but the last layer: about a third of the critic's work at N=3); False: a whole
+    critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
     lr: float = 1e-3
@@ -86,6 +89,8 @@ class IPPOConfig:
         check.in_unit_interval(self, ("gamma", "gae_lambda"))
         check.one_of(self, "activation", ("tanh", "relu"))
         check.one_of(self, "advantage", ("gae", "mc"))
+        if self.critic_heads and not self.centralized_critic:
+            raise ValueError("critic_heads needs centralized_critic (heads share the global state)")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
 
@@ -100,20 +105,19 @@ class IPPOAgent(nn.Module):
         self.share = cfg.share_parameters
         self.centralized = cfg.centralized_critic
         groups = 1 if self.share else n
-        ident = n if self.share else 0
-        critic_in = (env_cfg.state_dim if self.centralized else d) + ident
+        ids = n if self.share else 0  # shared weights are told which agent they run for
+        critic_in = env_cfg.state_dim if self.centralized else d
         self.actor = GroupedMLP(
-            groups, d + ident, N_ACTIONS, cfg.hidden, cfg.layers, cfg.activation, out_gain=0.01
+            groups, d, N_ACTIONS, cfg.hidden, cfg.layers, cfg.activation, 0.01, agent_ids=ids
         )
-        self.critic = GroupedMLP(groups, critic_in, 1, cfg.hidden, cfg.layers, cfg.activation)
+        self.heads = cfg.critic_heads
+        if self.heads:  # one network, N outputs: [B, S] -> [B, 1, N]
+            self.critic = GroupedMLP(1, critic_in, n, cfg.hidden, cfg.layers, cfg.activation)
+        else:
+            self.critic = GroupedMLP(
+                groups, critic_in, 1, cfg.hidden, cfg.layers, cfg.activation, agent_ids=ids
+            )
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
-        self.register_buffer("agent_id", torch.eye(n))
-
-    def _with_id(self, x: Tensor) -> Tensor:
-        if not self.share:
-            return x
-        ident = self.agent_id.to(x.dtype).expand(*x.shape[:-2], -1, -1)
-        return torch.cat((x, ident), dim=-1)
 
     def normalize(self, obs: Tensor) -> Tensor:
         """Networks run in float32 whatever the env computes in (float64 envs included)."""
@@ -122,13 +126,15 @@ class IPPOAgent(nn.Module):
 
     def logits(self, obs_n: Tensor) -> Tensor:
         """Action logits ``[B, N, 5]`` from normalised observations ``[B, N, D]``."""
-        return self.actor(self._with_id(obs_n))
+        return self.actor(obs_n)
 
     def value(self, obs_n: Tensor) -> Tensor:
         """Per-agent values ``[B, N]`` from normalised observations ``[B, N, D]``."""
-        b, n, d = obs_n.shape
-        critic_in = obs_n.reshape(b, 1, n * d).expand(b, n, n * d) if self.centralized else obs_n
-        return self.critic(self._with_id(critic_in)).squeeze(-1)
+        if self.heads:
+            return self.critic(obs_n.flatten(1)).squeeze(1)
+        if self.centralized:  # the global state: every agent's critic reads the same [B, N * D]
+            return self.critic(obs_n.flatten(1)).squeeze(-1)
+        return self.critic(obs_n).squeeze(-1)
 
 
 @dataclass
@@ -144,9 +150,11 @@ class Rollout:
 
 def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
     """Categorical sample ``[B, N]`` from logits ``[B, N, 5]`` with an explicit generator (so a
-    checkpoint can capture it and evaluation cannot disturb it)."""
-    probs = torch.softmax(logits, dim=-1).reshape(-1, N_ACTIONS)
-    return torch.multinomial(probs, 1, generator=generator).view(logits.shape[:-1])
+    checkpoint can capture it and evaluation cannot disturb it): by inverting the cumulative
+    distribution at one uniform draw per agent (a third of ``torch.multinomial``'s time here)."""
+    cdf = torch.softmax(logits, dim=-1).cumsum(-1)
+    u = torch.rand((*logits.shape[:-1], 1), generator=generator, device=logits.device)
+    return (cdf < u).sum(-1).clamp_max(N_ACTIONS - 1)
 
 
 def collect(
@@ -165,7 +173,8 @@ def collect(
             actions = sample(logits, generator)
             obs_l.append(obs_n)
             act_l.append(actions)
-            logp_l.append(Categorical(logits=logits, validate_args=False).log_prob(actions))
+            log_probs = torch.log_softmax(logits, dim=-1)
+            logp_l.append(log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1))
             val_l.append(agent.value(obs_n))
             obs_raw, reward, terminated, truncated, info = env.step(actions)
             rew_l.append(reward)
@@ -204,6 +213,39 @@ def collect(
     )
 
 
+STAT_NAMES = ("policy", "value", "entropy", "approx_kl", "clip_frac")
+
+
+def ppo_loss(
+    agent: IPPOAgent,
+    obs: Tensor,
+    actions: Tensor,
+    old_logp: Tensor,
+    adv: Tensor,
+    returns: Tensor,
+    entropy_coef: float,
+    cfg: IPPOConfig,
+) -> tuple[Tensor, Tensor]:
+    """The PPO loss of one minibatch and its ``STAT_NAMES`` values (one tensor: no host sync)."""
+    log_probs = torch.log_softmax(agent.logits(obs), dim=-1)
+    logp = log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    if cfg.normalize_advantages:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    log_ratio = logp - old_logp
+    ratio = log_ratio.exp()
+    # Clipped surrogate, Schulman et al. (2017) Eq. 7 (the paper's Eq. 11).
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
+    policy_loss = -surrogate.mean()
+    value_loss = 0.5 * (agent.value(obs) - returns).pow(2).mean()
+    entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+    loss = policy_loss + cfg.value_coef * value_loss - entropy_coef * entropy
+    with torch.no_grad():
+        approx_kl = ((ratio - 1) - log_ratio).mean()
+        clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
+        stats = torch.stack((policy_loss, value_loss, entropy, approx_kl, clip_frac))
+    return loss, stats
+
+
 def ppo_update(
     agent: IPPOAgent,
     optimizer: torch.optim.Optimizer,
@@ -218,46 +260,40 @@ def ppo_update(
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
     size = obs.shape[0]
     mb = max(1, size // cfg.minibatches)
-    sums = dict.fromkeys(("policy", "value", "entropy", "approx_kl", "clip_frac", "grad_norm"), 0.0)
+    clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
+    sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
         for start in range(0, size - mb + 1, mb):
             idx = order[start : start + mb]
-            dist = Categorical(logits=agent.logits(obs[idx]), validate_args=False)
-            logp = dist.log_prob(actions[idx])
-            adv = adv_all[idx]
-            if cfg.normalize_advantages:
-                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-            log_ratio = logp - old_logp[idx]
-            ratio = log_ratio.exp()
-            # Clipped surrogate, Schulman et al. (2017) Eq. 7 (the paper's Eq. 11).
-            surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
-            policy_loss = -surrogate.mean()
-            value_loss = 0.5 * (agent.value(obs[idx]) - ret_all[idx]).pow(2).mean()
-            entropy = dist.entropy().mean()
-            loss = policy_loss + cfg.value_coef * value_loss - entropy_coef * entropy
+            loss, stats = ppo_loss(
+                agent,
+                obs[idx],
+                actions[idx],
+                old_logp[idx],
+                adv_all[idx],
+                ret_all[idx],
+                entropy_coef,
+                cfg,
+            )
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
             if cfg.clip_per_network:
                 # Actor and critic are separate networks: clipping them apart keeps a large value
                 # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
-                actor_norm = nn.utils.clip_grad_norm_(agent.actor.parameters(), clip)
-                critic_norm = nn.utils.clip_grad_norm_(agent.critic.parameters(), clip)
+                actor_norm = nn.utils.clip_grad_norm_(agent.actor.parameters(), clip, foreach=True)
+                critic_norm = nn.utils.clip_grad_norm_(
+                    agent.critic.parameters(), clip, foreach=True
+                )
                 grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
             else:
-                grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip)
+                grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip, foreach=True)
             optimizer.step()
-            with torch.no_grad():
-                sums["policy"] += float(policy_loss)
-                sums["value"] += float(value_loss)
-                sums["entropy"] += float(entropy)
-                sums["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
-                sums["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
-                sums["grad_norm"] += float(grad_norm)
+            sums += torch.cat((stats, grad_norm.reshape(1)))
             count += 1
-    return {f"loss/{k}": v / max(count, 1) for k, v in sums.items()}
+    means = (sums / max(count, 1)).tolist()
+    return {f"loss/{k}": v for k, v in zip((*STAT_NAMES, "grad_norm"), means, strict=True)}
 
 
 class IPPOTrainer:

@@ -1,9 +1,10 @@
 """Networks shared by the algorithms: per-agent MLPs that run all N agents in one call.
 
 ``GroupedMLP`` keeps one set of weights per group: a single group is parameter sharing (every agent
-uses the same weights, told apart by an agent-id input), N groups are independent networks (as the
-paper's IPPO: no sharing). Either way a forward pass takes ``[B, N, in]`` and returns
-``[B, N, out]`` with one batched matrix product per layer, not a Python loop over agents.
+uses the same weights, told apart by an agent id), N groups are independent networks (as the
+paper's IPPO: no sharing). Either way a forward pass takes ``[B, N, in]`` (or ``[B, in]``, one input
+for all agents) and returns ``[B, N, out]`` with one matrix product per layer, not a Python loop
+over agents.
 """
 
 from __future__ import annotations
@@ -17,26 +18,48 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
 class GroupedLinear(nn.Module):
-    """``y[b, i] = x[b, i] @ W[g(i)] + c[g(i)]`` with ``g(i) = 0`` (shared) or ``i`` (per agent)."""
+    """``y[b, i] = x[b, i] @ W[g(i)] + c[g(i)] (+ e[i])`` with ``g(i) = 0`` (shared) or ``i`` (per
+    agent).
 
-    def __init__(self, groups: int, n_in: int, n_out: int, gain: float = math.sqrt(2)) -> None:
+    ``agent_ids = N`` tells a shared layer which agent it runs for. It is the same function as
+    appending a one-hot agent id to the input (``onehot(i) @ W_id`` is row ``i`` of ``W_id``), kept
+    as a learned per-agent bias ``e[i]`` so no id columns are concatenated or multiplied.
+
+    ``x`` is ``[B, N, in]``, or ``[B, in]`` when every agent gets the same input (a centralised
+    critic's global state): then the product is computed once per row, not once per agent.
+    """
+
+    def __init__(
+        self, groups: int, n_in: int, n_out: int, gain: float = math.sqrt(2), agent_ids: int = 0
+    ) -> None:
         super().__init__()
         self.groups = groups
         self.weight = nn.Parameter(torch.empty(groups, n_in, n_out))
         self.bias = nn.Parameter(torch.zeros(groups, 1, n_out))
+        self.agent_bias = nn.Parameter(torch.empty(agent_ids, n_out)) if agent_ids else None
         for g in range(groups):  # orthogonal init, as CleanRL/SB3 PPO (Engstrom et al. 2020)
-            nn.init.orthogonal_(self.weight.data[g].T, gain=gain)
+            full = torch.empty(n_out, n_in + agent_ids)  # the id rows as if they were inputs
+            nn.init.orthogonal_(full, gain=gain)
+            self.weight.data[g] = full[:, :n_in].T
+            if self.agent_bias is not None:
+                self.agent_bias.data.copy_(full[:, n_in:].T)
 
     def forward(self, x: Tensor) -> Tensor:
-        if self.groups == 1:
-            return x @ self.weight[0] + self.bias[0]
-        # [B, N, in] -> [N, B, in] @ [N, in, out] -> [N, B, out] -> [B, N, out]
-        return torch.baddbmm(self.bias, x.transpose(0, 1), self.weight).transpose(0, 1)
+        if x.dim() == 2:  # one input for every agent: [B, in] -> [B, G, out]
+            g, n_in, n_out = self.weight.shape
+            w = self.weight.transpose(0, 1).reshape(n_in, g * n_out)
+            y = (x @ w).view(x.shape[0], g, n_out) + self.bias.transpose(0, 1)
+        elif self.groups == 1:
+            y = x @ self.weight[0] + self.bias[0]
+        else:  # [B, N, in] -> [N, B, in] @ [N, in, out] -> [N, B, out] -> [B, N, out]
+            y = torch.baddbmm(self.bias, x.transpose(0, 1), self.weight).transpose(0, 1)
+        return y if self.agent_bias is None else y + self.agent_bias
 
 
 class GroupedMLP(nn.Module):
     """``in -> hidden x layers (activation) -> out``, per group; the last layer's gain is set by
-    the caller (0.01 for policy logits, 1 for values, as in the PPO implementation details)."""
+    the caller (0.01 for policy logits, 1 for values, as in the PPO implementation details).
+    ``agent_ids`` goes to the first layer (see ``GroupedLinear``)."""
 
     def __init__(
         self,
@@ -47,6 +70,7 @@ class GroupedMLP(nn.Module):
         layers: int,
         activation: str = "tanh",
         out_gain: float = 1.0,
+        agent_ids: int = 0,
     ) -> None:
         super().__init__()
         if activation not in ACTIVATIONS:
@@ -55,10 +79,15 @@ class GroupedMLP(nn.Module):
             )
         blocks: list[nn.Module] = []
         width = n_in
-        for _ in range(layers):
-            blocks += [GroupedLinear(groups, width, hidden), ACTIVATIONS[activation]()]
+        for layer in range(layers):
+            ids = agent_ids if layer == 0 else 0
+            blocks += [
+                GroupedLinear(groups, width, hidden, agent_ids=ids),
+                ACTIVATIONS[activation](),
+            ]
             width = hidden
-        blocks.append(GroupedLinear(groups, width, n_out, gain=out_gain))
+        ids = agent_ids if layers == 0 else 0
+        blocks.append(GroupedLinear(groups, width, n_out, gain=out_gain, agent_ids=ids))
         self.net = nn.Sequential(*blocks)
 
     def forward(self, x: Tensor) -> Tensor:
