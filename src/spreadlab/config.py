@@ -280,7 +280,7 @@ class RunConfig:
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
-    "fast": {"algo": {"name": "ippo"}},
+    "fast": {"algo": {"name": "ippo"}, "train": {"env_steps": 30_000_000}},
     # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
     # documented in docs/training.md.
     "paper": {
@@ -293,6 +293,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "activation": "relu",
             "share_parameters": False,
             "centralized_critic": True,
+            "critic_heads": False,
             "normalize_obs": False,
             "lr": 1e-3,
             "anneal_lr": False,

@@ -29,7 +29,7 @@ from spreadlab.eval.rollout import Policy
 class IPPOConfig:
     """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset)."""
 
-    num_envs: int = 256
+    num_envs: int = 2048
     """Parallel envs per rollout."""
     rollout_steps: int = 25
     """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
@@ -43,17 +43,17 @@ class IPPOConfig:
     """One actor and one critic for all agents, with a one-hot agent id as input."""
     centralized_critic: bool = True
     """Critic sees the global state (all observations); False: only the agent's own."""
-    critic_heads: bool = False
+    critic_heads: bool = True
     """One centralised critic network with a value head per agent (the agents' critics share
     everything but the last layer: about a third of the critic's work at N=3); False: a whole
     critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Adam learning rate (annealed linearly to 0 when ``anneal_lr``)."""
     anneal_lr: bool = True
     """Linear learning-rate decay to 0 over the budget."""
-    epochs: int = 10
+    epochs: int = 4
     """Passes over each rollout."""
     minibatches: int = 4
     """Minibatches per pass."""
