@@ -1,8 +1,8 @@
 """The ``spreadlab`` command.
 
 Commands: ``train`` (a run directory from a config), ``eval`` (score a run's policy),
-``bench env`` (environment throughput beside mpe2 and VMAS). Reports, comparisons and sweeps
-arrive with their issues; each is a subcommand here.
+``report`` (one offline page for run directories), ``bench env`` (environment throughput beside
+mpe2 and VMAS). Comparisons and sweeps arrive with their issues; each is a subcommand here.
 
 Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
 traceback.
@@ -210,6 +210,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.set_defaults(handler=_eval)
 
+    report = commands.add_parser(
+        "report",
+        help="one offline HTML page (figures, metrics over seeds) for run directories",
+        description="Write one self-contained page for the given run directories: settings, "
+        "budget and wall-clock, every figure (interactive; PNGs under figures/ beside the page) "
+        "and the final-evaluation metrics aggregated over seeds (mean +- std, IQM with a "
+        "bootstrap 95%% CI). Runs whose configs differ only by seed are one group.",
+    )
+    report.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    report.add_argument(
+        "-o",
+        "--output",
+        help="the page (default: RUN_DIR/report.html for one run, ./report.html for several)",
+    )
+    report.add_argument("--title", default="spreadlab report", help="page title")
+    report.set_defaults(handler=_report)
+
     bench = commands.add_parser("bench", help="measure throughput (prints figures)")
     targets = bench.add_subparsers(dest="target", metavar="TARGET", parser_class=_Parser)
     targets.required = True
@@ -241,6 +258,28 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
     env.set_defaults(handler=_bench_env)
     return parser
+
+
+def _report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.analysis.report import build_report
+
+    if args.output:
+        out = Path(args.output)
+    elif len(args.run_dirs) == 1:
+        out = Path(args.run_dirs[0]) / "report.html"
+    else:
+        out = Path("report.html")
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise UsageError(f"--output must end in .html, got {str(out)!r}")
+
+    def say(message: str) -> None:
+        print(f"spreadlab: {message}", file=sys.stderr, flush=True)
+
+    path = build_report(args.run_dirs, out, title=args.title, say=say)
+    print(path)
+    return 0
 
 
 def _bench_env(args: argparse.Namespace) -> int:

@@ -101,4 +101,8 @@ def test_fast_preset_iterates_on_the_compiled_env():
     assert trainer.env.compiled
     row = trainer.iterate()
     assert row["train/episodes"] == 16.0
+    # Per-agent training returns (the paper's per-agent reward curves) add up to the team's.
+    per_agent = [row[f"train/agent_return/{i}"] for i in range(3)]
+    assert sum(per_agent) == pytest.approx(row["train/team_return"])
+    assert row["train/agent_return"] == pytest.approx(row["train/team_return"] / 3)
     assert dataclasses.asdict(cfg.algo)["share_parameters"] is True

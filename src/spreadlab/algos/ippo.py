@@ -145,7 +145,7 @@ class Rollout:
     values: Tensor  # [T, E, N]
     advantages: Tensor  # [T, E, N]
     returns: Tensor  # [T, E, N]
-    episode_returns: Tensor  # [K] team returns of the episodes that ended in this rollout
+    episode_returns: Tensor  # [K, N] per-agent returns of the episodes that ended in this rollout
 
 
 def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
@@ -182,7 +182,7 @@ def collect(
             end_l.append(terminated | truncated)
             final_l.append(info["final_obs"])
             if bool(truncated.any()):
-                done_returns.append(info["episode_return"][truncated].sum(-1))
+                done_returns.append(info["episode_return"][truncated])
         final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
         shape = (t_len, env.num_envs, env.n_agents)
         next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(shape)
@@ -201,7 +201,8 @@ def collect(
             advantages = returns - values
     if agent.obs_norm is not None:
         agent.obs_norm.update(final)
-    episode_returns = torch.cat(done_returns) if done_returns else rewards.new_zeros(0)
+    empty = rewards.new_zeros(0, env.n_agents)
+    episode_returns = torch.cat(done_returns) if done_returns else empty
     return Rollout(
         torch.stack(obs_l),
         torch.stack(act_l),
@@ -340,10 +341,12 @@ class IPPOTrainer:
         t2 = time.perf_counter()
         self.iteration += 1
         if batch.episode_returns.numel():
-            team = float(batch.episode_returns.mean())
-            row["train/team_return"] = team
-            row["train/agent_return"] = team / self.env_cfg.n_agents
-            row["train/episodes"] = float(batch.episode_returns.numel())
+            per_agent = batch.episode_returns.mean(0).tolist()  # [N]
+            row["train/team_return"] = sum(per_agent)
+            row["train/agent_return"] = sum(per_agent) / len(per_agent)
+            for i, value in enumerate(per_agent):
+                row[f"train/agent_return/{i}"] = value
+            row["train/episodes"] = float(batch.episode_returns.shape[0])
         row["train/lr"] = self.optimizer.param_groups[0]["lr"]
         row["train/entropy_coef"] = entropy_coef
         row["time/rollout_s"] = t1 - t0

@@ -1,0 +1,258 @@
+"""The figures of a run, or of several seeds of a run: each function reads ``Run`` objects (run
+directories on disk) and returns a ``FigureSpec`` with the arrays it plots.
+
+Reward scale, everywhere: per-agent rewards exactly as simple_spread_v3 pays them (no rescaling);
+an episode's agent return is its team return (the sum over agents and steps) divided by N. A
+random policy scores about -27 per agent over 25 steps at the default settings (FINDINGS.md).
+Distances are in the env's world units (agents and landmarks start in [-1, 1]^2).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from spreadlab.analysis.aggregate import band, moving_average
+from spreadlab.analysis.figure import FigureSpec, Panel, Trace, color
+from spreadlab.analysis.runs import Run
+from spreadlab.eval.metrics import (
+    FAILURE_CLASSES,
+    VISITATION_BINS,
+    VISITATION_RANGE,
+    Episodes,
+    compute_metrics,
+)
+
+STEPS = "env steps, millions (joint steps over all parallel envs)"
+LIMITS = (-1.6, 1.6)
+"""Axis range of trajectory panels (every episode on the same scale)."""
+
+
+def by_group(runs: list[Run]) -> dict[str, list[Run]]:
+    """Runs grouped by their config apart from the seed, in first-seen order, keyed by a display
+    name: ``algo (preset)``, numbered when two different configs share one."""
+    by_key: dict[str, list[Run]] = defaultdict(list)
+    for run in runs:
+        by_key[run.config_key].append(run)
+    named: dict[str, list[Run]] = {}
+    for members in by_key.values():
+        name, number = members[0].name, 1
+        while name in named:
+            number += 1
+            name = f"{members[0].name} #{number}"
+        named[name] = members
+    return named
+
+
+def _return_label(runs: list[Run]) -> str:
+    cycles = {int(r.config.get("env", {}).get("max_cycles", 25)) for r in runs}
+    ratio = {float(r.config.get("env", {}).get("local_ratio", 0.5)) for r in runs}
+    steps = "/".join(str(c) for c in sorted(cycles))
+    lr = "/".join(f"{v:g}" for v in sorted(ratio))
+    return f"agent return per {steps}-step episode (local_ratio {lr})"
+
+
+def _seed_band(name: str, runs: list[Run], key: str, index: int, smooth: int = 1) -> list[Trace]:
+    """Mean over the group's seeds (line) and mean -+ std (band) of ``key`` against env steps."""
+    curves = []
+    for run in runs:
+        x, y = run.series(key)
+        if x.size:
+            curves.append((x / 1e6, moving_average(y, smooth) if smooth > 1 else y))
+    if not curves:
+        return []
+    x, mean, low, high = band(curves)
+    name += f" ({len(curves)} seeds)" if len(curves) > 1 else ""
+    c = color(index)
+    return [
+        Trace("band", x, low, y_high=high, color=c, name=name),
+        Trace("line", x, mean, name=name, color=c, width=2.0),
+    ]
+
+
+def curve_over_training(
+    runs: list[Run],
+    key: str,
+    name: str,
+    title: str,
+    ylabel: str,
+    smooth: int = 1,
+    ylim: tuple[float, float] | None = None,
+) -> FigureSpec:
+    """Any logged ``key`` against env steps, one mean-and-band per group of seeds."""
+    traces: list[Trace] = []
+    for i, (group, members) in enumerate(by_group(runs).items()):
+        traces += _seed_band(group, members, key, i, smooth)
+    where = "greedy evaluation" if key.startswith("eval/") else "training rollouts"
+    smoothing = f", trailing mean over {smooth} points" if smooth > 1 else ""
+    panel = Panel(traces, "", STEPS, ylabel, ylim=ylim)
+    caption = f"{key} from {where}{smoothing}; band: mean ± std over seeds."
+    return FigureSpec(name, title, [panel], caption=caption)
+
+
+def training_curve(runs: list[Run], windows: tuple[int, ...] = (20, 100)) -> FigureSpec:
+    """Training agent return per iteration and its trailing moving averages (windows in rows)."""
+    traces: list[Trace] = []
+    for i, (group, members) in enumerate(by_group(runs).items()):
+        run = members[0]
+        x, y = run.series("train/agent_return")
+        x = x / 1e6
+        traces.append(Trace("line", x, y, f"{group} seed {run.seed}", color(i), width=0.8,
+                            opacity=0.35))  # fmt: skip
+        for j, window in enumerate(windows):
+            traces.append(
+                Trace("line", x, moving_average(y, window), f"moving average {window}",
+                      color(i), width=1.2 + j)
+            )  # fmt: skip
+    caption = (
+        "Mean agent return of the episodes finished in each training iteration (first seed of each "
+        f"group), with trailing moving averages over {', '.join(map(str, windows))} iterations."
+    )
+    panel = Panel(traces, "", STEPS, _return_label(runs))
+    return FigureSpec("training_curve", "Training curve", [panel], caption=caption)
+
+
+def agent_rewards(runs: list[Run]) -> FigureSpec:
+    """Per-agent training returns (``train/agent_return/<i>``), one panel per group."""
+    panels = []
+    for group, members in by_group(runs).items():
+        traces: list[Trace] = []
+        for i in range(members[0].n_agents):
+            curve = _seed_band(group, members, f"train/agent_return/{i}", i, smooth=20)
+            for t in curve:
+                t.name, t.color = f"agent {i}", color(i)
+            traces += curve
+        panels.append(Panel(traces, group, STEPS, _return_label(members)))
+    caption = (
+        "Each agent's return in training rollouts (trailing mean over 20 iterations); "
+        "band: mean ± std over seeds."
+    )
+    return FigureSpec("agent_rewards", "Per-agent reward", panels, caption=caption)
+
+
+def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -> FigureSpec:
+    """The first ``count`` evaluation episodes, one panel each: agent paths (circle at the
+    start), landmarks as X."""
+    panels = []
+    success = compute_metrics(_first(episodes, count)).success
+    for e in range(min(count, episodes.num_episodes)):
+        traces = []
+        for i in range(episodes.n_agents):
+            path = episodes.agent_pos[e, :, i]
+            traces.append(Trace("line", path[:, 0], path[:, 1], f"agent {i}", color(i)))
+            traces.append(Trace("scatter", path[:1, 0], path[:1, 1], f"agent {i}", color(i),
+                                width=0.6, legend=False))  # fmt: skip
+        marks = episodes.landmark_pos[e]
+        traces.append(Trace("scatter", marks[:, 0], marks[:, 1], "landmark", "#000000", marker="x"))
+        title = f"episode {e} ({'success' if success[e] else 'fail'})"
+        panels.append(Panel(traces, title, "x", "y", equal_aspect=True, xlim=LIMITS, ylim=LIMITS))
+    caption = (
+        f"{run.label}: the first {len(panels)} saved evaluation episodes, one colour per agent, "
+        "circles at the start, X at the landmarks; success as defined in DESIGN.md (final step)."
+    )
+    return FigureSpec("trajectories", "Evaluation trajectories", panels, cols=cols, caption=caption)
+
+
+def visitation_heatmap(run: Run, episodes: Episodes, count: int = 100) -> FigureSpec:
+    """Counts of agent positions over the first ``count`` evaluation episodes (every step)."""
+    shown = _first(episodes, count)
+    counts = compute_metrics(shown).visitation
+    edges = np.linspace(-VISITATION_RANGE, VISITATION_RANGE, VISITATION_BINS + 1)
+    trace = Trace("heatmap", edges, edges, "agent-steps", z=counts, legend=False)
+    panel = Panel([trace], "", "x (world units)", "y (world units)", equal_aspect=True)
+    caption = (
+        f"{run.label}: where the agents were, all agents and steps of {shown.num_episodes} "
+        f"evaluation episodes, {VISITATION_BINS}x{VISITATION_BINS} bins over "
+        f"[-{VISITATION_RANGE:g}, {VISITATION_RANGE:g}]^2."
+    )
+    return FigureSpec("visitation", "Visitation heatmap", [panel], caption=caption)
+
+
+def action_distribution(run: Run, episodes: Episodes) -> FigureSpec:
+    """Fraction of each action per agent over the saved evaluation episodes."""
+    hist = compute_metrics(episodes).action_hist.astype(float)  # [N, 5]
+    freq = hist / np.maximum(hist.sum(axis=1, keepdims=True), 1)
+    n = freq.shape[0]
+    width = 0.8 / n
+    traces = [
+        Trace("bar", np.arange(5) + (i - (n - 1) / 2) * width, freq[i], f"agent {i}", color(i),
+              width=width)
+        for i in range(n)
+    ]  # fmt: skip
+    panel = Panel(traces, "", "action (0 no-op, 1 -x, 2 +x, 3 -y, 4 +y)", "fraction of steps")
+    caption = f"{run.label}: actions taken in {episodes.num_episodes} evaluation episodes."
+    return FigureSpec("actions", "Action distribution", [panel], caption=caption)
+
+
+def success_and_coverage(runs: list[Run]) -> FigureSpec:
+    panels = []
+    for key, label in (("eval/success", "success (final step)"), ("eval/coverage", "coverage")):
+        traces: list[Trace] = []
+        for i, (group, members) in enumerate(by_group(runs).items()):
+            traces += _seed_band(group, members, key, i)
+        panels.append(Panel(traces, label, STEPS, label, ylim=(0.0, 1.0)))
+    caption = (
+        "Greedy evaluation during training (DESIGN.md definitions, delta 0.1); "
+        "band: mean ± std over seeds."
+    )
+    return FigureSpec("success_coverage", "Success and coverage", panels, cols=2, caption=caption)
+
+
+def failure_classes(runs: list[Run]) -> FigureSpec:
+    """Why the failed final-evaluation episodes failed, per group (mean fraction over seeds)."""
+    traces = []
+    groups = by_group(runs)
+    width = 0.8 / max(len(groups), 1)
+    for i, (group, members) in enumerate(groups.items()):
+        values = [
+            float(np.nanmean([r.final_eval.get(f"failure/{c}", np.nan) for r in members]))
+            for c in FAILURE_CLASSES
+        ]
+        x = np.arange(len(FAILURE_CLASSES)) + (i - (len(groups) - 1) / 2) * width
+        traces.append(Trace("bar", x, np.asarray(values), group, color(i), width=width))
+    panel = Panel(traces, "", "0 far, 1 contention, 2 indecision", "fraction of failed episodes")
+    caption = (
+        "Final evaluation: each unsuccessful episode gets one class (DESIGN.md): far, "
+        "contention, indecision; mean over seeds."
+    )
+    return FigureSpec("failures", "Failure classes", [panel], caption=caption)
+
+
+def all_figures(runs: list[Run]) -> list[FigureSpec]:
+    """Every figure the runs have data for (episode figures from the first run with episodes)."""
+    specs = [training_curve(runs)]
+    if any(r.has("train/agent_return/0") for r in runs):
+        specs.append(agent_rewards(runs))
+    for key, name, title, ylabel, smooth in (
+        ("eval/inter_agent_distance", "inter_agent_distance", "Inter-agent distance",
+         "mean pairwise distance (world units)", 20),
+        ("eval/entropy", "entropy", "Policy entropy", "nats (max ln 5 = 1.609)", 1),
+        ("eval/collisions", "collisions", "Collisions", "agent pairs in contact per episode", 1),
+    ):  # fmt: skip
+        if any(r.has(key) for r in runs):
+            specs.append(curve_over_training(runs, key, name, title, ylabel, smooth))
+    if any(r.has("eval/success") for r in runs):
+        specs.append(success_and_coverage(runs))
+    if any(r.final_eval for r in runs):
+        specs.append(failure_classes(runs))
+    for run in runs:
+        episodes = run.episodes()
+        if episodes is not None:
+            specs += [
+                trajectories(run, episodes),
+                visitation_heatmap(run, episodes),
+                action_distribution(run, episodes),
+            ]
+            break
+    return specs
+
+
+def _first(episodes: Episodes, count: int) -> Episodes:
+    return Episodes(
+        agent_pos=episodes.agent_pos[:count],
+        landmark_pos=episodes.landmark_pos[:count],
+        rewards=episodes.rewards[:count],
+        actions=episodes.actions[:count],
+        probs=None if episodes.probs is None else episodes.probs[:count],
+    )

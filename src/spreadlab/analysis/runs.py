@@ -1,0 +1,148 @@
+"""A run directory, read back: its config, its metrics rows, its status and its saved episodes."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from spreadlab.eval.metrics import Episodes
+from spreadlab.training import RunPaths, load_episodes
+
+STEP_KEY = "train/env_steps"
+"""The x axis of every training curve: joint env steps over all parallel envs."""
+
+
+class AnalysisError(ValueError):
+    """A run directory that cannot be analysed (reported as one line, exit status 2)."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run directory. Rows are ``metrics.jsonl`` as written (one per training iteration)."""
+
+    root: Path
+    config: dict[str, Any]
+    rows: list[dict[str, Any]]
+    status: dict[str, Any]
+
+    @property
+    def seed(self) -> int:
+        return int(self.config.get("seed", 0))
+
+    @property
+    def algo(self) -> str:
+        algo = self.config.get("algo", {})
+        return str(algo.get("name", "?")) if isinstance(algo, dict) else str(algo)
+
+    @property
+    def preset(self) -> str:
+        return str(self.config.get("preset", ""))
+
+    @property
+    def name(self) -> str:
+        """``algo (preset)``: how a group of seeds is called in figures and tables."""
+        return f"{self.algo} ({self.preset})" if self.preset else self.algo
+
+    @property
+    def config_key(self) -> str:
+        """The config without the seed: runs with equal keys are seeds of one experiment."""
+        rest = {k: v for k, v in self.config.items() if k != "seed"}
+        return json.dumps(rest, sort_keys=True, default=str)
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} seed {self.seed}"
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.config.get("env", {}).get("n_agents", 3))
+
+    def series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(env_steps, values)`` of the rows that hold ``key`` (null values are NaN)."""
+        steps, values = [], []
+        for row in self.rows:
+            if key in row and STEP_KEY in row:
+                steps.append(float(row[STEP_KEY]))
+                values.append(np.nan if row[key] is None else float(row[key]))
+        return np.asarray(steps), np.asarray(values)
+
+    def has(self, key: str) -> bool:
+        return any(key in row for row in self.rows)
+
+    @cached_property
+    def final_eval(self) -> dict[str, float]:
+        """The final greedy evaluation's summary (``eval/final_greedy.json``), or {}."""
+        path = RunPaths(self.root).eval / "final_greedy.json"
+        if not path.is_file():
+            return {}
+        return {k: (np.nan if v is None else float(v)) for k, v in _read_json(path).items()}
+
+    def episodes(self, name: str = "final_greedy") -> Episodes | None:
+        """Saved evaluation episodes ``eval/<name>.npz``, or None when there are none."""
+        path = RunPaths(self.root).eval / f"{name}.npz"
+        if not path.is_file():
+            return None
+        try:
+            return load_episodes(path)
+        except (OSError, ValueError, KeyError) as err:
+            raise AnalysisError(f"{path}: unreadable episode archive ({err})") from None
+
+    @property
+    def wall_clock_s(self) -> float:
+        """Training time: the sum of the rows' rollout and update times (evaluation excluded)."""
+        return float(
+            sum(row.get("time/rollout_s", 0.0) + row.get("time/update_s", 0.0) for row in self.rows)
+        )
+
+    @property
+    def env_steps(self) -> int:
+        return int(self.rows[-1][STEP_KEY]) if self.rows and STEP_KEY in self.rows[-1] else 0
+
+
+def load_run(path: str | Path) -> Run:
+    """Read a run directory, or an AnalysisError naming what is missing or broken."""
+    paths = RunPaths(Path(path))
+    if not paths.config.is_file():
+        raise AnalysisError(f"{path}: not a run directory (no config.yaml)")
+    try:
+        config = yaml.safe_load(paths.config.read_text()) or {}
+    except yaml.YAMLError:
+        raise AnalysisError(f"{paths.config}: not valid YAML") from None
+    if not isinstance(config, dict):
+        raise AnalysisError(f"{paths.config}: expected a mapping at the top level")
+    rows = []
+    if paths.metrics.is_file():
+        for number, line in enumerate(paths.metrics.read_text().splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except ValueError:
+                raise AnalysisError(f"{paths.metrics}: line {number} is not JSON") from None
+            if not isinstance(row, dict):
+                raise AnalysisError(f"{paths.metrics}: line {number} is not a JSON object")
+            rows.append(row)
+    status = _read_json(paths.status) if paths.status.is_file() else {}
+    return Run(paths.root, config, rows, status)
+
+
+def load_runs(paths: list[str | Path]) -> list[Run]:
+    if not paths:
+        raise AnalysisError("no run directories given")
+    return [load_run(p) for p in paths]
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except ValueError:
+        raise AnalysisError(f"{path}: not valid JSON") from None
+    if not isinstance(data, dict):
+        raise AnalysisError(f"{path}: expected a JSON object")
+    return data

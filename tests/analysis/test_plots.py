@@ -1,0 +1,143 @@
+"""Each figure plots what the run directories hold (values checked, not only files)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spreadlab.analysis import plots
+from spreadlab.analysis.aggregate import moving_average
+from spreadlab.analysis.figure import save, to_matplotlib, to_plotly
+from spreadlab.analysis.runs import AnalysisError, load_run, load_runs
+
+from .conftest import N, T, episodes
+
+
+def lines(spec, panel=0):
+    return [t for t in spec.panels[panel].traces if t.kind == "line"]
+
+
+def test_training_curve_is_the_logged_return_and_its_moving_averages(run_dirs):
+    runs = load_runs(run_dirs)
+    spec = plots.training_curve(runs, windows=(20, 100))
+    raw, ma20, ma100 = lines(spec)
+    expected = -20.0 + np.arange(1, 31)  # seed 0's train/agent_return
+    np.testing.assert_allclose(raw.y, expected)
+    np.testing.assert_allclose(raw.x, np.arange(1, 31) * 1000 / 1e6)
+    # Trailing mean of the last 20 of 1..30 at the end: mean(11..30) - 20 = 0.5.
+    assert ma20.y[-1] == pytest.approx(0.5)
+    assert ma100.y[-1] == pytest.approx(np.mean(expected))
+    # The drawn matplotlib line holds the same numbers.
+    ax = to_matplotlib(spec).axes[0]
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), expected)
+
+
+def test_agent_rewards_average_the_seeds_per_agent(run_dirs):
+    spec = plots.agent_rewards(load_runs(run_dirs))
+    means = lines(spec)
+    assert [t.name for t in means] == [f"agent {i}" for i in range(N)]
+    for i, trace in enumerate(means):
+        # Seeds differ by +1 everywhere, so the mean is seed 0's smoothed curve + 0.5.
+        seed0 = moving_average(-20.0 + np.arange(1, 31) + i, 20)
+        np.testing.assert_allclose(np.interp(0.03, trace.x, trace.y), seed0[-1] + 0.5)
+    bands = [t for t in spec.panels[0].traces if t.kind == "band"]
+    # std over two seeds 1 apart (ddof 1) is sqrt(0.5) everywhere.
+    np.testing.assert_allclose(bands[0].y_high - bands[0].y, 2 * np.sqrt(0.5), rtol=1e-6)
+
+
+def test_success_and_coverage_over_training(run_dirs):
+    spec = plots.success_and_coverage(load_runs(run_dirs))
+    success = lines(spec, 0)[0]
+    np.testing.assert_allclose(success.x, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(success.y, np.array([0.1, 0.2, 0.3]) + 0.5)  # seeds +0 and +1
+    coverage = lines(spec, 1)[0]
+    np.testing.assert_allclose(coverage.y, [0.2, 0.4, 0.6])
+    assert "2 seeds" in success.name
+
+
+def test_trajectories_draw_the_saved_positions_and_landmarks(run_dirs):
+    run = load_run(run_dirs[0])
+    ep = run.episodes()
+    spec = plots.trajectories(run, ep, count=3, cols=3)
+    assert len(spec.panels) == 3
+    first = spec.panels[0]
+    path = [t for t in first.traces if t.kind == "line"][1]  # agent 1
+    np.testing.assert_allclose(path.x, ep.agent_pos[0, :, 1, 0])
+    np.testing.assert_allclose(path.y, ep.agent_pos[0, :, 1, 1])
+    marks = next(t for t in first.traces if t.name == "landmark")
+    assert marks.marker == "x"
+    np.testing.assert_allclose(np.c_[marks.x, marks.y], ep.landmark_pos[0])
+    assert first.title == "episode 0 (success)"
+    assert spec.panels[1].title == "episode 1 (fail)"
+
+
+def test_visitation_counts_every_agent_step(run_dirs):
+    run = load_run(run_dirs[0])
+    spec = plots.visitation_heatmap(run, run.episodes(), count=100)
+    heat = spec.panels[0].traces[0]
+    assert heat.z.sum() == 4 * T * N  # all 4 saved episodes, every step and agent, in range
+    # The final positions of episodes 1-3 (all agents at (1.4, 1.4)) fall in one bin.
+    col = np.searchsorted(heat.x, 1.4, side="right") - 1
+    assert heat.z[col, col] == 3 * N
+
+
+def test_action_distribution_per_agent(run_dirs):
+    run = load_run(run_dirs[0])
+    spec = plots.action_distribution(run, run.episodes())
+    bars = spec.panels[0].traces
+    np.testing.assert_allclose(bars[0].y, [0, 1, 0, 0, 0])  # agent 0 always -x
+    np.testing.assert_allclose(bars[1].y, [3 / 5, 0, 0, 0, 2 / 5])  # +y twice in 5 steps
+    np.testing.assert_allclose(bars[2].y, [1, 0, 0, 0, 0])
+
+
+def test_failure_classes_come_from_the_final_evaluation(run_dirs):
+    spec = plots.failure_classes(load_runs(run_dirs))
+    (bars,) = spec.panels[0].traces
+    np.testing.assert_allclose(bars.y, [1.0, 0.0, 0.0])
+
+
+def test_different_configs_are_different_groups(run_dirs, tmp_path):
+    from .conftest import write_run
+
+    other = write_run(tmp_path / "other", 0, offset=5.0)
+    text = (other / "config.yaml").read_text().replace("max_cycles: 25", "max_cycles: 50")
+    (other / "config.yaml").write_text(text)
+    groups = plots.by_group(load_runs([*run_dirs, other]))
+    assert list(groups) == ["ippo (fast)", "ippo (fast) #2"]
+    assert [len(g) for g in groups.values()] == [2, 1]
+
+
+def test_every_figure_saves_a_png_and_an_offline_page(run_dirs, tmp_path):
+    specs = plots.all_figures(load_runs(run_dirs))
+    names = {s.name for s in specs}
+    assert {"training_curve", "agent_rewards", "inter_agent_distance", "success_coverage",
+            "failures", "trajectories", "visitation", "actions"} <= names  # fmt: skip
+    out = tmp_path / "figures"
+    for spec in specs:
+        png, html = save(spec, out)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        page = html.read_text()
+        assert 'src="plotly.min.js"' in page and "https://" not in page
+    assert (out / "plotly.min.js").stat().st_size > 1_000_000
+    # The interactive figure carries the same data as the spec.
+    spec = plots.training_curve(load_runs(run_dirs))
+    np.testing.assert_allclose(to_plotly(spec).data[0].y, lines(spec)[0].y)
+
+
+def test_unreadable_run_directories_are_named(tmp_path, run_dirs):
+    with pytest.raises(AnalysisError, match="not a run directory"):
+        load_run(tmp_path / "missing")
+    bad = run_dirs[0] / "metrics.jsonl"
+    bad.write_text(bad.read_text() + "{truncated\n")
+    with pytest.raises(AnalysisError, match="line 31 is not JSON"):
+        load_run(run_dirs[0])
+    with pytest.raises(AnalysisError, match="no run directories"):
+        load_runs([])
+
+
+def test_episodes_fixture_is_what_the_docstring_says():
+    from spreadlab.eval.metrics import compute_metrics
+
+    m = compute_metrics(episodes())
+    assert m.success.tolist() == [True, False, False, False]
+    assert m.failure.tolist() == ["", "far", "far", "far"]
