@@ -1,7 +1,8 @@
 """The ``spreadlab`` command.
 
 Commands: ``train`` (a run directory from a config), ``eval`` (score a run's policy),
-``report`` (one offline page for run directories), ``bench env`` (environment throughput beside
+``report`` (one offline page for run directories), ``render`` (an animation of episodes),
+``bench env`` (environment throughput beside
 mpe2 and VMAS). Comparisons and sweeps arrive with their issues; each is a subcommand here.
 
 Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
@@ -227,6 +228,26 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--title", default="spreadlab report", help="page title")
     report.set_defaults(handler=_report)
 
+    render = commands.add_parser(
+        "render",
+        help="animate evaluation episodes (GIF, or MP4 with ffmpeg)",
+        description="Animate a run's evaluation episodes: agents as discs of their true size, "
+        "landmarks, fading trails, a step counter and a success marker. Uses the saved final "
+        "evaluation (eval/final_greedy.npz) or, when there is none or with --rollout, rolls out "
+        "the latest valid checkpoint on fresh seeded episodes.",
+    )
+    render.add_argument("run_dir", metavar="RUN_DIR")
+    render.add_argument("--episodes", type=_positive_int, default=3, help="episodes to show (3)")
+    render.add_argument(
+        "-o", "--output", help="a .gif or .mp4 (default: RUN_DIR/figures/episodes.gif)"
+    )
+    render.add_argument(
+        "--rollout", action="store_true", help="roll out the checkpoint even if episodes are saved"
+    )
+    render.add_argument("--sampled", action="store_true", help="with --rollout: sample actions")
+    render.add_argument("--fps", type=_positive_int, default=8, help="frames per second (8)")
+    render.set_defaults(handler=_render)
+
     bench = commands.add_parser("bench", help="measure throughput (prints figures)")
     targets = bench.add_subparsers(dest="target", metavar="TARGET", parser_class=_Parser)
     targets.required = True
@@ -279,6 +300,31 @@ def _report(args: argparse.Namespace) -> int:
 
     path = build_report(args.run_dirs, out, title=args.title, say=say)
     print(path)
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.analysis.render import render
+    from spreadlab.analysis.runs import load_run
+    from spreadlab.training import rollout_run
+
+    run = load_run(args.run_dir)
+    out = Path(args.output) if args.output else run.root / "figures" / "episodes.gif"
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise UsageError(f"--output must end in .gif or .mp4, got {str(out)!r}")
+    episodes = None if args.rollout else run.episodes()
+    source = "saved final evaluation"
+    if episodes is None:
+        episodes = rollout_run(run.root, args.episodes, greedy=not args.sampled)
+        source = f"{'sampled' if args.sampled else 'greedy'} rollout of the latest checkpoint"
+
+    def say(message: str) -> None:
+        print(f"spreadlab: {message}", file=sys.stderr, flush=True)
+
+    title = f"{run.label}: {source}"
+    print(render(episodes, out, count=args.episodes, fps=args.fps, title=title, say=say))
     return 0
 
 

@@ -391,8 +391,8 @@ def build_trainer(cfg: RunConfig) -> Any:
     return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 
 
-def evaluate_run(run_dir: Path, episodes: int, greedy: bool = True) -> dict[str, float]:
-    """Evaluate a run's latest valid checkpoint; saves the episodes and metrics under eval/."""
+def _restored(run_dir: Path) -> tuple[Any, RunConfig]:
+    """The trainer of a run directory at its latest valid checkpoint, and the run's config."""
     from spreadlab.config import load_yaml, resolve
 
     paths = RunPaths(run_dir)
@@ -404,6 +404,19 @@ def evaluate_run(run_dir: Path, episodes: int, greedy: bool = True) -> dict[str,
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
     trainer = build_trainer(cfg)
     trainer.load_state_dict(found[1]["trainer"])
+    return trainer, cfg
+
+
+def rollout_run(run_dir: Path, episodes: int, greedy: bool = True) -> Episodes:
+    """Fresh seeded evaluation episodes of a run's latest valid checkpoint (nothing written)."""
+    trainer, cfg = _restored(run_dir)
+    return evaluate(trainer, cfg, episodes, greedy, salt=0)[0]
+
+
+def evaluate_run(run_dir: Path, episodes: int, greedy: bool = True) -> dict[str, float]:
+    """Evaluate a run's latest valid checkpoint; saves the episodes and metrics under eval/."""
+    paths = RunPaths(run_dir)
+    trainer, cfg = _restored(run_dir)
     recorded, summary = evaluate(trainer, cfg, episodes, greedy, salt=0)
     paths.eval.mkdir(exist_ok=True)
     name = f"{'greedy' if greedy else 'sampled'}_{episodes}"
