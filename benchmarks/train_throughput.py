@@ -18,6 +18,11 @@ import time
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer, evaluate
 
+JAXMARL = 49_000
+"""JaxMARL 0.2.0's feed-forward IPPO on MPE_simple_spread_v3, joint env steps/s end to end on this
+2-core machine, as measured in FINDINGS.md (a reference figure, not re-measured here: JAX is not
+a dependency)."""
+
 
 def throughput(overrides: list[str], seconds: float) -> tuple[float, int]:
     """Training env steps/s over about ``seconds`` of iterations (after one warm-up iteration)."""
@@ -80,12 +85,20 @@ def main() -> None:
         ("paper preset, pettingzoo backend", ["preset=paper"]),
         ("paper preset, torch backend", ["preset=paper", "env.backend=torch", "env.compile=false"]),
         ("fast preset (torch, compiled)", ["preset=fast"]),
+        (
+            "fast preset with 2,048 envs, 4 epochs, critic heads, lr 2e-3",
+            ["algo.num_envs=2048", "algo.epochs=4", "algo.critic_heads=true", "algo.lr=2e-3"],
+        ),
+        (
+            "JaxMARL's IPPO update (4 epochs x 4 minibatches, critic on own obs), 2,048 envs",
+            ["algo.num_envs=2048", "algo.epochs=4", "algo.centralized_critic=false"],
+        ),
     ]
-    print("| configuration | training env steps/s | steps timed |")
-    print("|---|---:|---:|")
+    print(f"| configuration | training env steps/s | x JaxMARL ({JAXMARL:,}) | steps timed |")
+    print("|---|---:|---:|---:|")
     for name, overrides in rows:
         rate, steps = throughput(overrides, args.seconds)
-        print(f"| {name} | {rate:,.0f} | {steps:,} |", flush=True)
+        print(f"| {name} | {rate:,.0f} | {rate / JAXMARL:.2f} | {steps:,} |", flush=True)
     if not args.skip_success:
         print("\ntime to success, fast preset:")
         extra = [f"train.env_steps={args.success_budget}"] if args.success_budget else []

@@ -2,7 +2,7 @@
 
 Commands: ``train`` (a run directory from a config), ``eval`` (score a run's policy),
 ``report`` (one offline page for run directories), ``render`` (an animation of episodes),
-``bench env`` (environment throughput beside
+``reproduce`` (the paper's protocol end to end), ``bench env`` (environment throughput beside
 mpe2 and VMAS). Comparisons and sweeps arrive with their issues; each is a subcommand here.
 
 Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
@@ -217,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write one self-contained page for the given run directories: settings, "
         "budget and wall-clock, every figure (interactive; PNGs under figures/ beside the page) "
         "and the final-evaluation metrics aggregated over seeds (mean +- std, IQM with a "
-        "bootstrap 95%% CI). Runs whose configs differ only by seed are one group.",
+        "bootstrap 95% CI). Runs whose configs differ only by seed are one group.",
     )
     report.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
     report.add_argument(
@@ -244,9 +244,36 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument(
         "--rollout", action="store_true", help="roll out the checkpoint even if episodes are saved"
     )
-    render.add_argument("--sampled", action="store_true", help="with --rollout: sample actions")
+    render.add_argument(
+        "--sampled", action="store_true", help="roll out sampling actions (implies --rollout)"
+    )
     render.add_argument("--fps", type=_positive_int, default=8, help="frames per second (8)")
     render.set_defaults(handler=_render)
+
+    repro = commands.add_parser(
+        "reproduce",
+        help="the paper's protocol end to end: 5 seeds of preset=paper and preset=fast, a report",
+        description="Train 5 seeds of preset=paper (1,500 episodes on mpe2) and 5 of preset=fast "
+        "into OUT/<preset>-s<seed>, evaluate each on 1,000 episodes, and write OUT/report.html "
+        "whose first table puts the paper's claims beside the measured values, plus "
+        "OUT/claims.json. Finished runs are kept and interrupted ones resumed, so it can be "
+        "rerun after a stop.",
+    )
+    repro.add_argument("--out", default="runs/reproduce", help="folder (runs/reproduce)")
+    repro.add_argument("--seeds", type=_positive_int, default=5, help="seeds per preset (5)")
+    repro.add_argument(
+        "--paper-env-steps",
+        type=_positive_int,
+        default=None,
+        help="budget of the paper preset (its default: 37,500 = 1,500 episodes)",
+    )
+    repro.add_argument(
+        "--fast-env-steps",
+        type=_positive_int,
+        default=None,
+        help="budget of the fast preset (5,000,000: the whole protocol in about half an hour)",
+    )
+    repro.set_defaults(handler=_reproduce)
 
     bench = commands.add_parser("bench", help="measure throughput (prints figures)")
     targets = bench.add_subparsers(dest="target", metavar="TARGET", parser_class=_Parser)
@@ -314,7 +341,7 @@ def _render(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else run.root / "figures" / "episodes.gif"
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise UsageError(f"--output must end in .gif or .mp4, got {str(out)!r}")
-    episodes = None if args.rollout else run.episodes()
+    episodes = None if args.rollout or args.sampled else run.episodes()
     source = "saved final evaluation"
     if episodes is None:
         episodes = rollout_run(run.root, args.episodes, greedy=not args.sampled)
@@ -325,6 +352,20 @@ def _render(args: argparse.Namespace) -> int:
 
     title = f"{run.label}: {source}"
     print(render(episodes, out, count=args.episodes, fps=args.fps, title=title, say=say))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.reproduce import FAST_ENV_STEPS, reproduce
+
+    def say(message: str) -> None:
+        print(f"spreadlab: {message}", file=sys.stderr, flush=True)
+
+    fast = args.fast_env_steps or FAST_ENV_STEPS
+    page = reproduce(Path(args.out), args.seeds, args.paper_env_steps, fast, say=say)
+    print(page)
     return 0
 
 

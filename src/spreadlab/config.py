@@ -280,7 +280,7 @@ class RunConfig:
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
-    "fast": {"algo": {"name": "ippo"}, "train": {"env_steps": 30_000_000}},
+    "fast": {"algo": {"name": "ippo"}},
     # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
     # documented in docs/training.md.
     "paper": {

@@ -403,7 +403,13 @@ def _restored(run_dir: Path) -> tuple[Any, RunConfig]:
     if found is None:
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
     trainer = build_trainer(cfg)
-    trainer.load_state_dict(found[1]["trainer"])
+    try:
+        trainer.load_state_dict(found[1]["trainer"])
+    except (KeyError, ValueError, RuntimeError) as err:
+        raise RunError(
+            f"{found[0].name} does not fit this version's networks for the run's config "
+            f"({first_line(err)}); it was written by another version of spreadlab"
+        ) from None
     return trainer, cfg
 
 

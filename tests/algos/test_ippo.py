@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer, sample
+from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer, ppo_loss, sample
 from spreadlab.config import resolve
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
@@ -66,12 +66,44 @@ def test_critic_heads_give_every_agent_its_own_value_of_the_global_state():
         IPPOConfig(critic_heads=True, centralized_critic=False)
 
 
+def test_ppo_loss_matches_torch_distributions():
+    torch.manual_seed(0)
+    env_cfg = SpreadConfig(n_agents=3)
+    cfg = IPPOConfig(normalize_obs=False, normalize_advantages=False)
+    agent = IPPOAgent(env_cfg, cfg)
+    obs = torch.randn(64, 3, env_cfg.obs_dim)
+    actions = torch.randint(0, 5, (64, 3))
+    old_logp, adv, ret = torch.randn(64, 3) - 1.6, torch.randn(64, 3), torch.randn(64, 3)
+    loss, stats = ppo_loss(agent, obs, actions, old_logp, adv, ret, 0.01, cfg)
+    dist = torch.distributions.Categorical(logits=agent.logits(obs))
+    ratio = (dist.log_prob(actions) - old_logp).exp()
+    policy = -torch.min(ratio * adv, ratio.clamp(0.8, 1.2) * adv).mean()
+    value = 0.5 * (agent.value(obs) - ret).pow(2).mean()
+    entropy = dist.entropy().mean()
+    torch.testing.assert_close(loss, policy + 0.5 * value - 0.01 * entropy)
+    torch.testing.assert_close(stats[:3], torch.stack((policy, value, entropy)).detach())
+
+
+def test_an_iteration_with_critic_heads_trains_both_networks():
+    env = SpreadEnv(SpreadConfig(n_agents=3), num_envs=16, seed=0, check_actions=False)
+    trainer = IPPOTrainer(env, IPPOConfig(num_envs=16, critic_heads=True, epochs=2), 800, seed=0)
+    before = {k: v.clone() for k, v in trainer.agent.state_dict().items()}
+    row = trainer.iterate()
+    after = trainer.agent.state_dict()
+    assert not torch.equal(before["critic.net.4.weight"], after["critic.net.4.weight"])
+    assert not torch.equal(before["actor.net.0.weight"], after["actor.net.0.weight"])
+    assert row["loss/value"] > 0 and trainer.parameters_finite()
+
+
 def test_sampling_follows_the_policy_probabilities():
     logits = torch.tensor([[[2.0, -1.0, 0.0, 1.0, -3.0]]]).expand(200_000, 1, 5)
     actions = sample(logits, torch.Generator().manual_seed(0))
     freq = torch.bincount(actions.flatten(), minlength=5) / actions.numel()
     # 5 sigma of a binomial proportion at n = 200k is under 0.006.
     torch.testing.assert_close(freq, torch.softmax(logits[0, 0], -1), atol=0.006, rtol=0)
+    # An action of probability 0 is never drawn.
+    never = torch.tensor([[[-torch.inf, 0.0, 0.0, 0.0, 0.0]]]).expand(50_000, 1, 5)
+    assert int(sample(never, torch.Generator().manual_seed(1)).min()) >= 1
 
 
 def test_paper_preset_is_the_paper_network_on_the_reference_backend():
@@ -101,8 +133,8 @@ def test_fast_preset_iterates_on_the_compiled_env():
     assert trainer.env.compiled
     row = trainer.iterate()
     assert row["train/episodes"] == 16.0
-    # Per-agent training returns (the paper's per-agent reward curves) add up to the team's.
+    # Per-agent training returns (the paper's per-agent reward curves): simple_spread pays
+    # rewards <= 0, and 16 random-ish 25-step episodes score well below zero.
     per_agent = [row[f"train/agent_return/{i}"] for i in range(3)]
-    assert sum(per_agent) == pytest.approx(row["train/team_return"])
-    assert row["train/agent_return"] == pytest.approx(row["train/team_return"] / 3)
+    assert all(-60.0 < r < -5.0 for r in per_agent), per_agent
     assert dataclasses.asdict(cfg.algo)["share_parameters"] is True

@@ -30,7 +30,9 @@ def episodes() -> Episodes:
     return Episodes(pos, landmarks, rewards, actions)
 
 
-def write_run(root: Path, seed: int, offset: float = 0.0, iterations: int = 30) -> Path:
+def write_run(
+    root: Path, seed: int, offset: float = 0.0, iterations: int = 30, success: float = 0.25
+) -> Path:
     root.mkdir(parents=True)
     config = {"algo": {"name": "ippo"}, "preset": "fast", "seed": seed,
               "env": {"n_agents": N, "max_cycles": 25, "local_ratio": 0.5}}  # fmt: skip
@@ -50,8 +52,9 @@ def write_run(root: Path, seed: int, offset: float = 0.0, iterations: int = 30) 
     (root / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (root / "eval").mkdir()
     save_episodes(root / "eval" / "final_greedy.npz", episodes())
-    final = {"success": 0.25, "failure/far": 1.0, "failure/contention": 0.0,
-             "failure/indecision": 0.0}  # fmt: skip
+    far = 1.0 if success < 0.5 else 0.0  # seeds that fail often fail far; the others contend
+    final = {"success": success, "episodes": 4.0, "failure/far": far,
+             "failure/contention": 1.0 - far, "failure/indecision": 0.0}  # fmt: skip
     (root / "eval" / "final_greedy.json").write_text(json.dumps(final))
     (root / "status.json").write_text(json.dumps({"status": "finished"}))
     return root
@@ -59,5 +62,9 @@ def write_run(root: Path, seed: int, offset: float = 0.0, iterations: int = 30) 
 
 @pytest.fixture
 def run_dirs(tmp_path: Path) -> list[Path]:
-    """Two seeds of one config: seed 1's curves are seed 0's plus 1.0."""
-    return [write_run(tmp_path / "s0", 0), write_run(tmp_path / "s1", 1, offset=1.0)]
+    """Two seeds of one config: seed 1's curves are seed 0's plus 1.0; final success 0.25
+    (3 of 4 episodes failed, all ``far``) and 0.75 (1 failed, ``contention``)."""
+    return [
+        write_run(tmp_path / "s0", 0),
+        write_run(tmp_path / "s1", 1, offset=1.0, success=0.75),
+    ]

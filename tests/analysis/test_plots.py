@@ -90,10 +90,20 @@ def test_action_distribution_per_agent(run_dirs):
     np.testing.assert_allclose(bars[2].y, [1, 0, 0, 0, 0])
 
 
-def test_failure_classes_come_from_the_final_evaluation(run_dirs):
+def test_failure_classes_pool_the_failed_episodes_of_all_seeds(run_dirs):
     spec = plots.failure_classes(load_runs(run_dirs))
     (bars,) = spec.panels[0].traces
-    np.testing.assert_allclose(bars.y, [1.0, 0.0, 0.0])
+    # Seed 0 failed 3 episodes (far), seed 1 failed 1 (contention): 3/4 far, 1/4 contention.
+    np.testing.assert_allclose(bars.y, [0.75, 0.25, 0.0])
+
+
+def test_device_and_logging_do_not_split_a_group(run_dirs):
+    config = run_dirs[1] / "config.yaml"
+    config.write_text(config.read_text() + "log:\n  progress: off\n")
+    config.write_text(
+        config.read_text().replace("local_ratio: 0.5", "local_ratio: 0.5\n  device: cuda")
+    )
+    assert list(plots.by_group(load_runs(run_dirs))) == ["ippo (fast)"]
 
 
 def test_different_configs_are_different_groups(run_dirs, tmp_path):
@@ -127,10 +137,17 @@ def test_every_figure_saves_a_png_and_an_offline_page(run_dirs, tmp_path):
 def test_unreadable_run_directories_are_named(tmp_path, run_dirs):
     with pytest.raises(AnalysisError, match="not a run directory"):
         load_run(tmp_path / "missing")
-    bad = run_dirs[0] / "metrics.jsonl"
-    bad.write_text(bad.read_text() + "{truncated\n")
-    with pytest.raises(AnalysisError, match="line 31 is not JSON"):
+    metrics = run_dirs[0] / "metrics.jsonl"
+    good = metrics.read_text()
+    metrics.write_text(good + '{"iteration": 31, "train/env')  # killed mid-write: dropped
+    assert len(load_run(run_dirs[0]).rows) == 30
+    metrics.write_text("{broken\n" + good)
+    with pytest.raises(AnalysisError, match="line 1 is not JSON"):
         load_run(run_dirs[0])
+    config = run_dirs[1] / "config.yaml"
+    config.write_text(config.read_text().replace("env:", "env: 5\nold_env:"))
+    with pytest.raises(AnalysisError, match="env must be a mapping"):
+        load_run(run_dirs[1])
     with pytest.raises(AnalysisError, match="no run directories"):
         load_runs([])
 
@@ -141,3 +158,14 @@ def test_episodes_fixture_is_what_the_docstring_says():
     m = compute_metrics(episodes())
     assert m.success.tolist() == [True, False, False, False]
     assert m.failure.tolist() == ["", "far", "far", "far"]
+
+
+def test_episode_figures_come_once_per_group(run_dirs, tmp_path):
+    from .conftest import write_run
+
+    other = write_run(tmp_path / "other", 0)
+    text = (other / "config.yaml").read_text().replace("preset: fast", "preset: paper")
+    (other / "config.yaml").write_text(text)
+    names = [s.name for s in plots.all_figures(load_runs([*run_dirs, other]))]
+    assert names.count("trajectories-1") == names.count("trajectories-2") == 1
+    assert "visitation-2" in names and "actions-1" in names

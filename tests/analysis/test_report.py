@@ -37,7 +37,10 @@ def test_metrics_table_aggregates_the_final_evaluations(run_dirs):
     header, rows = metrics_table(by_group(load_runs(run_dirs)))
     assert header == ["metric", "ippo (fast): mean ± std (2 seeds)", "ippo (fast): IQM [95% CI]"]
     success = next(r for r in rows if r[0] == "success (final step)")
-    assert success[1:] == ["0.250 ± 0.000", "0.250 [0.250, 0.250]"]
+    # Seeds 0.25 and 0.75: mean 0.5, std (ddof 1) 0.354; with two seeds the IQM is the mean and
+    # the bootstrap interval runs between them.
+    assert success[1] == "0.500 ± 0.354"
+    assert success[2] == "0.500 [0.250, 0.750]"
     # Metrics absent from every final evaluation get no row.
     assert not any(r[0].startswith("coverage") for r in rows)
 

@@ -29,7 +29,7 @@ from spreadlab.eval.rollout import Policy
 class IPPOConfig:
     """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset)."""
 
-    num_envs: int = 2048
+    num_envs: int = 256
     """Parallel envs per rollout."""
     rollout_steps: int = 25
     """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
@@ -43,17 +43,17 @@ class IPPOConfig:
     """One actor and one critic for all agents, with a one-hot agent id as input."""
     centralized_critic: bool = True
     """Critic sees the global state (all observations); False: only the agent's own."""
-    critic_heads: bool = True
+    critic_heads: bool = False
     """One centralised critic network with a value head per agent (the agents' critics share
     everything but the last layer: about a third of the critic's work at N=3); False: a whole
     critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
-    lr: float = 2e-3
+    lr: float = 1e-3
     """Adam learning rate (annealed linearly to 0 when ``anneal_lr``)."""
     anneal_lr: bool = True
     """Linear learning-rate decay to 0 over the budget."""
-    epochs: int = 4
+    epochs: int = 10
     """Passes over each rollout."""
     minibatches: int = 4
     """Minibatches per pass."""
@@ -151,10 +151,12 @@ class Rollout:
 def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
     """Categorical sample ``[B, N]`` from logits ``[B, N, 5]`` with an explicit generator (so a
     checkpoint can capture it and evaluation cannot disturb it): by inverting the cumulative
-    distribution at one uniform draw per agent (a third of ``torch.multinomial``'s time here)."""
+    distribution at one uniform draw per agent (a third of ``torch.multinomial``'s time here).
+    The draw is scaled by the total so float rounding of the sum never favours the last action,
+    and ``<=`` never picks an action of probability 0."""
     cdf = torch.softmax(logits, dim=-1).cumsum(-1)
     u = torch.rand((*logits.shape[:-1], 1), generator=generator, device=logits.device)
-    return (cdf < u).sum(-1).clamp_max(N_ACTIONS - 1)
+    return (cdf <= u * cdf[..., -1:]).sum(-1).clamp_max(N_ACTIONS - 1)
 
 
 def collect(

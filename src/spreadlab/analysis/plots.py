@@ -200,13 +200,25 @@ def success_and_coverage(runs: list[Run]) -> FigureSpec:
 
 
 def failure_classes(runs: list[Run]) -> FigureSpec:
-    """Why the failed final-evaluation episodes failed, per group (mean fraction over seeds)."""
+    """Why the failed final-evaluation episodes failed, per group: the fraction of all its seeds'
+    failed episodes in each class (seeds weighted by how many episodes they failed)."""
     traces = []
     groups = by_group(runs)
     width = 0.8 / max(len(groups), 1)
     for i, (group, members) in enumerate(groups.items()):
+        failed = np.array([_failed_episodes(r) for r in members])
         values = [
-            float(np.nanmean([r.final_eval.get(f"failure/{c}", np.nan) for r in members]))
+            float(
+                np.nansum(
+                    [
+                        r.final_eval.get(f"failure/{c}", 0.0) * f
+                        for r, f in zip(members, failed, strict=True)
+                    ]
+                )
+                / failed.sum()
+            )
+            if failed.sum() > 0
+            else 0.0
             for c in FAILURE_CLASSES
         ]
         x = np.arange(len(FAILURE_CLASSES)) + (i - (len(groups) - 1) / 2) * width
@@ -220,7 +232,8 @@ def failure_classes(runs: list[Run]) -> FigureSpec:
 
 
 def all_figures(runs: list[Run]) -> list[FigureSpec]:
-    """Every figure the runs have data for (episode figures from the first run with episodes)."""
+    """Every figure the runs have data for; the episode figures (trajectories, visitation,
+    actions) once per group, from its first run with saved episodes."""
     specs = [training_curve(runs)]
     if any(r.has("train/agent_return/0") for r in runs):
         specs.append(agent_rewards(runs))
@@ -236,16 +249,31 @@ def all_figures(runs: list[Run]) -> list[FigureSpec]:
         specs.append(success_and_coverage(runs))
     if any(r.final_eval for r in runs):
         specs.append(failure_classes(runs))
-    for run in runs:
+    groups = by_group(runs)
+    for index, members in enumerate(groups.values()):
+        run = next((r for r in members if r.episodes() is not None), None)
+        if run is None:
+            continue
         episodes = run.episodes()
-        if episodes is not None:
-            specs += [
-                trajectories(run, episodes),
-                visitation_heatmap(run, episodes),
-                action_distribution(run, episodes),
-            ]
-            break
+        assert episodes is not None
+        for spec in (
+            trajectories(run, episodes),
+            visitation_heatmap(run, episodes),
+            action_distribution(run, episodes),
+        ):
+            if len(groups) > 1:  # one set per group: keep the file names apart
+                spec.name = f"{spec.name}-{index + 1}"
+                spec.title = f"{spec.title}: {run.label}"
+            specs.append(spec)
     return specs
+
+
+def _failed_episodes(run: Run) -> float:
+    final = run.final_eval
+    episodes, success = final.get("episodes", np.nan), final.get("success", np.nan)
+    if not (np.isfinite(episodes) and np.isfinite(success)):
+        return 0.0
+    return float(round(episodes * (1.0 - success)))
 
 
 def _first(episodes: Episodes, count: int) -> Episodes:

@@ -1,12 +1,13 @@
 """``spreadlab render``: evaluation episodes as an animation (GIF, or MP4 when ffmpeg is present).
 
 Agents are discs of their true radius (0.15 world units), landmarks small black discs, each agent
-trails its last few positions (fading), the corner shows the step, the episode and, from the step
-the DESIGN.md success condition first holds, a success marker.
+trails its last few positions (fading); the corner shows the episode, the step and, while the
+DESIGN.md success condition holds, a success marker.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -43,6 +44,7 @@ def render(
 ) -> Path:
     """Write the first ``count`` episodes to ``out`` (.gif, or .mp4 when ffmpeg is installed)."""
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+    from matplotlib.artist import Artist
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
@@ -55,7 +57,7 @@ def render(
     if count < 1:
         raise ValueError("no episodes to render")
     t_count, n = episodes.agent_pos.shape[1], episodes.n_agents
-    ok = success_steps(episodes)[:count]
+    ok = success_steps(_head(episodes, count))
     frames = [(e, t) for e in range(count) for t in range(t_count)]
 
     fig = Figure(figsize=(4.8, 4.8), layout="constrained")
@@ -67,18 +69,16 @@ def render(
     ax.set_ylabel("y (world units)")
     ax.set_title(title, fontsize=9)
     landmarks = [
-        ax.add_patch(Circle((0, 0), LANDMARK_SIZE, color="black", zorder=2))
-        for _ in range(episodes.n_landmarks)
+        Circle((0, 0), LANDMARK_SIZE, color="black", zorder=2) for _ in range(episodes.n_landmarks)
     ]
-    agents = [
-        ax.add_patch(Circle((0, 0), AGENT_SIZE, color=color(i), alpha=0.75, zorder=3))
-        for i in range(n)
-    ]
+    agents = [Circle((0, 0), AGENT_SIZE, color=color(i), alpha=0.75, zorder=3) for i in range(n)]
+    for patch in (*landmarks, *agents):
+        ax.add_patch(patch)
     trails = [ax.scatter([], [], s=8, color=color(i), zorder=1) for i in range(n)]
     label = ax.text(-1.55, 1.45, "", fontsize=9, va="top")
     mark = ax.text(1.55, 1.45, "", fontsize=10, va="top", ha="right", color="#2ca02c")
 
-    def draw(frame: int) -> list[object]:
+    def draw(frame: int) -> list[Artist]:
         e, t = frames[frame]
         for patch, xy in zip(landmarks, episodes.landmark_pos[e], strict=True):
             patch.set_center(tuple(xy))
@@ -88,7 +88,7 @@ def render(
             trails[i].set_offsets(episodes.agent_pos[e, start : t + 1, i])
             trails[i].set_alpha(None)
             fade = np.linspace(0.1, 0.6, t + 1 - start)
-            trails[i].set_facecolors([(*_rgb(color(i)), a) for a in fade])
+            trails[i].set_facecolor([(*_rgb(color(i)), a) for a in fade])
         label.set_text(f"episode {e + 1}/{count}   step {t + 1}/{t_count}")
         mark.set_text("success" if ok[e, t] else "")
         return [*agents, *trails, label, mark]
@@ -96,12 +96,24 @@ def render(
     animation = FuncAnimation(fig, draw, frames=len(frames), blit=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     writer = PillowWriter(fps=fps) if suffix == ".gif" else FFMpegWriter(fps=fps)
-    tmp = out.with_name(f".{out.name}.tmp{suffix}")
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}{suffix}")
     if say:
         say(f"rendering {len(frames)} frames of {count} episodes to {out}")
-    animation.save(str(tmp), writer=writer, dpi=90)
-    tmp.replace(out)
+    try:
+        animation.save(str(tmp), writer=writer, dpi=90)
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
     return out
+
+
+def _head(episodes: Episodes, count: int) -> Episodes:
+    return Episodes(
+        episodes.agent_pos[:count],
+        episodes.landmark_pos[:count],
+        episodes.rewards[:count],
+        episodes.actions[:count],
+    )
 
 
 def _rgb(hex_color: str) -> tuple[float, float, float]:

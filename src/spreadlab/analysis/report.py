@@ -63,7 +63,10 @@ def metrics_table(groups: dict[str, list[Run]]) -> tuple[list[str], list[list[st
             stats = summarize(values)
             present |= stats.n > 0
             digits = 2 if key in ("agent_return", "team_return", "collisions") else 3
-            row += [stats.mean_std(digits), stats.iqm_ci(digits)]
+            # A metric with no value for some seeds (time to success where none succeeded)
+            # says over how many it is taken.
+            fewer = f" (n = {stats.n})" if 0 < stats.n < len(values) else ""
+            row += [stats.mean_std(digits) + fewer, stats.iqm_ci(digits) + fewer]
         if present:
             rows.append(row)
     return header, rows
@@ -87,11 +90,15 @@ def _runs_table(runs: list[Run]) -> str:
             str(run.status.get("status", "unknown")),
             f"{run.env_steps:,}",
             f"{run.wall_clock_s:,.0f}",
-            f"{int(run.final_eval.get('episodes', 0)):,}" if run.final_eval else "none",
+            _count(run.final_eval.get("episodes", math.nan)) if run.final_eval else "none",
         ]
         for run in runs
     ]
     return _table_html(header, rows)
+
+
+def _count(value: float) -> str:
+    return f"{int(value):,}" if math.isfinite(value) else "?"
 
 
 def _settings(groups: dict[str, list[Run]]) -> str:

@@ -16,6 +16,14 @@ from spreadlab.training import RunPaths, load_episodes
 
 STEP_KEY = "train/env_steps"
 """The x axis of every training curve: joint env steps over all parallel envs."""
+NOT_EXPERIMENT = {
+    "seed": None,
+    "log": None,
+    "env": ("device", "compile"),
+    "train": ("checkpoint_every", "keep_checkpoints"),
+}
+"""Config keys that do not change what is learned (section: None = all of it): runs differing
+only in these are seeds of one experiment, wherever they ran."""
 
 
 class AnalysisError(ValueError):
@@ -51,8 +59,16 @@ class Run:
 
     @property
     def config_key(self) -> str:
-        """The config without the seed: runs with equal keys are seeds of one experiment."""
-        rest = {k: v for k, v in self.config.items() if k != "seed"}
+        """The config without ``NOT_EXPERIMENT``: runs with equal keys are seeds of one
+        experiment (the same on CPU and CUDA, with or without progress bars)."""
+        rest: dict[str, Any] = {}
+        for section, value in self.config.items():
+            if section in NOT_EXPERIMENT and NOT_EXPERIMENT[section] is None:
+                continue
+            if isinstance(value, dict):
+                drop = NOT_EXPERIMENT.get(section) or ()
+                value = {k: v for k, v in value.items() if k not in drop}
+            rest[section] = value
         return json.dumps(rest, sort_keys=True, default=str)
 
     @property
@@ -116,14 +132,22 @@ def load_run(path: str | Path) -> Run:
         raise AnalysisError(f"{paths.config}: not valid YAML") from None
     if not isinstance(config, dict):
         raise AnalysisError(f"{paths.config}: expected a mapping at the top level")
+    for section in ("algo", "env", "train"):
+        if section in config and not isinstance(config[section], dict | str):
+            raise AnalysisError(f"{paths.config}: {section} must be a mapping")
+    if not isinstance(config.get("seed", 0), int):
+        raise AnalysisError(f"{paths.config}: seed must be an integer")
     rows = []
     if paths.metrics.is_file():
-        for number, line in enumerate(paths.metrics.read_text().splitlines(), start=1):
+        lines = paths.metrics.read_text().splitlines()
+        for number, line in enumerate(lines, start=1):
             if not line.strip():
                 continue
             try:
                 row = json.loads(line)
             except ValueError:
+                if number == len(lines):  # a run killed mid-write: the trainer drops it too
+                    break
                 raise AnalysisError(f"{paths.metrics}: line {number} is not JSON") from None
             if not isinstance(row, dict):
                 raise AnalysisError(f"{paths.metrics}: line {number} is not a JSON object")

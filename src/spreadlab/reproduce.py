@@ -1,0 +1,276 @@
+"""``spreadlab reproduce``: the paper's protocol end to end, and its claims beside what we measure.
+
+Five seeds of ``preset=paper`` (the paper's IPPO, 1,500 episodes on mpe2) and five of
+``preset=fast``, each an ordinary run directory under one folder; their final evaluations (1,000
+greedy episodes) feed the metric table, the first 25 of them the trajectory figure and the first
+100 the heatmap, as in the paper. A random policy, scored on the same evaluation episodes, frames
+the rewards. The report's first table puts each of the paper's claims beside the measured value;
+every measured number is computed here from the run directories, never written in.
+
+Runs that already finished are kept; interrupted ones are resumed, so the command can be rerun.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from spreadlab.analysis.aggregate import moving_average, summarize
+from spreadlab.analysis.report import build_report
+from spreadlab.analysis.runs import Run, load_run
+from spreadlab.common.checkpoint import atomic_write
+from spreadlab.config import ConfigError, RunConfig, load_yaml, resolve
+from spreadlab.eval.metrics import compute_metrics
+from spreadlab.eval.rollout import rollout_episodes
+from spreadlab.training import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    RunError,
+    RunPaths,
+    read_status,
+    to_json,
+    train_run,
+)
+
+PRESETS = ("paper", "fast")
+FAST_ENV_STEPS = 5_000_000
+"""reproduce's budget for the fast preset: half of ``spreadlab train``'s, so the whole protocol
+fits in about half an hour on 2 cores (pass ``--fast-env-steps 10000000`` for the full one)."""
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One number the paper states (section and figure given), and how we measure it."""
+
+    name: str
+    paper: str
+    where: str
+    how: str
+    """How the measured column is computed (shown under the table)."""
+
+
+CLAIMS = (
+    Claim("success rate", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
+          "final greedy evaluation, 1,000 episodes per seed; DESIGN.md success (final step)"),
+    Claim("final policy entropy (nats)", "0.406 ± 0.025, from 1.58", "Figure 9",
+          "training-rollout entropy of the last iteration (first iteration in brackets)"),
+    Claim("inter-agent distance", "0.651 ± 0.005", "Figure 7",
+          "final greedy evaluation, mean pairwise distance per step"),
+    Claim("reward plateau (team return per episode)", "about -110", "Figure 3",
+          "training team return (sum over agents and 25 steps), mean of the last 10% of "
+          "iterations; a random policy's team return in the last column"),
+    Claim("coordination emerges within", "30-40 episodes", "section 5",
+          "training episodes (env steps / 25, all parallel envs) until the 20-iteration "
+          "moving average of the team return has made half of its total improvement"),
+)  # fmt: skip
+
+
+def plan(seeds: int, paper_steps: int | None, fast_steps: int) -> list[RunConfig]:
+    """The configs of every run, paper seeds first (they are quick)."""
+    configs = []
+    for preset in PRESETS:
+        for seed in range(seeds):
+            overrides = [f"preset={preset}", f"seed={seed}"]
+            if preset == "paper" and paper_steps is not None:
+                overrides.append(f"train.env_steps={paper_steps}")
+            if preset == "fast":
+                overrides.append(f"train.env_steps={fast_steps}")
+            configs.append(resolve({}, overrides))
+    return configs
+
+
+def run_dir(out: Path, cfg: RunConfig) -> Path:
+    return out / f"{cfg.preset}-s{cfg.seed}"
+
+
+def _measured(runs: list[Run], random_team_return: float) -> list[list[str]]:
+    """One row per claim: the paper preset's and the fast preset's measured values."""
+    by_preset = {p: [r for r in runs if r.preset == p] for p in PRESETS}
+    rows = []
+    for claim in CLAIMS:
+        row = [claim.name, claim.paper]
+        for preset in PRESETS:
+            row.append(_claim_value(claim.name, by_preset[preset]))
+        row.append(f"{random_team_return:.1f}" if claim.name.startswith("reward") else "")
+        rows.append(row)
+    return rows
+
+
+def _claim_value(name: str, runs: list[Run]) -> str:
+    if not runs:
+        return "not run"
+    if name == "success rate":
+        s = summarize([r.final_eval.get("success", math.nan) for r in runs])
+        return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
+    if name.startswith("final policy entropy"):
+        last = summarize([r.series("loss/entropy")[1][-1] for r in runs])
+        first = summarize([r.series("loss/entropy")[1][0] for r in runs])
+        return f"{last.mean_std()} (from {first.mean:.3f})"
+    if name == "inter-agent distance":
+        return summarize(
+            [r.final_eval.get("inter_agent_distance", math.nan) for r in runs]
+        ).mean_std()
+    if name.startswith("reward plateau"):
+        values = []
+        for run in runs:
+            _, team = run.series("train/team_return")
+            values.append(float(np.nanmean(team[-max(1, len(team) // 10) :])))
+        return summarize(values).mean_std(1)
+    if name.startswith("coordination"):
+        return summarize([_half_improvement_episodes(r) for r in runs]).mean_std(0) + " episodes"
+    raise ValueError(f"no measurement for claim {name!r}")
+
+
+def _half_improvement_episodes(run: Run) -> float:
+    steps, team = run.series("train/team_return")
+    if steps.size < 2:
+        return math.nan
+    smooth = moving_average(team, 20)
+    start, end = smooth[0], smooth[-1]
+    if not end > start:
+        return math.nan  # it never improved
+    reached = np.nonzero(smooth >= start + 0.5 * (end - start))[0]
+    max_cycles = int(run.config.get("env", {}).get("max_cycles", 25))
+    return float(steps[reached[0]] / max_cycles)
+
+
+def random_team_return(cfg: RunConfig, episodes: int = 1000) -> float:
+    """A uniform random policy's mean team return on the evaluation episodes of seed 0."""
+    generator = torch.Generator().manual_seed(0)
+
+    def act(obs: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return torch.randint(0, 5, obs.shape[:2], generator=generator), None
+
+    recorded = rollout_episodes(act, cfg.env.task(), episodes, seed=0)
+    return compute_metrics(recorded).summary()["team_return"]
+
+
+def claims_html(rows: list[list[str]], seeds: dict[str, int], budgets: dict[str, str]) -> str:
+    header = ["claim", "paper says", f"measured: paper preset ({seeds['paper']} seeds, "
+              f"{budgets['paper']})", f"measured: fast preset ({seeds['fast']} seeds, "
+              f"{budgets['fast']})", "random policy"]  # fmt: skip
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
+    )
+    notes = "".join(
+        f"<li><b>{html.escape(c.name)}</b> ({html.escape(c.where)}): {html.escape(c.how)}</li>"
+        for c in CLAIMS
+    )
+    return (
+        "<h2>The paper's claims beside what we measured</h2>"
+        '<p class="caption">Env: mpe2 simple_spread_v3 defaults (N = 3, 25-step episodes, '
+        "local_ratio 0.5), rewards unscaled; budgets in episodes of 25 env steps. Measured values "
+        "are mean ± std over seeds.</p>"
+        f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        f'<ul class="caption">{notes}</ul>'
+    )
+
+
+def reproduce(
+    out: Path,
+    seeds: int = 5,
+    paper_steps: int | None = None,
+    fast_steps: int = FAST_ENV_STEPS,
+    say: Callable[[str], None] = print,
+) -> Path:
+    """Train what is missing, then write ``out/report.html`` and ``out/claims.json``."""
+    configs = plan(seeds, paper_steps, fast_steps)
+    durations: dict[str, list[float]] = {p: [] for p in PRESETS}
+    started = time.perf_counter()
+    for cfg in configs:  # refuse before training anything: a folder of other runs is not ours
+        _check_existing(run_dir(out, cfg), cfg)
+    for index, cfg in enumerate(configs):
+        target = run_dir(out, cfg)
+        status = read_status(RunPaths(target)).get("status")
+        label = f"[{index + 1}/{len(configs)}] {cfg.preset} seed {cfg.seed}"
+        if status == "finished":
+            say(f"{label}: finished earlier, kept ({target})")
+            continue
+        say(f"{label}: training {cfg.train.env_steps:,} env steps into {target}")
+        t0 = time.perf_counter()
+        code = train_run(cfg, target, resume=RunPaths(target).config.is_file())
+        if code == EXIT_INTERRUPTED:
+            raise RunError(f"{label} was interrupted; run the same command again to resume it")
+        if code != EXIT_OK:
+            reason = read_status(RunPaths(target)).get("reason", "see its status.json")
+            raise RunError(f"{label} failed ({reason}); remove {target} to train it again")
+        durations[cfg.preset].append(time.perf_counter() - t0)
+        left = _eta(configs[index + 1 :], durations)
+        eta = f"about {left / 60:.0f} min left" if math.isfinite(left) else "time left unknown yet"
+        say(f"{label}: done in {durations[cfg.preset][-1]:.0f} s; {eta}")
+    runs = [load_run(run_dir(out, cfg)) for cfg in configs]
+    rows = _measured(runs, random_team_return(configs[0]))
+    budgets = {p: _budget(next(c for c in configs if c.preset == p)) for p in PRESETS}
+    intro = claims_html(rows, {p: seeds for p in PRESETS}, budgets)
+    claims = {row[0]: {"paper": row[1], "paper_preset": row[2], "fast_preset": row[3],
+                       "random": row[4]} for row in rows}  # fmt: skip
+    atomic_write(out / "claims.json", (to_json(claims, indent=2) + "\n").encode())
+    page = build_report(
+        [run_dir(out, c) for c in configs],
+        out / "report.html",
+        title="spreadlab reproduce: the paper's IPPO protocol",
+        intro_html=intro,
+        say=say,
+    )
+    say(f"reproduce finished in {(time.perf_counter() - started) / 60:.1f} min")
+    for row in rows:
+        say(" | ".join(row))
+    return page
+
+
+def _check_existing(target: Path, cfg: RunConfig) -> None:
+    """A run already in ``target`` must be this very config (then it is kept or resumed)."""
+    paths = RunPaths(target)
+    if not paths.config.is_file():
+        return
+    try:
+        saved = resolve(load_yaml(paths.config), [])
+    except ConfigError as err:
+        raise RunError(f"{target} holds a run this version cannot read ({err})") from None
+    changed = _differences(saved.to_dict(), cfg.to_dict())
+    if changed:
+        raise RunError(
+            f"{target} holds a run with other settings ({', '.join(changed)}); "
+            "use another --out, the same budgets as before, or remove it"
+        )
+    if read_status(paths).get("status") == "failed":
+        reason = read_status(paths).get("reason", "see its status.json")
+        raise RunError(f"{target} failed earlier ({reason}); remove it to train it again")
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
+    keys = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            keys.append(f"{prefix}{key}")
+    return keys
+
+
+def _budget(cfg: RunConfig) -> str:
+    episodes = cfg.train.env_steps // cfg.env.max_cycles
+    return f"{cfg.train.env_steps:,} env steps = {episodes:,} episodes"
+
+
+def _eta(remaining: list[RunConfig], durations: dict[str, list[float]]) -> float:
+    total = 0.0
+    for cfg in remaining:
+        done = durations[cfg.preset]
+        if not done:
+            return math.nan
+        total += sum(done) / len(done)
+    return total
+
+
+__all__ = ["CLAIMS", "reproduce"]

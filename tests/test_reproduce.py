@@ -1,0 +1,90 @@
+"""reproduce on a tiny budget: every run made, the claims table computed from them, reruns keep
+finished runs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from spreadlab.analysis.runs import load_run
+from spreadlab.cli import main
+from spreadlab.reproduce import CLAIMS, reproduce
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    messages: list[str] = []
+    reproduce(out, seeds=2, paper_steps=75, fast_steps=6400, say=messages.append)
+    return out, messages
+
+
+def test_every_seed_of_both_presets_is_a_finished_run(tiny):
+    out, messages = tiny
+    for name in ("paper-s0", "paper-s1", "fast-s0", "fast-s1"):
+        run = load_run(out / name)
+        assert run.status["status"] == "finished"
+        assert run.final_eval["episodes"] == 1000
+    assert load_run(out / "paper-s0").env_steps == 75  # 3 episodes of 25 steps
+    assert any("about" in m and "min left" in m for m in messages)  # an ETA once it can tell
+
+
+def test_claims_are_computed_from_the_runs(tiny):
+    out, _ = tiny
+    claims = json.loads((out / "claims.json").read_text())
+    assert list(claims) == [c.name for c in CLAIMS]
+    success = [load_run(out / f"paper-s{s}").final_eval["success"] for s in (0, 1)]
+    mean = 100 * sum(success) / 2
+    assert claims["success rate"]["paper_preset"].startswith(f"{mean:.1f}%")
+    assert claims["success rate"]["paper"] == "91% ± 3.5% (5 seeds)"
+    # A random policy's team return over 25 steps is about -81 (FINDINGS.md).
+    assert -90 < float(claims["reward plateau (team return per episode)"]["random"]) < -72
+    runs = [load_run(out / f"fast-s{s}") for s in (0, 1)]
+    distance = [r.final_eval["inter_agent_distance"] for r in runs]
+    assert claims["inter-agent distance"]["fast_preset"].startswith(f"{sum(distance) / 2:.3f} ± ")
+    last = [r.series("loss/entropy")[1][-1] for r in runs]
+    assert claims["final policy entropy (nats)"]["fast_preset"].startswith(f"{sum(last) / 2:.3f}")
+    plateau = [float(np.mean(r.series("train/team_return")[1][-1:])) for r in runs]  # 1 row each
+    assert claims["reward plateau (team return per episode)"]["fast_preset"].startswith(
+        f"{sum(plateau) / 2:.1f} ± "
+    )
+    assert claims["coordination emerges within"]["paper_preset"].endswith("episodes")
+    page = (out / "report.html").read_text()
+    assert page.index("claims beside what we measured") < page.index("Final evaluation, aggregated")
+
+
+def test_half_improvement_is_counted_in_episodes(tmp_path):
+    from spreadlab.reproduce import _half_improvement_episodes
+    from tests.analysis.conftest import write_run
+
+    rows = []
+    for i in range(1, 101):  # team return steps from -100 to -50 at iteration 60
+        rows.append({"iteration": i, "train/env_steps": 25 * i,
+                     "train/team_return": -100.0 if i < 60 else -50.0})  # fmt: skip
+    run = write_run(tmp_path / "r", 0)
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    # The 20-row trailing mean starts at -100, ends at -50 and first reaches -75 at row 69
+    # (10 of its 20 rows at -50), i.e. after 69 episodes of 25 steps.
+    assert _half_improvement_episodes(load_run(run)) == 69.0
+
+
+def test_rerun_with_other_budgets_is_refused_and_keeps_the_runs(tiny, capsys):
+    out, _ = tiny
+    before = (out / "fast-s0" / "metrics.jsonl").read_text()
+    code = main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "holds a run with other settings (train.env_steps)" in err
+    assert (out / "fast-s0" / "metrics.jsonl").read_text() == before
+
+
+def test_rerun_keeps_finished_runs(tiny, capsys):
+    out, _ = tiny
+    before = (out / "fast-s0" / "metrics.jsonl").read_text()
+    assert main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75",
+                 "--fast-env-steps", "6400"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert err.count("finished earlier, kept") == 4
+    assert (out / "fast-s0" / "metrics.jsonl").read_text() == before
