@@ -74,14 +74,14 @@ def _keys_help() -> str:
         f"  preset=NAME          {', '.join(PRESETS)} (default fast)",
         "  seed=INT             seeds networks, envs and evaluation (default 0)",
     ]
-    sections: list[tuple[str, type]] = [
-        ("env", EnvSettings),
-        ("train", TrainSettings),
-        ("log", LogSettings),
+    sections: list[tuple[str, type, str]] = [
+        ("env", EnvSettings, ""),
+        ("train", TrainSettings, ""),
+        ("log", LogSettings, ""),
     ]
-    sections += [("algo", algo.config) for algo in ALGOS.values()]
-    for name, cls in sections:
-        lines.append(f"\n{name}.* ({cls.__name__}):")
+    sections += [("algo", algo.config, f" with algo={key}") for key, algo in ALGOS.items()]
+    for name, cls, which in sections:
+        lines.append(f"\n{name}.*{which} ({cls.__name__}):")
         docs = field_docs(cls)
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else "?"

@@ -38,6 +38,8 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
         key = key.strip()
         if not sep or not key or any(not part for part in key.split(".")):
             raise ConfigError(f"{pair}: expected key=value (e.g. env.n_agents=5)")
+        if key == "algo":  # algo=NAME is short for algo.name=NAME, beside algo.<key>=... overrides
+            key = "algo.name"
         set_path(out, key.split("."), value.strip())
     return out
 

@@ -205,8 +205,7 @@ def reproduce(
             raise RunError(f"{label} failed ({reason}); remove {target} to train it again")
         durations[cfg.preset].append(time.perf_counter() - t0)
         left = _eta(configs[index + 1 :], durations)
-        eta = f"about {left / 60:.0f} min left" if math.isfinite(left) else "time left unknown yet"
-        say(f"{label}: done in {durations[cfg.preset][-1]:.0f} s; {eta}")
+        say(f"{label}: done in {durations[cfg.preset][-1]:.0f} s; {left}")
     runs = [load_run(run_dir(out, cfg)) for cfg in configs]
     rows = _measured(runs, random_team_return(configs[0]))
     budgets = {p: _budget(next(c for c in configs if c.preset == p)) for p in PRESETS}
@@ -263,14 +262,22 @@ def _budget(cfg: RunConfig) -> str:
     return f"{cfg.train.env_steps:,} env steps = {episodes:,} episodes"
 
 
-def _eta(remaining: list[RunConfig], durations: dict[str, list[float]]) -> float:
-    total = 0.0
+def _eta(remaining: list[RunConfig], durations: dict[str, list[float]]) -> str:
+    """Time left, from the mean duration of the finished runs of each preset."""
+    known, unknown = 0.0, set()
     for cfg in remaining:
         done = durations[cfg.preset]
-        if not done:
-            return math.nan
-        total += sum(done) / len(done)
-    return total
+        if done:
+            known += sum(done) / len(done)
+        else:
+            unknown.add(cfg.preset)
+    if not remaining:
+        return "all runs done"
+    text = f"about {max(known, 1) / 60:.0f} min left" if known else "time left:"
+    if unknown:
+        names = ", ".join(sorted(unknown))
+        text += f"{' plus' if known else ''} the {names} runs (timed after their first)"
+    return text
 
 
 __all__ = ["CLAIMS", "reproduce"]

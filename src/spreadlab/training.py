@@ -117,7 +117,7 @@ def architecture_changes(old: RunConfig, new: RunConfig) -> list[str]:
     def get(cfg: RunConfig, key: str) -> Any:
         node: Any = cfg
         for part in key.split("."):
-            node = getattr(node, part)
+            node = getattr(node, part, None)  # a key another algorithm does not have
         return node
 
     return [k for k in RESUME_FIXED_KEYS if get(old, k) != get(new, k)]

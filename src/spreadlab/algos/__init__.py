@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from spreadlab.algos import ippo
+from spreadlab.algos import ippo, references
 
 
 class Algo(NamedTuple):
@@ -25,6 +25,16 @@ ALGOS: dict[str, Algo] = {
         ippo.IPPOConfig,
         ippo.make_trainer,
         "independent PPO actors, per-agent critics on the global state",
+    ),
+    "random": Algo(
+        references.RandomConfig,
+        references.make_random,
+        "uniform random actions (the floor; no training)",
+    ),
+    "scripted": Algo(
+        references.ScriptedConfig,
+        references.make_scripted,
+        "assignment + stopping-point lookahead oracle from each agent's observation (no training)",
     ),
 }
 

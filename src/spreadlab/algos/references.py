@@ -1,0 +1,210 @@
+"""Two reference policies that frame every learned number: ``random`` (the floor) and
+``scripted`` (an oracle close to the ceiling). Neither trains; ``spreadlab train algo=scripted``
+writes an ordinary run directory (one row, a checkpoint, the final evaluation) so that ``eval``,
+``report`` and ``render`` work on it unchanged.
+
+The scripted oracle is decentralised like the learned policies: each agent reads only its own
+observation, which holds every landmark and every other agent relative to itself. From it each
+agent solves the same minimum-cost assignment of agents to landmarks (scipy's Hungarian solver on
+distances) and steers toward its own landmark by model-predictive control with the env's own
+integrator: of every sequence of ``horizon`` actions it takes the first action of the one whose
+predicted positions stay nearest the landmark (and whose resting point afterwards is near it
+too), with a penalty for coming within touching distance (2 x 0.15) of another agent, whose
+velocity it cannot see and assumes zero; it re-plans every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from torch import Tensor
+
+from spreadlab.common import validation as check
+from spreadlab.envs.spread import (
+    ACTION_DIRECTIONS,
+    AGENT_SIZE,
+    DAMPING,
+    DT,
+    N_ACTIONS,
+    SENSITIVITY,
+    BatchedEnv,
+)
+from spreadlab.eval.rollout import Policy
+
+
+@dataclass(frozen=True)
+class RandomConfig:
+    """The uniform random policy (no settings that matter; ``num_envs`` is unused)."""
+
+    num_envs: int = 1
+    """Unused: references step no training env (kept so every algorithm has the key)."""
+
+    def __post_init__(self) -> None:
+        check.at_least(self, ("num_envs",), 1)
+
+
+@dataclass(frozen=True)
+class ScriptedConfig:
+    """The assignment-and-lookahead oracle."""
+
+    num_envs: int = 1
+    """Unused: references step no training env (kept so every algorithm has the key)."""
+    horizon: int = 3
+    """Steps of lookahead (5**horizon action sequences are scored per agent and step); 1 is a
+    stop-point-only controller (success about 0.48 at N = 3), 3 about 0.93, 4 no better."""
+    collision_weight: float = 0.5
+    """Penalty per unit of predicted overlap with another agent; 0 ignores collisions."""
+
+    def __post_init__(self) -> None:
+        check.at_least(self, ("num_envs", "horizon"), 1)
+        check.at_least(self, ("collision_weight",), 0)
+        if self.horizon > 6:
+            raise ValueError(f"horizon must be <= 6 (5**horizon sequences), got {self.horizon}")
+
+
+def parse_observation(obs: Tensor, n_landmarks: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``obs [E, N, D]`` -> velocity ``[E, N, 2]``, position ``[E, N, 2]``, landmarks relative
+    to the observer ``[E, N, L, 2]``, other agents relative to it ``[E, N, N-1, 2]``."""
+    e, n, _ = obs.shape
+    vel, pos = obs[..., 0:2], obs[..., 2:4]
+    land = obs[..., 4 : 4 + 2 * n_landmarks].reshape(e, n, n_landmarks, 2)
+    start = 4 + 2 * n_landmarks
+    others = obs[..., start : start + 2 * (n - 1)].reshape(e, n, n - 1, 2)
+    return vel, pos, land, others
+
+
+def assigned_targets(land_rel: Tensor, others_rel: Tensor) -> Tensor:
+    """Each agent's own landmark (relative to itself) ``[E, N, 2]``, from its own view.
+
+    Agent i rebuilds everyone's position relative to itself (0 for itself, ``others_rel`` for the
+    others in index order), solves the minimum-total-distance assignment of agents to landmarks,
+    and keeps the landmark given to i. With fewer landmarks than agents, unassigned agents head
+    for their nearest landmark.
+    """
+    e, n = land_rel.shape[:2]
+    rel = land_rel.detach().cpu().numpy().astype(np.float64)
+    oth = others_rel.detach().cpu().numpy().astype(np.float64)
+    target = np.zeros((e, n, 2))
+    for i in range(n):
+        # Everyone relative to agent i: [E, N, 2], agent i at the origin.
+        everyone = np.insert(oth[:, i], i, 0.0, axis=1)
+        for env in range(e):
+            cost = np.linalg.norm(everyone[env, :, None, :] - rel[env, i, None, :, :], axis=-1)
+            rows, cols = linear_sum_assignment(cost)
+            mine = cols[rows == i]
+            landmark = mine[0] if mine.size else int(np.argmin(cost[i]))
+            target[env, i] = rel[env, i, landmark]
+    return torch.as_tensor(target, dtype=land_rel.dtype, device=land_rel.device)
+
+
+def action_sequences(horizon: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """Every sequence of ``horizon`` discrete actions as force directions, ``[5**H, H, 2]``."""
+    directions = torch.tensor(ACTION_DIRECTIONS, dtype=dtype, device=device)
+    index = torch.cartesian_prod(*[torch.arange(N_ACTIONS, device=device)] * horizon)
+    return directions[index.reshape(-1, horizon)]
+
+
+def lookahead_actions(
+    vel: Tensor, target_rel: Tensor, others_rel: Tensor, weight: float, horizon: int
+) -> Tensor:
+    """The first action ``[E, N]`` of the action sequence whose predicted positions over the next
+    ``horizon`` steps stay nearest the target, with a collision penalty (model-predictive control
+    with the env's own integrator, other agents assumed still). Positions are relative to the
+    agent.
+
+    Why a sequence and not one step: the env integrates ``p' = p + v dt``, ``v' = (1 - damping) v
+    + f dt``, so each kick moves the point where the agent would come to rest by exactly
+    ``SENSITIVITY dt^2 / damping = 0.2``: an agent at rest can only stop on a 0.2 lattice, and a
+    landmark within 0.1 of a lattice point is a matter of luck (about pi/4 per agent). Hovering
+    off the lattice takes alternating kicks, which only a lookahead of several steps finds.
+    """
+    seqs = action_sequences(horizon, vel.dtype, vel.device)  # [S, H, 2]
+    v = vel.unsqueeze(2).expand(*vel.shape[:2], seqs.shape[0], 2)  # [E, N, S, 2]
+    p = torch.zeros_like(v)
+    cost = torch.zeros(v.shape[:3], dtype=vel.dtype, device=vel.device)  # [E, N, S]
+    target = target_rel.unsqueeze(2)
+    for k in range(horizon):
+        p = p + v * DT
+        v = (1.0 - DAMPING) * v + SENSITIVITY * DT * seqs[:, k]
+        cost = cost + (p - target).norm(dim=-1)
+        if weight > 0 and others_rel.shape[2] > 0:
+            gap = (p.unsqueeze(3) - others_rel.unsqueeze(2)).norm(dim=-1)  # [E, N, S, N-1]
+            cost = cost + weight * (2 * AGENT_SIZE - gap).clamp(min=0).sum(-1)
+    # And where it would come to rest afterwards, so the plan does not trade the future away.
+    cost = cost + ((p + v * (DT / DAMPING)) - target).norm(dim=-1)
+    first = cost.argmin(-1) // N_ACTIONS ** (horizon - 1)  # the sequence's first action
+    return first
+
+
+class ReferenceTrainer:
+    """The trainer protocol of ``spreadlab.algos`` for a policy that does not learn: one
+    iteration of no env steps, then the usual evaluation and checkpoint."""
+
+    steps_per_iteration = 0
+    iterations = 1
+
+    def __init__(self, env: BatchedEnv, cfg: RandomConfig | ScriptedConfig, seed: int) -> None:
+        if env.config.continuous_actions:
+            raise ValueError("env.continuous_actions must be false for the references (discrete)")
+        self.cfg = cfg
+        self.env_cfg = env.config
+        self.iteration = 0
+
+    @property
+    def env_steps(self) -> int:
+        return 0
+
+    def iterate(self) -> dict[str, float]:
+        self.iteration += 1
+        return {}
+
+    def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
+        if isinstance(self.cfg, ScriptedConfig):
+            return self._scripted()
+        rng = generator or torch.Generator().manual_seed(0)
+
+        def act_randomly(obs: Tensor) -> tuple[Tensor, Tensor]:
+            shape = obs.shape[:2]
+            actions = torch.randint(0, N_ACTIONS, shape, generator=rng, device=rng.device)
+            probs = torch.full((*shape, N_ACTIONS), 1.0 / N_ACTIONS, device=obs.device)
+            return actions.to(obs.device), probs
+
+        return act_randomly
+
+    def _scripted(self) -> Policy:
+        assert isinstance(self.cfg, ScriptedConfig)
+        weight, horizon = self.cfg.collision_weight, self.cfg.horizon
+        n_landmarks = self.env_cfg.num_landmarks
+
+        @torch.no_grad()
+        def act(obs: Tensor) -> tuple[Tensor, Tensor]:
+            vel, _, land, others = parse_observation(obs, n_landmarks)
+            target = assigned_targets(land, others)
+            actions = lookahead_actions(vel, target, others, weight, horizon)
+            probs = torch.nn.functional.one_hot(actions, N_ACTIONS).to(obs.dtype)
+            return actions, probs
+
+        return act
+
+    def parameters_finite(self) -> bool:
+        return True
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"iteration": self.iteration}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+
+
+def make_random(env: BatchedEnv, cfg: RandomConfig, env_steps: int, seed: int) -> ReferenceTrainer:
+    return ReferenceTrainer(env, cfg, seed)
+
+
+def make_scripted(
+    env: BatchedEnv, cfg: ScriptedConfig, env_steps: int, seed: int
+) -> ReferenceTrainer:
+    return ReferenceTrainer(env, cfg, seed)

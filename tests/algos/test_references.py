@@ -1,0 +1,102 @@
+"""The reference policies: the physics the oracle relies on, its assignment, and its margin."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from spreadlab.algos.references import (
+    ReferenceTrainer,
+    ScriptedConfig,
+    assigned_targets,
+    parse_observation,
+)
+from spreadlab.cli import main
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.eval.metrics import compute_metrics
+from spreadlab.eval.rollout import rollout_episodes
+
+
+def one_agent_env(pos, landmark, max_cycles=100):
+    env = SpreadEnv(SpreadConfig(n_agents=1, max_cycles=max_cycles), 1, dtype="float64")
+    obs = env.set_state(
+        torch.tensor([[pos]], dtype=torch.float64),
+        torch.zeros(1, 1, 2, dtype=torch.float64),
+        torch.tensor([[landmark]], dtype=torch.float64),
+    )
+    return env, obs
+
+
+def test_a_kick_moves_the_resting_point_by_exactly_0_2():
+    # The lattice the oracle's docstring describes, checked on the env itself: one +x kick from
+    # rest, then no-ops until the agent stops.
+    env, _ = one_agent_env((0.0, 0.0), (0.9, 0.9))
+    env.step(torch.tensor([[2]]))
+    for _ in range(80):
+        env.step(torch.tensor([[0]]))
+    rest = env.state.agent_pos[0, 0]
+    torch.testing.assert_close(
+        rest, torch.tensor([0.2, 0.0], dtype=torch.float64), atol=1e-9, rtol=0
+    )
+
+
+@pytest.mark.parametrize(("horizon", "settles"), [(1, False), (3, True)])
+def test_lookahead_hovers_off_the_lattice_where_a_stop_point_controller_cannot(horizon, settles):
+    # Landmark at (0.1, 0.1) from rest: the nearest lattice points are 0.141 away.
+    env, obs = one_agent_env((0.0, 0.0), (0.1, 0.1), max_cycles=40)
+    trainer = ReferenceTrainer(env, ScriptedConfig(horizon=horizon), seed=0)
+    act = trainer.policy(greedy=True)
+    inside = []
+    for _ in range(30):
+        actions, _ = act(obs.float())
+        obs, *_ = env.step(actions)
+        gap = env.state.agent_pos[0, 0] - torch.tensor([0.1, 0.1], dtype=torch.float64)
+        inside.append(bool(gap.norm() < 0.1))
+    assert all(inside[-10:]) is settles
+
+
+def test_each_agent_solves_the_assignment_from_its_own_view():
+    # Agent 0 at 0, agent 1 at 0.5; landmarks at 0.4 and 1.5 on the x axis. Both are nearest to
+    # the landmark at 0.4, but the cheapest assignment sends agent 1 to 1.5 (1.4 < 1.6).
+    cfg = SpreadConfig(n_agents=2)
+    env = SpreadEnv(cfg, 1, dtype="float64")
+    obs = env.set_state(
+        torch.tensor([[[0.0, 0.0], [0.5, 0.0]]], dtype=torch.float64),
+        torch.zeros(1, 2, 2, dtype=torch.float64),
+        torch.tensor([[[0.4, 0.0], [1.5, 0.0]]], dtype=torch.float64),
+    )
+    _, _, land, others = parse_observation(obs, 2)
+    target = assigned_targets(land, others)  # relative to each agent
+    torch.testing.assert_close(target[0, 0], torch.tensor([0.4, 0.0], dtype=torch.float64))
+    torch.testing.assert_close(target[0, 1], torch.tensor([1.0, 0.0], dtype=torch.float64))
+
+
+def test_scripted_beats_random_by_a_wide_margin():
+    cfg = SpreadConfig(n_agents=3)
+    env = SpreadEnv(cfg, 1)
+    scripted = ReferenceTrainer(env, ScriptedConfig(), seed=0).policy(greedy=True)
+    done = compute_metrics(rollout_episodes(scripted, cfg, 200, seed=0)).summary()
+    assert done["success"] > 0.8 and done["success_any"] > 0.95, done
+
+    def uniform(obs):
+        return torch.randint(0, 5, obs.shape[:2]), None
+
+    rand = compute_metrics(rollout_episodes(uniform, cfg, 200, seed=0)).summary()
+    assert rand["success"] < 0.05 and done["agent_return"] > rand["agent_return"] + 15
+
+
+def test_train_writes_an_ordinary_run_directory_for_a_reference(tmp_path, capsys):
+    run = tmp_path / "scripted"
+    args = ["train", "--run-dir", str(run), "algo=scripted", "algo.horizon=2",
+            "train.final_eval_episodes=50", "log.progress=off"]  # fmt: skip
+    assert main(args) == 0
+    status = json.loads((run / "status.json").read_text())
+    assert status["status"] == "finished" and status["env_steps"] == 0
+    assert (run / "eval" / "final_greedy.npz").is_file()
+    capsys.readouterr()
+    assert main(["eval", str(run), "--episodes", "20", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["episodes"] == 20 and summary["entropy"] == 0.0  # a deterministic policy
+    assert main(["train", "--run-dir", str(tmp_path / "x"), "algo=scripted", "algo.horizon=9"]) == 2
