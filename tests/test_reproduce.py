@@ -8,9 +8,10 @@ import json
 import numpy as np
 import pytest
 
+from spreadlab.analysis.aggregate import summarize
 from spreadlab.analysis.runs import load_run
 from spreadlab.cli import main
-from spreadlab.reproduce import CLAIMS, reproduce
+from spreadlab.reproduce import CLAIMS, _half_improvement_episodes, reproduce
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +29,7 @@ def test_every_seed_of_both_presets_is_a_finished_run(tiny):
         assert run.status["status"] == "finished"
         assert run.final_eval["episodes"] == 1000
     assert load_run(out / "paper-s0").env_steps == 75  # 3 episodes of 25 steps
-    assert any("about" in m and "min left" in m for m in messages)  # an ETA once it can tell
+    assert any("left plus the fast runs" in m for m in messages)  # an ETA once it can tell
 
 
 def test_claims_are_computed_from_the_runs(tiny):
@@ -50,13 +51,15 @@ def test_claims_are_computed_from_the_runs(tiny):
     assert claims["reward plateau (team return per episode)"]["fast_preset"].startswith(
         f"{sum(plateau) / 2:.1f} ± "
     )
-    assert claims["coordination emerges within"]["paper_preset"].endswith("episodes")
+    # The emergence claim is the tested _half_improvement_episodes over the seeds, formatted.
+    half = [_half_improvement_episodes(load_run(out / f"paper-s{s}")) for s in (0, 1)]
+    expected = summarize(half).mean_std(0) + " episodes"
+    assert claims["coordination emerges within"]["paper_preset"] == expected
     page = (out / "report.html").read_text()
     assert page.index("claims beside what we measured") < page.index("Final evaluation, aggregated")
 
 
 def test_half_improvement_is_counted_in_episodes(tmp_path):
-    from spreadlab.reproduce import _half_improvement_episodes
     from tests.analysis.conftest import write_run
 
     rows = []

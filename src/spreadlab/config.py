@@ -330,7 +330,13 @@ def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
     preset = coerce(str, user.get("preset", "fast"), "preset")
     if preset not in PRESETS:
         raise ConfigError(f"preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
-    merged = merge(PRESETS[preset], user)
+    base = dict(PRESETS[preset])
+    chosen = user.get("algo", {}).get("name") if isinstance(user.get("algo"), Mapping) else None
+    if chosen is not None and chosen != base.get("algo", {}).get("name"):
+        # Another algorithm than the preset's: the preset's algo keys are not its keys (its env,
+        # train and log settings still apply, e.g. preset=paper algo=scripted on mpe2).
+        base.pop("algo", None)
+    merged = merge(base, user)
     algo_values = dict(merged.get("algo", {}))
     name = coerce(str, algo_values.pop("name", "ippo"), "algo")
     if name not in ALGOS:

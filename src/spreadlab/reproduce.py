@@ -273,7 +273,8 @@ def _eta(remaining: list[RunConfig], durations: dict[str, list[float]]) -> str:
             unknown.add(cfg.preset)
     if not remaining:
         return "all runs done"
-    text = f"about {max(known, 1) / 60:.0f} min left" if known else "time left:"
+    minutes = f"about {known / 60:.0f} min" if known >= 60 else "under a minute"
+    text = f"{minutes} left" if known else "time left:"
     if unknown:
         names = ", ".join(sorted(unknown))
         text += f"{' plus' if known else ''} the {names} runs (timed after their first)"

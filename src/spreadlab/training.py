@@ -63,9 +63,12 @@ RESUME_FIXED_KEYS = (
     "algo.centralized_critic",
     "algo.critic_heads",
     "algo.normalize_obs",
+    "algo.horizon",
+    "algo.collision_weight",
 )
-"""Keys a resumed run must keep: they define the env, the networks, the step count or the
-evaluation episodes. Others (a larger ``train.env_steps``, ``log.*``, learning rates) may change."""
+"""Keys a resumed run must keep: they define the env, the networks (or a reference policy), the
+step count or the evaluation episodes. Others (a larger ``train.env_steps``, ``log.*``, learning
+rates) may change."""
 
 
 class RunError(ValueError):
@@ -117,7 +120,8 @@ def architecture_changes(old: RunConfig, new: RunConfig) -> list[str]:
     def get(cfg: RunConfig, key: str) -> Any:
         node: Any = cfg
         for part in key.split("."):
-            node = getattr(node, part, None)  # a key another algorithm does not have
+            # An algo.* key belongs to some algorithms only; any other must exist.
+            node = getattr(node, part, None) if key.startswith("algo.") else getattr(node, part)
         return node
 
     return [k for k in RESUME_FIXED_KEYS if get(old, k) != get(new, k)]

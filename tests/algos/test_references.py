@@ -100,3 +100,25 @@ def test_train_writes_an_ordinary_run_directory_for_a_reference(tmp_path, capsys
     summary = json.loads(capsys.readouterr().out)
     assert summary["episodes"] == 20 and summary["entropy"] == 0.0  # a deterministic policy
     assert main(["train", "--run-dir", str(tmp_path / "x"), "algo=scripted", "algo.horizon=9"]) == 2
+
+
+def test_random_reference_and_other_algorithms_beside_a_preset(tmp_path, capsys):
+    from spreadlab.config import resolve
+
+    # preset=paper's IPPO keys do not leak into another algorithm; its env settings stay.
+    cfg = resolve({}, ["preset=paper", "algo=random"])
+    assert cfg.algo_name == "random" and cfg.env.backend == "pettingzoo"
+    run = tmp_path / "random"
+    args = ["train", "--run-dir", str(run), "algo=random", "train.final_eval_episodes=100",
+            "log.progress=off"]  # fmt: skip
+    assert main(args) == 0
+    final = json.loads((run / "eval" / "final_greedy.json").read_text())
+    assert final["success"] == 0.0 and -32 < final["agent_return"] < -22
+    assert abs(final["entropy"] - 1.6094) < 1e-3  # uniform over 5 actions: ln 5
+    # A reference run's policy settings are fixed on resume, like a network's shape.
+    scripted = tmp_path / "scripted"
+    assert main(["train", "--run-dir", str(scripted), "algo=scripted", "log.progress=off",
+                 "train.final_eval_episodes=20"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["train", "--resume", str(scripted), "algo.horizon=2"]) == 2
+    assert "algo.horizon" in capsys.readouterr().err

@@ -54,16 +54,16 @@ class ScriptedConfig:
     num_envs: int = 1
     """Unused: references step no training env (kept so every algorithm has the key)."""
     horizon: int = 3
-    """Steps of lookahead (5**horizon action sequences are scored per agent and step); 1 is a
-    stop-point-only controller (success about 0.48 at N = 3), 3 about 0.93, 4 no better."""
+    """Steps of lookahead, 1-4 (5**horizon action sequences are scored per agent and step); 1 is
+    a resting-point-only controller (success 0.466 at N = 3, 1,000 episodes), 3 gives 0.904."""
     collision_weight: float = 0.5
     """Penalty per unit of predicted overlap with another agent; 0 ignores collisions."""
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "horizon"), 1)
         check.at_least(self, ("collision_weight",), 0)
-        if self.horizon > 6:
-            raise ValueError(f"horizon must be <= 6 (5**horizon sequences), got {self.horizon}")
+        if self.horizon > 4:  # 5**H sequences x agents x envs: H = 5 needs GBs at 1,000 envs
+            raise ValueError(f"horizon must be <= 4 (5**horizon sequences), got {self.horizon}")
 
 
 def parse_observation(obs: Tensor, n_landmarks: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
