@@ -308,6 +308,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _say(message: str) -> None:
+    """Progress of report, render and reproduce: on stderr, so stdout holds only the result."""
+    print(f"spreadlab: {message}", file=sys.stderr, flush=True)
+
+
 def _report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -322,10 +327,7 @@ def _report(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in (".html", ".htm"):
         raise UsageError(f"--output must end in .html, got {str(out)!r}")
 
-    def say(message: str) -> None:
-        print(f"spreadlab: {message}", file=sys.stderr, flush=True)
-
-    path = build_report(args.run_dirs, out, title=args.title, say=say)
+    path = build_report(args.run_dirs, out, title=args.title, say=_say)
     print(path)
     return 0
 
@@ -347,11 +349,8 @@ def _render(args: argparse.Namespace) -> int:
         episodes = rollout_run(run.root, args.episodes, greedy=not args.sampled)
         source = f"{'sampled' if args.sampled else 'greedy'} rollout of the latest checkpoint"
 
-    def say(message: str) -> None:
-        print(f"spreadlab: {message}", file=sys.stderr, flush=True)
-
     title = f"{run.label}: {source}"
-    print(render(episodes, out, count=args.episodes, fps=args.fps, title=title, say=say))
+    print(render(episodes, out, count=args.episodes, fps=args.fps, title=title, say=_say))
     return 0
 
 
@@ -360,11 +359,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     from spreadlab.reproduce import FAST_ENV_STEPS, reproduce
 
-    def say(message: str) -> None:
-        print(f"spreadlab: {message}", file=sys.stderr, flush=True)
-
     fast = args.fast_env_steps or FAST_ENV_STEPS
-    page = reproduce(Path(args.out), args.seeds, args.paper_env_steps, fast, say=say)
+    page = reproduce(Path(args.out), args.seeds, args.paper_env_steps, fast, say=_say)
     print(page)
     return 0
 

@@ -21,13 +21,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
+from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.checkpoint import atomic_write
 from spreadlab.config import ConfigError, RunConfig, load_yaml, resolve
+from spreadlab.envs.spread import SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.training import (
@@ -143,13 +144,10 @@ def _half_improvement_episodes(run: Run) -> float:
 
 
 def random_team_return(cfg: RunConfig, episodes: int = 1000) -> float:
-    """A uniform random policy's mean team return on the evaluation episodes of seed 0."""
-    generator = torch.Generator().manual_seed(0)
-
-    def act(obs: torch.Tensor) -> tuple[torch.Tensor, None]:
-        return torch.randint(0, 5, obs.shape[:2], generator=generator), None
-
-    recorded = rollout_episodes(act, cfg.env.task(), episodes, seed=0)
+    """``algo=random``'s mean team return on the evaluation episodes of seed 0."""
+    task = cfg.env.task()
+    policy = ReferenceTrainer(SpreadEnv(task, 1), RandomConfig(), seed=0).policy(greedy=True)
+    recorded = rollout_episodes(policy, task, episodes, seed=0)
     return compute_metrics(recorded).summary()["team_return"]
 
 

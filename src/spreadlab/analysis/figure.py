@@ -183,18 +183,21 @@ def _plotly_traces(t: Trace, show: bool) -> list[Any]:
     raise ValueError(f"unknown trace kind {t.kind!r}")
 
 
-def save(spec: FigureSpec, out_dir: Path, plotly_js: str | bool = "directory") -> list[Path]:
+def save(
+    spec: FigureSpec, out_dir: Path, plotly_js: str | bool = "directory", figure: Any = None
+) -> list[Path]:
     """Write ``<name>.png`` and ``<name>.html`` (atomically) under ``out_dir``; returns the paths.
 
     ``plotly_js="directory"`` makes the page load ``plotly.min.js`` from beside it (written once,
-    so a folder of figures works offline); True embeds the bundle in every page.
+    so a folder of figures works offline); True embeds the bundle in every page. ``figure``: the
+    spec's plotly figure when the caller has built it already.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{spec.name}.png"
     html = out_dir / f"{spec.name}.html"
     buffer = _png_bytes(spec)
     atomic_write(png, buffer)
-    page = to_plotly(spec).to_html(include_plotlyjs=plotly_js, full_html=True)
+    page = (figure or to_plotly(spec)).to_html(include_plotlyjs=plotly_js, full_html=True)
     atomic_write(html, page.encode())
     if plotly_js == "directory":
         write_plotly_bundle(out_dir)

@@ -135,7 +135,7 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
     """The first ``count`` evaluation episodes, one panel each: agent paths (circle at the
     start), landmarks as X."""
     panels = []
-    success = compute_metrics(_first(episodes, count)).success
+    success = compute_metrics(episodes.first(count)).success
     for e in range(min(count, episodes.num_episodes)):
         traces = []
         for i in range(episodes.n_agents):
@@ -156,7 +156,7 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
 
 def visitation_heatmap(run: Run, episodes: Episodes, count: int = 100) -> FigureSpec:
     """Counts of agent positions over the first ``count`` evaluation episodes (every step)."""
-    shown = _first(episodes, count)
+    shown = episodes.first(count)
     counts = compute_metrics(shown).visitation
     edges = np.linspace(-VISITATION_RANGE, VISITATION_RANGE, VISITATION_BINS + 1)
     trace = Trace("heatmap", edges, edges, "agent-steps", z=counts, legend=False)
@@ -251,11 +251,10 @@ def all_figures(runs: list[Run]) -> list[FigureSpec]:
         specs.append(failure_classes(runs))
     groups = by_group(runs)
     for index, members in enumerate(groups.values()):
-        run = next((r for r in members if r.episodes() is not None), None)
-        if run is None:
+        found = next(((r, e) for r in members if (e := r.episodes()) is not None), None)
+        if found is None:
             continue
-        episodes = run.episodes()
-        assert episodes is not None
+        run, episodes = found
         for spec in (
             trajectories(run, episodes),
             visitation_heatmap(run, episodes),
@@ -274,13 +273,3 @@ def _failed_episodes(run: Run) -> float:
     if not (np.isfinite(episodes) and np.isfinite(success)):
         return 0.0
     return float(round(episodes * (1.0 - success)))
-
-
-def _first(episodes: Episodes, count: int) -> Episodes:
-    return Episodes(
-        agent_pos=episodes.agent_pos[:count],
-        landmark_pos=episodes.landmark_pos[:count],
-        rewards=episodes.rewards[:count],
-        actions=episodes.actions[:count],
-        probs=None if episodes.probs is None else episodes.probs[:count],
-    )

@@ -57,7 +57,7 @@ def render(
     if count < 1:
         raise ValueError("no episodes to render")
     t_count, n = episodes.agent_pos.shape[1], episodes.n_agents
-    ok = success_steps(_head(episodes, count))
+    ok = success_steps(episodes.first(count))
     frames = [(e, t) for e in range(count) for t in range(t_count)]
 
     fig = Figure(figsize=(4.8, 4.8), layout="constrained")
@@ -105,15 +105,6 @@ def render(
     finally:
         tmp.unlink(missing_ok=True)
     return out
-
-
-def _head(episodes: Episodes, count: int) -> Episodes:
-    return Episodes(
-        episodes.agent_pos[:count],
-        episodes.landmark_pos[:count],
-        episodes.rewards[:count],
-        episodes.actions[:count],
-    )
 
 
 def _rgb(hex_color: str) -> tuple[float, float, float]:

@@ -13,6 +13,7 @@ import html
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -126,8 +127,8 @@ def _settings(groups: dict[str, list[Run]]) -> str:
     return "".join(parts)
 
 
-def _figure_html(spec: FigureSpec, index: int) -> str:
-    div = to_plotly(spec).to_html(full_html=False, include_plotlyjs=False, div_id=f"fig{index}")
+def _figure_html(spec: FigureSpec, figure: Any, index: int) -> str:
+    div = figure.to_html(full_html=False, include_plotlyjs=False, div_id=f"fig{index}")
     return (
         f'<div class="figure" id="{html.escape(spec.name)}"><h3>{html.escape(spec.title)}</h3>'
         f'<p class="caption">{html.escape(spec.caption)}</p>{div}'
@@ -152,10 +153,12 @@ def build_report(
     specs = plots.all_figures(runs)
     out.parent.mkdir(parents=True, exist_ok=True)
     figures_dir = out.parent / "figures"
+    figures = []
     for spec in specs:
         if say:
             say(f"figure {spec.name}")
-        save(spec, figures_dir)
+        figures.append(to_plotly(spec))  # once: for its own page and for the report
+        save(spec, figures_dir, figure=figures[-1])
     write_plotly_bundle(out.parent)
     header, rows = metrics_table(groups)
     body = [
@@ -174,7 +177,10 @@ def build_report(
         "<h2>Settings</h2>",
         _settings(groups),
         "<h2>Figures</h2>",
-        "".join(_figure_html(spec, i) for i, spec in enumerate(specs)),
+        "".join(
+            _figure_html(spec, figure, i)
+            for i, (spec, figure) in enumerate(zip(specs, figures, strict=True))
+        ),
     ]
     page = (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'

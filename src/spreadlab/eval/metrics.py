@@ -66,6 +66,16 @@ class Episodes:
     def n_landmarks(self) -> int:
         return int(self.landmark_pos.shape[1])
 
+    def first(self, count: int) -> Episodes:
+        """The first ``count`` episodes (views, no copy)."""
+        return Episodes(
+            agent_pos=self.agent_pos[:count],
+            landmark_pos=self.landmark_pos[:count],
+            rewards=self.rewards[:count],
+            actions=self.actions[:count],
+            probs=None if self.probs is None else self.probs[:count],
+        )
+
 
 @dataclass(frozen=True)
 class EpisodeMetrics:
