@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from spreadlab.algos import ippo, references
+from spreadlab.algos import ippo, iql, mappo, qmix, references, vdn
 
 
 class Algo(NamedTuple):
@@ -26,6 +26,18 @@ ALGOS: dict[str, Algo] = {
         ippo.make_trainer,
         "independent PPO actors, per-agent critics on the global state",
     ),
+    "mappo": Algo(
+        mappo.MAPPOConfig,
+        mappo.make_trainer,
+        "PPO with a shared actor and one centralised critic with value normalization",
+    ),
+    "qmix": Algo(
+        qmix.QMIXConfig,
+        qmix.make_trainer,
+        "Q-learning with a monotonic mixing network on the global state",
+    ),
+    "vdn": Algo(vdn.VDNConfig, vdn.make_trainer, "Q-learning of the sum of the agents' Q-values"),
+    "iql": Algo(iql.IQLConfig, iql.make_trainer, "independent Q-learners on their own rewards"),
     "random": Algo(
         references.RandomConfig,
         references.make_random,

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm
+from spreadlab.common.nets import GroupedMLP, RunningNorm, ValueNorm
 from spreadlab.common.returns import discounted_returns, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -49,6 +49,9 @@ class IPPOConfig:
     critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
+    value_norm: bool = False
+    """Critics learn standardised returns (running statistics of the targets; MAPPO's value
+    normalization); values are de-standardised for the advantages."""
     lr: float = 1e-3
     """Adam learning rate (annealed linearly to 0 when ``anneal_lr``)."""
     anneal_lr: bool = True
@@ -118,6 +121,7 @@ class IPPOAgent(nn.Module):
                 groups, critic_in, 1, cfg.hidden, cfg.layers, cfg.activation, agent_ids=ids
             )
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
+        self.value_norm = ValueNorm() if cfg.value_norm else None
 
     def normalize(self, obs: Tensor) -> Tensor:
         """Networks run in float32 whatever the env computes in (float64 envs included)."""
@@ -129,12 +133,21 @@ class IPPOAgent(nn.Module):
         return self.actor(obs_n)
 
     def value(self, obs_n: Tensor) -> Tensor:
-        """Per-agent values ``[B, N]`` from normalised observations ``[B, N, D]``."""
+        """Per-agent values ``[B, N]`` (in return units) from normalised observations."""
+        out = self.critic_output(obs_n)
+        return out if self.value_norm is None else self.value_norm.denormalize(out)
+
+    def critic_output(self, obs_n: Tensor) -> Tensor:
+        """What the critics compute ``[B, N]``: values, or standardised values with
+        ``value_norm`` (what the value loss compares with ``value_target``)."""
         if self.heads:
             return self.critic(obs_n.flatten(1)).squeeze(1)
         if self.centralized:  # the global state: every agent's critic reads the same [B, N * D]
             return self.critic(obs_n.flatten(1)).squeeze(-1)
         return self.critic(obs_n).squeeze(-1)
+
+    def value_target(self, returns: Tensor) -> Tensor:
+        return returns if self.value_norm is None else self.value_norm.normalize(returns)
 
 
 @dataclass
@@ -239,7 +252,7 @@ def ppo_loss(
     # Clipped surrogate, Schulman et al. (2017) Eq. 7 (the paper's Eq. 11).
     surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
     policy_loss = -surrogate.mean()
-    value_loss = 0.5 * (agent.value(obs) - returns).pow(2).mean()
+    value_loss = 0.5 * (agent.critic_output(obs) - agent.value_target(returns)).pow(2).mean()
     entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
     loss = policy_loss + cfg.value_coef * value_loss - entropy_coef * entropy
     with torch.no_grad():
@@ -261,6 +274,8 @@ def ppo_update(
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
     actions, old_logp = batch.actions.flatten(0, 1), batch.logp.flatten(0, 1)
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
+    if agent.value_norm is not None:  # the statistics the whole update standardises with
+        agent.value_norm.update(ret_all)
     size = obs.shape[0]
     mb = max(1, size // cfg.minibatches)
     clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
@@ -305,7 +320,9 @@ class IPPOTrainer:
 
     def __init__(self, env: BatchedEnv, cfg: IPPOConfig, env_steps: int, seed: int) -> None:
         if env.config.continuous_actions:
-            raise ValueError("env.continuous_actions must be false for algo ippo (discrete only)")
+            raise ValueError(
+                "env.continuous_actions must be false for ippo and mappo (discrete actions only)"
+            )
         if cfg.minibatches > env.num_envs * cfg.rollout_steps:
             raise ValueError(
                 f"algo.minibatches must be <= num_envs x rollout_steps "

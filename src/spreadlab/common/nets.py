@@ -130,3 +130,50 @@ class RunningNorm(nn.Module):
         mean = self.mean.to(x.dtype)
         std = torch.sqrt(self.var.to(x.dtype) + self.eps)
         return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+class ValueNorm(nn.Module):
+    """Running statistics of value targets, so a critic learns standardised values (Yu et al.
+    2022, MAPPO's "value normalization"): the critic outputs ``(v - mean) / std`` and its loss
+    compares that with the standardised return.
+
+    Debiased exponential moving averages of the mean and the mean square (``beta`` per
+    ``update``), so the statistics follow the returns as the policy improves instead of freezing
+    as a cumulative average would. Buffers, so they travel in checkpoints.
+    """
+
+    mean: Tensor
+    mean_sq: Tensor
+    weight: Tensor
+
+    def __init__(self, beta: float = 0.99, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.beta = beta
+        self.eps = eps
+        self.register_buffer("mean", torch.tensor(0.0, dtype=torch.float64))
+        self.register_buffer("mean_sq", torch.tensor(0.0, dtype=torch.float64))
+        self.register_buffer("weight", torch.tensor(0.0, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, targets: Tensor) -> None:
+        x = targets.detach().to(torch.float64)
+        b = self.beta
+        self.mean.mul_(b).add_((1 - b) * x.mean())
+        self.mean_sq.mul_(b).add_((1 - b) * x.pow(2).mean())
+        self.weight.mul_(b).add_(1 - b)
+
+    def stats(self) -> tuple[Tensor, Tensor]:
+        """Debiased mean and standard deviation (0 and 1 before the first update)."""
+        if float(self.weight) == 0.0:
+            return self.mean.new_tensor(0.0), self.mean.new_tensor(1.0)
+        mean = self.mean / self.weight
+        var = (self.mean_sq / self.weight - mean**2).clamp(min=self.eps)
+        return mean, var.sqrt()
+
+    def normalize(self, values: Tensor) -> Tensor:
+        mean, std = self.stats()
+        return (values - mean.to(values.dtype)) / std.to(values.dtype)
+
+    def denormalize(self, values: Tensor) -> Tensor:
+        mean, std = self.stats()
+        return values * std.to(values.dtype) + mean.to(values.dtype)

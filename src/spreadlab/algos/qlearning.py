@@ -1,0 +1,340 @@
+"""Deep Q-learning for N agents on the batched env: the machinery IQL, VDN and QMIX share.
+
+Each agent's Q-network reads only its own observation (decentralised execution: the greedy action
+of ``Q_i(o_i, .)``); the algorithms differ only in how the agents' chosen Q-values are trained:
+
+* ``iql``: each ``Q_i`` on its own reward (independent learners, Tan 1993);
+* ``vdn``: ``Q_tot = sum_i Q_i`` on the team reward (Sunehag et al. 2018);
+* ``qmix``: ``Q_tot = f(Q_1..Q_N; s)`` monotonic in each ``Q_i``, with ``f`` from hypernetworks on
+  the global state (Rashid et al. 2018).
+
+The team reward is the sum of the agents' rewards (the metrics' ``team_return``). One iteration
+plays one whole episode in each of ``num_envs`` envs with epsilon-greedy actions, stores them in an
+episode replay, then takes ``updates_per_iteration`` gradient steps on uniformly sampled
+transitions: double-Q n-step targets from target networks that follow the online ones by Polyak
+averaging, bootstrapped through the time limit (simple_spread never terminates).
+
+Shapes: E envs, N agents, D observation size, S = N * D global state, T episode steps, B batch.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from spreadlab.common import validation as check
+from spreadlab.common.nets import GroupedMLP, RunningNorm
+from spreadlab.common.replay import EpisodeReplay, nstep_targets
+from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
+from spreadlab.eval.rollout import Policy
+
+
+@dataclass(frozen=True)
+class QConfig:
+    """Settings every Q-learner shares (defaults tuned on the default env, docs/algorithms.md)."""
+
+    num_envs: int = 64
+    """Envs per iteration; each plays one whole episode per iteration."""
+    hidden: int = 64
+    """Width of each hidden layer of the agents' Q-network."""
+    layers: int = 2
+    """Hidden layers of the agents' Q-network (ReLU)."""
+    share_parameters: bool = True
+    """One Q-network for all agents, told apart by an agent id; False: one per agent."""
+    normalize_obs: bool = True
+    """Running mean/std normalisation of observations."""
+    normalize_rewards: bool = True
+    """Train on rewards standardised by their running mean and std (what EPyMARL's
+    ``standardise_rewards`` does). Shifting every reward by a constant leaves the optimal policy
+    unchanged only where episodes end by time limit alone, which simple_spread's always do."""
+    lr: float = 5e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount."""
+    n_step: int = 3
+    """Steps of reward summed before bootstrapping (1: one-step Q-learning)."""
+    double_q: bool = True
+    """Double Q-learning: the online network picks the bootstrap action, the target values it."""
+    buffer_episodes: int = 4000
+    """Replay capacity in episodes (100,000 transitions at 25 steps)."""
+    batch_size: int = 512
+    """Transitions per gradient step."""
+    updates_per_iteration: int = 8
+    """Gradient steps after each iteration's episodes."""
+    learning_starts: int = 256
+    """Episodes in the replay before the first gradient step."""
+    epsilon_start: float = 1.0
+    """Exploration: probability of a uniform random action at the start..."""
+    epsilon_final: float = 0.05
+    """...annealed linearly to this (also the sampled evaluation's epsilon)..."""
+    epsilon_fraction: float = 0.3
+    """...over this fraction of the budget."""
+    target_tau: float = 0.01
+    """Polyak step of the target networks toward the online ones, per gradient step."""
+    max_grad_norm: float | None = 10.0
+    """Gradient-norm clip; None for no clipping."""
+
+    def __post_init__(self) -> None:
+        check.at_least(
+            self,
+            ("num_envs", "hidden", "n_step", "buffer_episodes", "batch_size",
+             "updates_per_iteration"),
+            1,
+        )  # fmt: skip
+        check.at_least(self, ("layers", "learning_starts"), 0)
+        check.positive(self, ("lr", "target_tau"))
+        check.in_unit_interval(
+            self, ("gamma", "epsilon_start", "epsilon_final", "epsilon_fraction", "target_tau")
+        )
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
+
+
+class Mixer(nn.Module):
+    """Maps the agents' chosen Q-values ``[B, N]`` and the global state ``[B, S]`` to what the TD
+    loss trains: ``[B]`` (a team value) or ``[B, N]`` (per-agent values, IQL)."""
+
+    team = True
+    """Trained on the team reward (sum over agents); False: each agent on its own."""
+
+
+class QAgents(nn.Module):
+    """The agents' Q-networks (shared or per agent) and the observation normaliser."""
+
+    def __init__(self, env_cfg: SpreadConfig, cfg: QConfig) -> None:
+        super().__init__()
+        n = env_cfg.n_agents
+        groups, ids = (1, n) if cfg.share_parameters else (n, 0)
+        self.q = GroupedMLP(
+            groups, env_cfg.obs_dim, N_ACTIONS, cfg.hidden, cfg.layers, "relu", 1.0, agent_ids=ids
+        )
+        self.obs_norm = RunningNorm(env_cfg.obs_dim) if cfg.normalize_obs else None
+        self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
+
+    def normalize(self, obs: Tensor) -> Tensor:
+        obs = obs.to(torch.float32)
+        return obs if self.obs_norm is None else self.obs_norm(obs)
+
+    def scale_rewards(self, rewards: Tensor) -> Tensor:
+        if self.reward_norm is None:
+            return rewards
+        return self.reward_norm(rewards.unsqueeze(-1)).squeeze(-1)
+
+    def forward(self, obs_n: Tensor) -> Tensor:
+        """Q-values ``[B, N, 5]`` from normalised observations ``[B, N, D]``."""
+        return self.q(obs_n)
+
+
+def epsilon_greedy(q: Tensor, epsilon: float, generator: torch.Generator) -> Tensor:
+    """Greedy actions ``[B, N]``, each replaced by a uniform one with probability epsilon."""
+    shape = q.shape[:-1]
+    explore = torch.rand(shape, generator=generator, device=q.device) < epsilon
+    uniform = torch.randint(0, N_ACTIONS, shape, generator=generator, device=q.device)
+    return torch.where(explore, uniform, q.argmax(-1))
+
+
+def td_loss(
+    agents: QAgents,
+    target_agents: QAgents,
+    mixer: Mixer,
+    target_mixer: Mixer,
+    replay: EpisodeReplay,
+    episode: Tensor,
+    step: Tensor,
+    cfg: QConfig,
+) -> tuple[Tensor, Tensor]:
+    """The mean squared TD error of a batch of transitions and the mean chosen Q (for logging)."""
+    obs = agents.normalize(replay.obs[episode, step])  # [B, N, D]
+    actions = replay.actions[episode, step]  # [B, N]
+    rewards = agents.scale_rewards(replay.rewards[episode])  # [B, T, N]
+    terminated = replay.terminated[episode]  # [B, T]
+    ret, boot, discount = nstep_targets(rewards, terminated, step, cfg.n_step, cfg.gamma)
+    q_taken = agents(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # [B, N]
+    pred = mixer(q_taken, obs.flatten(1))
+    with torch.no_grad():
+        next_obs = agents.normalize(replay.obs[episode, boot])
+        next_q = target_agents(next_obs)
+        if cfg.double_q:
+            best = agents(next_obs).argmax(-1, keepdim=True)
+        else:
+            best = next_q.argmax(-1, keepdim=True)
+        next_value = target_mixer(next_q.gather(-1, best).squeeze(-1), next_obs.flatten(1))
+        if mixer.team:
+            target = ret.sum(-1) + discount * next_value
+        else:
+            target = ret + discount.unsqueeze(-1) * next_value
+    loss = (pred - target).pow(2).mean()
+    return loss, q_taken.detach().mean()
+
+
+@torch.no_grad()
+def polyak(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """``target <- (1 - tau) target + tau online``; buffers (the normaliser) are copied."""
+    for t, o in zip(target.parameters(), online.parameters(), strict=True):
+        t.lerp_(o, tau)
+    for t, o in zip(target.buffers(), online.buffers(), strict=True):
+        t.copy_(o)
+
+
+class QTrainer:
+    """One Q-learning run with a given mixer; ``state_dict`` holds everything, replay included,
+    so a resumed run continues exactly."""
+
+    def __init__(
+        self, env: BatchedEnv, cfg: QConfig, mixer: Mixer, env_steps: int, seed: int, name: str
+    ) -> None:
+        if env.config.continuous_actions:
+            raise ValueError(f"env.continuous_actions must be false for {name} (discrete actions)")
+        self.env = env
+        self.cfg = cfg
+        self.t_len = env.config.max_cycles
+        torch.manual_seed(seed)  # network initialisation
+        self.agents = QAgents(env.config, cfg).to(env.device)
+        self.mixer = mixer.to(env.device)
+        self.target_agents = copy.deepcopy(self.agents)
+        self.target_mixer = copy.deepcopy(self.mixer)
+        for p in (*self.target_agents.parameters(), *self.target_mixer.parameters()):
+            p.requires_grad_(False)
+        params = [*self.agents.parameters(), *self.mixer.parameters()]
+        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.replay = EpisodeReplay(
+            cfg.buffer_episodes, self.t_len, env.n_agents, env.obs_dim, env.device
+        )
+        self.generator = torch.Generator().manual_seed(seed)  # replay sampling (CPU)
+        self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
+        self.steps_per_iteration = env.num_envs * self.t_len
+        self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
+        self.iteration = 0
+        self.updates = 0
+
+    @property
+    def env_steps(self) -> int:
+        return self.iteration * self.steps_per_iteration
+
+    def epsilon(self) -> float:
+        cfg = self.cfg
+        progress = min(1.0, self.iteration / max(1.0, cfg.epsilon_fraction * self.iterations))
+        return cfg.epsilon_start + (cfg.epsilon_final - cfg.epsilon_start) * progress
+
+    def collect(self, epsilon: float) -> Tensor:
+        """One episode in every env into the replay; returns the per-agent returns ``[E, N]``."""
+        env = self.env
+        obs = env.observations()
+        obs_l, act_l, rew_l, term_l = [], [], [], []
+        with torch.no_grad():
+            for t in range(self.t_len):
+                q = self.agents(self.agents.normalize(obs))
+                actions = epsilon_greedy(q, epsilon, self.action_generator)
+                obs_l.append(obs)
+                act_l.append(actions)
+                obs, reward, terminated, truncated, info = env.step(actions)
+                rew_l.append(reward)
+                term_l.append(terminated)
+                ended = terminated | truncated
+                if t < self.t_len - 1 and bool(ended.any()):
+                    raise RuntimeError("an episode ended early: the Q-learners need whole episodes")
+            if not bool(truncated.all()):
+                raise RuntimeError("envs out of step: every env must end its episode together")
+            obs_l.append(info["final_obs"])
+        episodes = torch.stack(obs_l, 1)  # [E, T+1, N, D]
+        rewards = torch.stack(rew_l, 1)
+        self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
+        if self.agents.obs_norm is not None:  # (targets are computed on the online statistics)
+            self.agents.obs_norm.update(episodes[:, 1:])
+        if self.agents.reward_norm is not None:
+            self.agents.reward_norm.update(rewards.reshape(-1, 1))
+        return rewards.sum(1)
+
+    def iterate(self) -> dict[str, float]:
+        cfg = self.cfg
+        epsilon = self.epsilon()
+        t0 = time.perf_counter()
+        returns = self.collect(epsilon)
+        t1 = time.perf_counter()
+        row: dict[str, float] = {}
+        if self.replay.size >= max(1, cfg.learning_starts):
+            clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
+            sums = torch.zeros(3, device=self.env.device)
+            params = [*self.agents.parameters(), *self.mixer.parameters()]
+            for _ in range(cfg.updates_per_iteration):
+                episode, step = self.replay.sample(cfg.batch_size, self.generator)
+                loss, q_mean = td_loss(
+                    self.agents, self.target_agents, self.mixer, self.target_mixer,
+                    self.replay, episode, step, cfg,
+                )  # fmt: skip
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = nn.utils.clip_grad_norm_(params, clip, foreach=True)
+                self.optimizer.step()
+                polyak(self.target_agents, self.agents, cfg.target_tau)
+                polyak(self.target_mixer, self.mixer, cfg.target_tau)
+                sums += torch.stack((loss.detach(), q_mean, grad_norm))
+                self.updates += 1
+            td, q_mean, grad = (sums / cfg.updates_per_iteration).tolist()
+            row.update({"loss/td": td, "loss/q_mean": q_mean, "loss/grad_norm": grad})
+        t2 = time.perf_counter()
+        self.iteration += 1
+        per_agent = returns.mean(0).tolist()
+        row["train/team_return"] = sum(per_agent)
+        row["train/agent_return"] = sum(per_agent) / len(per_agent)
+        for i, value in enumerate(per_agent):
+            row[f"train/agent_return/{i}"] = value
+        row["train/episodes"] = float(returns.shape[0])
+        row["train/epsilon"] = epsilon
+        row["train/updates"] = float(self.updates)
+        row["time/rollout_s"] = t1 - t0
+        row["time/update_s"] = t2 - t1
+        return row
+
+    def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
+        """Greedy in Q, or epsilon-greedy with ``epsilon_final`` (no action probabilities: a
+        Q-learner has no stochastic policy whose entropy would mean anything)."""
+        agents, epsilon = self.agents, self.cfg.epsilon_final
+
+        @torch.no_grad()
+        def act(obs: Tensor) -> tuple[Tensor, Tensor | None]:
+            q = agents(agents.normalize(obs))
+            if greedy:
+                return q.argmax(-1), None
+            assert generator is not None, "a sampled policy needs its own generator"
+            return epsilon_greedy(q, epsilon, generator), None
+
+        return act
+
+    def parameters_finite(self) -> bool:
+        params = (*self.agents.parameters(), *self.mixer.parameters())
+        return all(bool(torch.isfinite(p).all()) for p in params)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "agents": self.agents.state_dict(),
+            "mixer": self.mixer.state_dict(),
+            "target_agents": self.target_agents.state_dict(),
+            "target_mixer": self.target_mixer.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "replay": self.replay.state_dict(),
+            "generator": self.generator.get_state(),
+            "action_generator": self.action_generator.get_state().cpu(),
+            "env": self.env.state_dict(),
+            "iteration": self.iteration,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agents.load_state_dict(state["agents"])
+        self.mixer.load_state_dict(state["mixer"])
+        self.target_agents.load_state_dict(state["target_agents"])
+        self.target_mixer.load_state_dict(state["target_mixer"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.replay.load_state_dict(state["replay"])
+        self.generator.set_state(state["generator"])
+        self.action_generator.set_state(state["action_generator"])
+        self.env.load_state_dict(state["env"])
+        self.iteration = int(state["iteration"])
+        self.updates = int(state["updates"])
