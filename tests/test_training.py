@@ -289,3 +289,36 @@ def test_resumed_constant_lr_comes_from_the_config():
     second.load_state_dict(first.state_dict())
     second.iterate()
     assert second.optimizer.param_groups[0]["lr"] == 2e-4
+
+
+OFF_POLICY_TINY = [
+    "algo.num_envs=8",
+    "algo.learning_starts=16",
+    "algo.batch_size=64",
+    "algo.updates_per_iteration=2",
+    "train.env_steps=2000",
+    "train.eval_every=3",
+    "train.eval_episodes=10",
+    "train.final_eval_episodes=10",
+    "train.checkpoint_every=2",
+    "env.compile=false",
+    "log.progress=lines",
+    "seed=3",
+]  # 10 iterations of 8 envs x 25 steps
+
+
+@pytest.mark.parametrize("algo", ["qmix", "maddpg"])
+def test_off_policy_runs_resume_exactly_with_their_replay(tmp_path, algo):
+    args = [f"algo={algo}", *OFF_POLICY_TINY]
+    whole = tmp_path / "whole"
+    done = spreadlab("train", "--run-dir", str(whole), *args)
+    assert done.returncode == 0, done.stderr
+    assert any("loss/" in key for key in rows(whole)[-1])  # it trained, not only collected
+    run = tmp_path / "killed"
+    proc = spreadlab("train", "--run-dir", str(run), *args, wait=False)
+    wait_for_rows(run, 5, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    resumed = spreadlab("train", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    assert rows(run) == rows(whole)

@@ -63,6 +63,11 @@ RESUME_FIXED_KEYS = (
     "algo.centralized_critic",
     "algo.critic_heads",
     "algo.normalize_obs",
+    "algo.value_norm",
+    "algo.normalize_rewards",
+    "algo.buffer_episodes",
+    "algo.mixing_embed",
+    "algo.hypernet_hidden",
     "algo.horizon",
     "algo.collision_weight",
 )

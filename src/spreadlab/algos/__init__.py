@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from spreadlab.algos import ippo, iql, mappo, qmix, references, vdn
+from spreadlab.algos import ippo, iql, maddpg, mappo, qmix, references, vdn
 
 
 class Algo(NamedTuple):
@@ -38,6 +38,11 @@ ALGOS: dict[str, Algo] = {
     ),
     "vdn": Algo(vdn.VDNConfig, vdn.make_trainer, "Q-learning of the sum of the agents' Q-values"),
     "iql": Algo(iql.IQLConfig, iql.make_trainer, "independent Q-learners on their own rewards"),
+    "maddpg": Algo(
+        maddpg.MADDPGConfig,
+        maddpg.make_trainer,
+        "deterministic-policy actors (Gumbel-softmax) with a centralised critic per agent",
+    ),
     "random": Algo(
         references.RandomConfig,
         references.make_random,
