@@ -3,7 +3,8 @@
 Commands: ``train`` (a run directory from a config), ``eval`` (score a run's policy),
 ``report`` (one offline page for run directories), ``render`` (an animation of episodes),
 ``reproduce`` (the paper's protocol end to end), ``bench env`` (environment throughput beside
-mpe2 and VMAS). Comparisons and sweeps arrive with their issues; each is a subcommand here.
+mpe2 and VMAS), ``compare`` (every algorithm on the same env, budget and seeds). Sweeps arrive with
+their issue; each is a subcommand here.
 
 Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
 traceback.
@@ -275,6 +276,43 @@ def build_parser() -> argparse.ArgumentParser:
     )
     repro.set_defaults(handler=_reproduce)
 
+    from spreadlab.compare import DEFAULT_ALGOS, DEFAULT_BUDGET, VARIANTS
+
+    comp = commands.add_parser(
+        "compare",
+        help="every algorithm on the same env, budget, seeds and evaluation; a comparison report",
+        description="Train each algorithm for the same --budget of env steps on seeds "
+        "0..SEEDS-1 into OUT/<algo>/s<seed> (scripted and random train nothing), evaluate each "
+        "on the same 1,000 greedy episodes per seed, and write OUT/report.html (the comparison "
+        "table, learning curves and every figure) and OUT/compare.json. Finished runs are kept "
+        "and interrupted ones resumed, so it can be rerun after a stop. KEY=VALUE settings "
+        "(env.*, train.*, log.*) apply to every algorithm.",
+    )
+    comp.add_argument(
+        "--algos",
+        default=",".join(DEFAULT_ALGOS),
+        help=f"names separated by commas ({','.join(DEFAULT_ALGOS)}); also {', '.join(VARIANTS)}",
+    )
+    comp.add_argument("--seeds", type=_positive_int, default=5, help="seeds per algorithm (5)")
+    comp.add_argument(
+        "--budget",
+        type=_positive_int,
+        default=DEFAULT_BUDGET,
+        help=f"env steps per learning run ({DEFAULT_BUDGET:,})",
+    )
+    comp.add_argument("--out", default="runs/compare", help="folder (runs/compare)")
+    comp.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="runs trained at once, each on its share of the CPU threads (1)",
+    )
+    comp.add_argument(
+        "--json", action="store_true", help="print the table as one JSON object on stdout"
+    )
+    comp.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="env/train/log settings")
+    comp.set_defaults(handler=_compare)
+
     bench = commands.add_parser("bench", help="measure throughput (prints figures)")
     targets = bench.add_subparsers(dest="target", metavar="TARGET", parser_class=_Parser)
     targets.required = True
@@ -362,6 +400,24 @@ def _reproduce(args: argparse.Namespace) -> int:
     fast = args.fast_env_steps or FAST_ENV_STEPS
     page = reproduce(Path(args.out), args.seeds, args.paper_env_steps, fast, say=_say)
     print(page)
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.compare import compare, parse_algos, summary_lines
+    from spreadlab.training import to_json
+
+    algos = parse_algos(args.algos)
+    result, page = compare(
+        Path(args.out), algos, args.seeds, args.budget, args.overrides, args.jobs, say=_say
+    )
+    if args.json:
+        print(to_json(result))
+    else:
+        print("\n".join(summary_lines(result)))
+        print(page)
     return 0
 
 

@@ -18,7 +18,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -27,19 +26,12 @@ from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.checkpoint import atomic_write
-from spreadlab.config import ConfigError, RunConfig, load_yaml, resolve
+from spreadlab.config import RunConfig, resolve
 from spreadlab.envs.spread import SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
-from spreadlab.training import (
-    EXIT_INTERRUPTED,
-    EXIT_OK,
-    RunError,
-    RunPaths,
-    read_status,
-    to_json,
-    train_run,
-)
+from spreadlab.sweep import Job, run_jobs
+from spreadlab.training import to_json
 
 PRESETS = ("paper", "fast")
 FAST_ENV_STEPS = 5_000_000
@@ -182,28 +174,9 @@ def reproduce(
 ) -> Path:
     """Train what is missing, then write ``out/report.html`` and ``out/claims.json``."""
     configs = plan(seeds, paper_steps, fast_steps)
-    durations: dict[str, list[float]] = {p: [] for p in PRESETS}
     started = time.perf_counter()
-    for cfg in configs:  # refuse before training anything: a folder of other runs is not ours
-        _check_existing(run_dir(out, cfg), cfg)
-    for index, cfg in enumerate(configs):
-        target = run_dir(out, cfg)
-        status = read_status(RunPaths(target)).get("status")
-        label = f"[{index + 1}/{len(configs)}] {cfg.preset} seed {cfg.seed}"
-        if status == "finished":
-            say(f"{label}: finished earlier, kept ({target})")
-            continue
-        say(f"{label}: training {cfg.train.env_steps:,} env steps into {target}")
-        t0 = time.perf_counter()
-        code = train_run(cfg, target, resume=RunPaths(target).config.is_file())
-        if code == EXIT_INTERRUPTED:
-            raise RunError(f"{label} was interrupted; run the same command again to resume it")
-        if code != EXIT_OK:
-            reason = read_status(RunPaths(target)).get("reason", "see its status.json")
-            raise RunError(f"{label} failed ({reason}); remove {target} to train it again")
-        durations[cfg.preset].append(time.perf_counter() - t0)
-        left = _eta(configs[index + 1 :], durations)
-        say(f"{label}: done in {durations[cfg.preset][-1]:.0f} s; {left}")
+    jobs = [Job(f"{c.preset} seed {c.seed}", c.preset, c, run_dir(out, c)) for c in configs]
+    run_jobs(jobs, say)
     runs = [load_run(run_dir(out, cfg)) for cfg in configs]
     rows = _measured(runs, random_team_return(configs[0]))
     budgets = {p: _budget(next(c for c in configs if c.preset == p)) for p in PRESETS}
@@ -224,59 +197,9 @@ def reproduce(
     return page
 
 
-def _check_existing(target: Path, cfg: RunConfig) -> None:
-    """A run already in ``target`` must be this very config (then it is kept or resumed)."""
-    paths = RunPaths(target)
-    if not paths.config.is_file():
-        return
-    try:
-        saved = resolve(load_yaml(paths.config), [])
-    except ConfigError as err:
-        raise RunError(f"{target} holds a run this version cannot read ({err})") from None
-    changed = _differences(saved.to_dict(), cfg.to_dict())
-    if changed:
-        raise RunError(
-            f"{target} holds a run with other settings ({', '.join(changed)}); "
-            "use another --out, the same budgets as before, or remove it"
-        )
-    if read_status(paths).get("status") == "failed":
-        reason = read_status(paths).get("reason", "see its status.json")
-        raise RunError(f"{target} failed earlier ({reason}); remove it to train it again")
-
-
-def _differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
-    keys = []
-    for key in sorted(set(old) | set(new)):
-        a, b = old.get(key), new.get(key)
-        if isinstance(a, dict) and isinstance(b, dict):
-            keys += _differences(a, b, f"{prefix}{key}.")
-        elif a != b:
-            keys.append(f"{prefix}{key}")
-    return keys
-
-
 def _budget(cfg: RunConfig) -> str:
     episodes = cfg.train.env_steps // cfg.env.max_cycles
     return f"{cfg.train.env_steps:,} env steps = {episodes:,} episodes"
-
-
-def _eta(remaining: list[RunConfig], durations: dict[str, list[float]]) -> str:
-    """Time left, from the mean duration of the finished runs of each preset."""
-    known, unknown = 0.0, set()
-    for cfg in remaining:
-        done = durations[cfg.preset]
-        if done:
-            known += sum(done) / len(done)
-        else:
-            unknown.add(cfg.preset)
-    if not remaining:
-        return "all runs done"
-    minutes = f"about {known / 60:.0f} min" if known >= 60 else "under a minute"
-    text = f"{minutes} left" if known else "time left:"
-    if unknown:
-        names = ", ".join(sorted(unknown))
-        text += f"{' plus' if known else ''} the {names} runs (timed after their first)"
-    return text
 
 
 __all__ = ["CLAIMS", "reproduce"]

@@ -143,12 +143,14 @@ def build_report(
     title: str = "spreadlab report",
     intro_html: str = "",
     say: Callable[[str], None] | None = None,
+    runs: list[Run] | None = None,
 ) -> Path:
     """Write ``out`` (the page), ``plotly.min.js`` and ``figures/`` beside it; returns ``out``.
 
     ``intro_html`` (trusted markup from our own code, e.g. reproduce's claims table) goes first.
+    ``runs``: the runs already loaded (with their group names), instead of ``run_dirs``.
     """
-    runs = load_runs(list(run_dirs))
+    runs = runs if runs is not None else load_runs(list(run_dirs))
     groups = plots.by_group(runs)
     specs = plots.all_figures(runs)
     out.parent.mkdir(parents=True, exist_ok=True)

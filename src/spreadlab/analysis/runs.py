@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from spreadlab.config import PRESETS
 from spreadlab.eval.metrics import Episodes
 from spreadlab.training import RunPaths, load_episodes
 
@@ -38,6 +39,9 @@ class Run:
     config: dict[str, Any]
     rows: list[dict[str, Any]]
     status: dict[str, Any]
+    group: str | None = None
+    """A display name for its group of seeds (``spreadlab compare``'s ``ippo-ns``); None: from
+    the config."""
 
     @property
     def seed(self) -> int:
@@ -54,8 +58,13 @@ class Run:
 
     @property
     def name(self) -> str:
-        """``algo (preset)``: how a group of seeds is called in figures and tables."""
-        return f"{self.algo} ({self.preset})" if self.preset else self.algo
+        """How a group of seeds is called in figures and tables: ``group`` if set, else
+        ``algo (preset)`` for a preset's own algorithm and ``algo`` for another one (whose
+        settings the preset does not give)."""
+        if self.group is not None:
+            return self.group
+        own = PRESETS.get(self.preset, {}).get("algo", {}).get("name")
+        return f"{self.algo} ({self.preset})" if self.preset and own == self.algo else self.algo
 
     @property
     def config_key(self) -> str:

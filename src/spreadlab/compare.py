@@ -1,0 +1,284 @@
+"""``spreadlab compare``: every algorithm on the same env, budget, seeds and evaluation.
+
+Each (algorithm, seed) is an ordinary run directory ``OUT/<algo>/s<seed>`` trained with the same
+env settings and the same ``train.env_steps`` (references train nothing), evaluated at the end on
+the same 1,000 greedy episodes per seed (evaluation episodes depend on the seed only), and
+evaluated every ~``eval_every_steps`` env steps on the way for the learning curves and the
+time to reach a success level. The table aggregates the final evaluations over seeds (mean ± std,
+IQM with a bootstrap 95% CI); ``OUT/compare.json`` holds it as
+``{algo: {metric: {"mean", "std", "iqm", "ci_low", "ci_high", "n"}}}`` and ``OUT/report.html`` has
+it beside every figure. Runs that finished are kept and interrupted ones resumed, so the command
+can be rerun; a folder holding runs of other settings is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spreadlab.algos import ALGOS
+from spreadlab.analysis.aggregate import Stats, summarize
+from spreadlab.analysis.report import build_report
+from spreadlab.analysis.runs import Run, load_run
+from spreadlab.common.checkpoint import atomic_write
+from spreadlab.config import ConfigError, RunConfig, resolve
+from spreadlab.sweep import Job, run_jobs
+from spreadlab.training import to_json
+
+DEFAULT_ALGOS = ("ippo", "mappo", "qmix", "vdn", "iql", "maddpg", "scripted", "random")
+VARIANTS: dict[str, tuple[str, tuple[str, ...], str]] = {
+    "ippo-ns": ("ippo", ("algo.share_parameters=false",), "IPPO, one network per agent"),
+    "ippo-local": (
+        "ippo",
+        ("algo.centralized_critic=false",),
+        "IPPO, each critic on its own observation (de Witt et al. 2020)",
+    ),
+}
+"""Names beside the registry's: an algorithm with other settings."""
+DEFAULT_BUDGET = 2_000_000
+"""Env steps per learning run; why this budget: docs/algorithms.md."""
+EVAL_EVERY_STEPS = 100_000
+THRESHOLDS = (0.8, 0.9)
+FINAL_METRICS = (
+    "success",
+    "success_any",
+    "coverage",
+    "agent_return",
+    "team_return",
+    "collisions",
+    "inter_agent_distance",
+    "entropy",
+    "time_to_success",
+)
+"""From each run's final evaluation (DESIGN.md names)."""
+TRAINING_METRICS = (
+    "env_steps_to_0.8",
+    "seconds_to_0.8",
+    "env_steps_to_0.9",
+    "seconds_to_0.9",
+    "env_steps_per_s",
+)
+"""From each run's training log: env steps and training seconds (rollouts and updates) until a
+greedy evaluation first reached the success level (over the seeds that reached it), and training
+throughput."""
+COLUMNS = (
+    ("success", "success", 3),
+    ("success_any", "success (any step)", 3),
+    ("coverage", "coverage", 3),
+    ("agent_return", "agent return", 2),
+    ("team_return", "team return", 2),
+    ("collisions", "collisions", 2),
+    ("inter_agent_distance", "inter-agent distance", 3),
+    ("entropy", "entropy (nats)", 3),
+    ("time_to_success", "time to success (steps)", 1),
+    ("env_steps_to_0.8", "env steps to 0.8", 0),
+    ("seconds_to_0.8", "seconds to 0.8", 0),
+    ("env_steps_to_0.9", "env steps to 0.9", 0),
+    ("seconds_to_0.9", "seconds to 0.9", 0),
+    ("env_steps_per_s", "training env steps/s", 0),
+)
+
+
+def parse_algos(text: str) -> list[str]:
+    """``"ippo,qmix"`` -> names, each a registered algorithm or a ``VARIANTS`` name."""
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    known = [*ALGOS, *VARIANTS]
+    if not names:
+        raise ValueError(f"--algos: expected names separated by commas (known: {', '.join(known)})")
+    for name in names:
+        if name not in known:
+            raise ValueError(f"--algos: unknown algorithm {name!r} (known: {', '.join(known)})")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"--algos: {repeated[0]} is listed twice")
+    return names
+
+
+def plan(out: Path, algos: list[str], seeds: int, budget: int, overrides: list[str]) -> list[Job]:
+    """The runs: every algorithm x seeds 0..seeds-1, with the same env and budget."""
+    for pair in overrides:
+        key = pair.partition("=")[0].strip()
+        if not key.startswith(("env.", "train.", "log.")) or key == "train.env_steps":
+            raise ConfigError(
+                f"{key}: compare takes env.*, train.* and log.* settings (the same for every "
+                "algorithm); the budget is --budget and seeds are --seeds"
+            )
+    jobs = []
+    for name in algos:
+        algo, extra, _ = VARIANTS.get(name, (name, (), ""))
+        for seed in range(seeds):
+            args = [f"algo={algo}", *extra, f"seed={seed}", f"train.env_steps={budget}"]
+            cfg = resolve({}, [*args, *overrides])
+            if not any(o.partition("=")[0].strip() == "train.eval_every" for o in overrides):
+                every = max(1, round(EVAL_EVERY_STEPS / _steps_per_iteration(cfg)))
+                cfg = dataclasses.replace(
+                    cfg, train=dataclasses.replace(cfg.train, eval_every=every)
+                )
+            jobs.append(Job(f"{name} seed {seed}", name, cfg, out / name / f"s{seed}"))
+    return jobs
+
+
+def _steps_per_iteration(cfg: RunConfig) -> int:
+    rollout = getattr(cfg.algo, "rollout_steps", cfg.env.max_cycles)
+    return int(cfg.algo.num_envs * rollout)
+
+
+def reached(run: Run, level: float) -> tuple[float, float]:
+    """Env steps and training seconds until a greedy evaluation first scored ``level``; NaN
+    when none did."""
+    seconds = 0.0
+    for row in run.rows:
+        seconds += row.get("time/rollout_s", 0.0) + row.get("time/update_s", 0.0)
+        value = row.get("eval/success")
+        if value is not None and value >= level:
+            return float(row.get("train/env_steps", 0)), seconds
+    return math.nan, math.nan
+
+
+def run_metrics(run: Run) -> dict[str, float]:
+    """Every table metric of one run."""
+    out = {k: run.final_eval.get(k, math.nan) for k in FINAL_METRICS}
+    for level in THRESHOLDS:
+        steps, seconds = reached(run, level)
+        out[f"env_steps_to_{level:g}"], out[f"seconds_to_{level:g}"] = steps, seconds
+    clock = run.wall_clock_s
+    out["env_steps_per_s"] = run.env_steps / clock if run.env_steps and clock > 0 else math.nan
+    return out
+
+
+def table(groups: dict[str, list[Run]]) -> dict[str, dict[str, Stats]]:
+    """``{algo: {metric: Stats over seeds}}``; a metric no seed has (entropy of a Q-learner,
+    the time to a level no seed reached) is NaN with n = 0."""
+    out: dict[str, dict[str, Stats]] = {}
+    for name, runs in groups.items():
+        per_run = [run_metrics(r) for r in runs]
+        out[name] = {
+            k: summarize([m[k] for m in per_run]) for k in (*FINAL_METRICS, *TRAINING_METRICS)
+        }
+    return out
+
+
+def as_json(stats: dict[str, dict[str, Stats]]) -> dict[str, Any]:
+    return {
+        algo: {metric: s.as_dict() for metric, s in metrics.items()}
+        for algo, metrics in stats.items()
+    }
+
+
+def _cell(s: Stats, digits: int, seeds: int) -> str:
+    if s.n == 0:
+        return "n/a"
+    text = f"{s.mean:,.{digits}f} ± {s.std:,.{digits}f}"
+    return text + (f" ({s.n}/{seeds})" if s.n < seeds else "")
+
+
+def table_rows(stats: dict[str, dict[str, Stats]], seeds: dict[str, int]) -> list[list[str]]:
+    return [
+        [algo, *(_cell(metrics[key], digits, seeds[algo]) for key, _, digits in COLUMNS)]
+        for algo, metrics in stats.items()
+    ]
+
+
+def caption(cfg: RunConfig, budget: int, seeds: int, workers: int) -> str:
+    env = cfg.env
+    landmarks = env.n_landmarks or env.n_agents
+    together = (
+        f"; runs trained {workers} at a time, so seconds are per process, not of the machine alone"
+        if workers > 1
+        else ""
+    )
+    return (
+        f"simple_spread (batched torch env, mpe2 dynamics): N = {env.n_agents} agents, "
+        f"{landmarks} landmarks, {env.max_cycles}-step episodes, local_ratio {env.local_ratio}; "
+        f"rewards unscaled (agent return = team return / N, per episode). Budget {budget:,} env "
+        f"steps per learning run (references train nothing); seeds 0-{seeds - 1}; the final "
+        "evaluation is 1,000 greedy episodes per seed, the same episodes for every algorithm. "
+        "Mean ± std over seeds; (k/n): over the k seeds that have the value. Time to a success "
+        f"level: the first greedy evaluation (every ~{EVAL_EVERY_STEPS:,} env steps, "
+        f"{cfg.train.eval_episodes} episodes) that reached it; seconds count rollouts and "
+        f"updates, evaluation excluded{together}."
+    )
+
+
+def table_html(rows: list[list[str]], text: str, iqm_rows: list[list[str]]) -> str:
+    header = ["algorithm", *(label for _, label, _ in COLUMNS)]
+
+    def render(body_rows: list[list[str]]) -> str:
+        head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+        body = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
+            for row in body_rows
+        )
+        return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+    return (
+        "<h2>Comparison</h2>"
+        f'<p class="caption">{html.escape(text)}</p>{render(rows)}'
+        "<h3>IQM [bootstrap 95% CI] over seeds</h3>" + render(iqm_rows)
+    )
+
+
+def _iqm_rows(stats: dict[str, dict[str, Stats]]) -> list[list[str]]:
+    return [
+        [algo, *(metrics[key].iqm_ci(digits) for key, _, digits in COLUMNS)]
+        for algo, metrics in stats.items()
+    ]
+
+
+def compare(
+    out: Path,
+    algos: list[str],
+    seeds: int = 5,
+    budget: int = DEFAULT_BUDGET,
+    overrides: list[str] | None = None,
+    workers: int = 1,
+    say: Callable[[str], None] = print,
+) -> tuple[dict[str, Any], Path]:
+    """Train what is missing, then write ``OUT/compare.json`` and ``OUT/report.html``."""
+    jobs = plan(out, algos, seeds, budget, overrides or [])
+    started = time.perf_counter()
+    run_jobs(jobs, say, workers)
+    groups: dict[str, list[Run]] = {}
+    for job in jobs:
+        groups.setdefault(job.group, []).append(
+            dataclasses.replace(load_run(job.run_dir), group=job.group)
+        )
+    stats = table(groups)
+    result = as_json(stats)
+    atomic_write(out / "compare.json", (to_json(result, indent=2) + "\n").encode())
+    counts = {name: len(runs) for name, runs in groups.items()}
+    text = caption(jobs[0].cfg, budget, seeds, workers)
+    intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats))
+    page = build_report(
+        [],
+        out / "report.html",
+        title="spreadlab compare",
+        intro_html=intro,
+        say=say,
+        runs=[r for runs in groups.values() for r in runs],
+    )
+    say(f"compare finished in {(time.perf_counter() - started) / 60:.1f} min")
+    return result, page
+
+
+def summary_lines(result: dict[str, Any]) -> list[str]:
+    """A plain-text table for the terminal: success and agent return per algorithm."""
+    lines = []
+    for algo, metrics in result.items():
+        s, r = metrics["success"], metrics["agent_return"]
+        lines.append(f"{algo:<12} success {_pm(s, 3)}   agent return {_pm(r, 2)}")
+    return lines
+
+
+def _pm(stats: dict[str, float], digits: int) -> str:
+    mean, std = stats["mean"], stats["std"]
+    if not np.isfinite(mean):
+        return "n/a"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
