@@ -17,9 +17,9 @@ from spreadlab.eval.rollout import rollout_episodes
 def test_mappo_defaults_and_what_it_refuses():
     cfg = resolve({}, ["algo=mappo"]).algo
     assert isinstance(cfg, MAPPOConfig)
-    assert cfg.share_parameters and cfg.centralized_critic and cfg.critic_heads and cfg.value_norm
+    assert cfg.share_parameters and cfg.centralized_critic and cfg.value_norm
     with pytest.raises(ConfigError, match=r"algo\.centralized_critic must be true for mappo"):
-        resolve({}, ["algo=mappo", "algo.centralized_critic=false", "algo.critic_heads=false"])
+        resolve({}, ["algo=mappo", "algo.centralized_critic=false"])
 
 
 def test_value_norm_is_a_debiased_running_standardisation():

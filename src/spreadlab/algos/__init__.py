@@ -29,7 +29,7 @@ ALGOS: dict[str, Algo] = {
     "mappo": Algo(
         mappo.MAPPOConfig,
         mappo.make_trainer,
-        "PPO with a shared actor and one centralised critic with value normalization",
+        "PPO, shared actor and centralised critic (agent id), value normalization",
     ),
     "qmix": Algo(
         qmix.QMIXConfig,

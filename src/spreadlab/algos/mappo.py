@@ -1,17 +1,14 @@
 """MAPPO (Yu et al. 2022, "The surprising effectiveness of PPO in cooperative multi-agent games").
 
 MAPPO is PPO with one actor shared by all agents (told apart by an agent id), one centralised
-critic on the global state, GAE and value normalization. Every one of those parts is already a
+critic on the global state (shared by the agents, told apart by the agent id: MAPPO's
+agent-specific global state), GAE and value normalization. Every one of those parts is already a
 switch of this package's PPO (``spreadlab.algos.ippo``), so MAPPO here is that trainer with
-MAPPO's choices as defaults, and the differences from ``algo=ippo`` are exactly:
-
-* one critic network for all agents with a value head per agent (``critic_heads``), where IPPO has
-  one critic per agent (shared weights and an agent id by default; the paper's IPPO also feeds the
-  global state to each agent's critic, section 3.3);
-* value normalization (``value_norm``): the critic learns standardised returns.
-
-The paper's own IPPO-vs-MAPPO distinction (local vs global critic input) is IPPO's
-``centralized_critic=false``; ``spreadlab compare`` lists it as ``ippo-local``.
+MAPPO's choices as defaults. The fast IPPO preset already shares its networks and, as the paper's
+IPPO does (section 3.3), feeds the global state to the critic, so the one difference from
+``algo=ippo``'s defaults is value normalization (``value_norm``): the critic learns standardised
+returns. The literature's IPPO (de Witt et al. 2020: each critic on its own observation) is
+``algo=ippo algo.centralized_critic=false``; ``spreadlab compare`` lists it as ``ippo-local``.
 """
 
 from __future__ import annotations
@@ -30,8 +27,6 @@ class MAPPOConfig(IPPOConfig):
     """One actor (and critic trunk) for all agents, with an agent id."""
     centralized_critic: bool = True
     """The critic sees the global state (must stay true: it is what makes MAPPO)."""
-    critic_heads: bool = True
-    """One centralised critic network with one value head per agent."""
     value_norm: bool = True
     """Critics learn standardised returns (running statistics of the targets)."""
 
