@@ -16,7 +16,7 @@ import argparse
 import math
 import time
 
-from spreadlab.compare import DEFAULT_ALGOS, EVAL_EVERY_STEPS
+from spreadlab.compare import DEFAULT_ALGOS, EVAL_EVERY_STEPS, REFERENCES
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer, evaluate
 
@@ -60,7 +60,7 @@ def main() -> None:
     parser.add_argument("--skip-success", action="store_true")
     args = parser.parse_args()
     algos = [a for a in args.algos.split(",") if a]
-    learners = [a for a in algos if a not in ("scripted", "random")]
+    learners = [a for a in algos if a not in REFERENCES]
     print(f"training env steps/s (rollouts + updates), default settings, {args.seconds:g} s each")
     for algo in learners:
         print(f"  {algo:<8} {throughput(algo, args.seconds):>9,.0f}", flush=True)

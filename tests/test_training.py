@@ -296,7 +296,7 @@ OFF_POLICY_TINY = [
     "algo.learning_starts=16",
     "algo.batch_size=64",
     "algo.updates_per_iteration=2",
-    "train.env_steps=2000",
+    "train.env_steps=8000",
     "train.eval_every=3",
     "train.eval_episodes=10",
     "train.final_eval_episodes=10",
@@ -304,7 +304,7 @@ OFF_POLICY_TINY = [
     "env.compile=false",
     "log.progress=lines",
     "seed=3",
-]  # 10 iterations of 8 envs x 25 steps
+]  # 40 iterations of 8 envs x 25 steps
 
 
 @pytest.mark.parametrize("algo", ["qmix", "maddpg"])
@@ -319,6 +319,8 @@ def test_off_policy_runs_resume_exactly_with_their_replay(tmp_path, algo):
     wait_for_rows(run, 5, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    assert len(rows(run)) < 40  # killed mid-run, so the resume below has work to do
     resumed = spreadlab("train", "--resume", str(run))
     assert resumed.returncode == 0, resumed.stderr
+    assert "resuming from ckpt_" in resumed.stderr
     assert rows(run) == rows(whole)

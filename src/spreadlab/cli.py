@@ -283,8 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="every algorithm on the same env, budget, seeds and evaluation; a comparison report",
         description="Train each algorithm for the same --budget of env steps on seeds "
         "0..SEEDS-1 into OUT/<algo>/s<seed> (scripted and random train nothing), evaluate each "
-        "on the same 1,000 greedy episodes per seed, and write OUT/report.html (the comparison "
-        "table, learning curves and every figure) and OUT/compare.json. Finished runs are kept "
+        "on the same greedy episodes per seed (train.final_eval_episodes, 1,000), and write "
+        "OUT/report.html (the comparison table, learning curves and every figure) and "
+        "OUT/compare.json. Finished runs are kept "
         "and interrupted ones resumed, so it can be rerun after a stop. KEY=VALUE settings "
         "(env.*, train.*, log.*) apply to every algorithm.",
     )
@@ -347,7 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _say(message: str) -> None:
-    """Progress of report, render and reproduce: on stderr, so stdout holds only the result."""
+    """Progress of report, render, reproduce and compare: on stderr, so stdout holds only the
+    result."""
     print(f"spreadlab: {message}", file=sys.stderr, flush=True)
 
 

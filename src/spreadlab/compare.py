@@ -32,6 +32,8 @@ from spreadlab.config import ConfigError, RunConfig, resolve
 from spreadlab.sweep import Job, run_jobs
 from spreadlab.training import to_json
 
+REFERENCES = ("scripted", "random")
+"""Algorithms that train nothing (no budget, no learning curve)."""
 DEFAULT_ALGOS = ("ippo", "mappo", "qmix", "vdn", "iql", "maddpg", "scripted", "random")
 VARIANTS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "ippo-ns": ("ippo", ("algo.share_parameters=false",), "IPPO, one network per agent"),
@@ -186,9 +188,14 @@ def table_rows(stats: dict[str, dict[str, Stats]], seeds: dict[str, int]) -> lis
     ]
 
 
-def caption(cfg: RunConfig, budget: int, seeds: int, workers: int) -> str:
+def caption(jobs: list[Job], budget: int, seeds: int, workers: int) -> str:
+    """The table's caption, from the settings the runs actually used."""
+    cfg = jobs[0].cfg
     env = cfg.env
     landmarks = env.n_landmarks or env.n_agents
+    every = sorted({j.cfg.train.eval_every * _steps_per_iteration(j.cfg) for j in jobs
+                    if j.cfg.algo_name not in REFERENCES})  # fmt: skip
+    cadence = f"every {every[0]:,}-{every[-1]:,} env steps" if every else "at the end"
     together = (
         f"; runs trained {workers} at a time, so seconds are per process, not of the machine alone"
         if workers > 1
@@ -199,10 +206,10 @@ def caption(cfg: RunConfig, budget: int, seeds: int, workers: int) -> str:
         f"{landmarks} landmarks, {env.max_cycles}-step episodes, local_ratio {env.local_ratio}; "
         f"rewards unscaled (agent return = team return / N, per episode). Budget {budget:,} env "
         f"steps per learning run (references train nothing); seeds 0-{seeds - 1}; the final "
-        "evaluation is 1,000 greedy episodes per seed, the same episodes for every algorithm. "
-        "Mean ± std over seeds; (k/n): over the k seeds that have the value. Time to a success "
-        f"level: the first greedy evaluation (every ~{EVAL_EVERY_STEPS:,} env steps, "
-        f"{cfg.train.eval_episodes} episodes) that reached it; seconds count rollouts and "
+        f"evaluation is {cfg.train.final_eval_episodes:,} greedy episodes per seed, the same "
+        "episodes for every algorithm. Mean ± std over seeds; (k/n): over the k seeds that have "
+        f"the value. Time to a success level: the first greedy evaluation ({cadence}, "
+        f"{cfg.train.eval_episodes:,} episodes) that reached it; seconds count rollouts and "
         f"updates, evaluation excluded{together}."
     )
 
@@ -242,6 +249,8 @@ def compare(
     say: Callable[[str], None] = print,
 ) -> tuple[dict[str, Any], Path]:
     """Train what is missing, then write ``OUT/compare.json`` and ``OUT/report.html``."""
+    if seeds < 1 or budget < 1 or workers < 1:
+        raise ValueError(f"seeds, budget and jobs must be >= 1, got {seeds}, {budget}, {workers}")
     jobs = plan(out, algos, seeds, budget, overrides or [])
     started = time.perf_counter()
     run_jobs(jobs, say, workers)
@@ -254,7 +263,7 @@ def compare(
     result = as_json(stats)
     atomic_write(out / "compare.json", (to_json(result, indent=2) + "\n").encode())
     counts = {name: len(runs) for name, runs in groups.items()}
-    text = caption(jobs[0].cfg, budget, seeds, workers)
+    text = caption(jobs, budget, seeds, workers)
     intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats))
     page = build_report(
         [],

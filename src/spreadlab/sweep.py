@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -92,17 +93,38 @@ def run_jobs(jobs: list[Job], say: Callable[[str], None], workers: int = 1) -> N
             eta = _eta(todo[i + 1 :], durations)
             say(f"{label}: done in {durations[job.group][-1]:.0f} s; {eta}")
         return
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    _parallel(todo, say, workers, durations)
+
+
+def _cpus() -> int:
+    """CPUs this process may use (its affinity, e.g. a container's share), not the machine's."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _parallel(
+    todo: list[tuple[str, Job]],
+    say: Callable[[str], None],
+    workers: int,
+    durations: dict[str, list[float]],
+) -> None:
+    """``todo`` in ``workers`` processes. If one fails, or this process is interrupted or sent
+    SIGTERM, the others are sent SIGTERM (each checkpoints and stops, resumable) before the
+    error is reported, so no worker is left training unsupervised."""
+    threads = max(1, _cpus() // workers)
     pending = list(todo)
     running: dict[Future[int], tuple[str, Job, float]] = {}
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
         while pending or running:
             while pending and len(running) < workers:
                 label, job = pending.pop(0)
                 # Workers print nothing: their bars would interleave; this process reports.
-                cfg = dataclasses.replace(
-                    job.cfg, log=dataclasses.replace(job.cfg.log, progress="off")
-                )
+                log = dataclasses.replace(job.cfg.log, progress="off")
+                cfg = dataclasses.replace(job.cfg, log=log)
                 say(f"{label}: training {cfg.train.env_steps:,} env steps into {job.run_dir}")
                 future = pool.submit(_train, cfg, job.run_dir, threads)
                 running[future] = (label, job, time.perf_counter())
@@ -111,9 +133,24 @@ def run_jobs(jobs: list[Job], say: Callable[[str], None], workers: int = 1) -> N
                 label, job, t0 = running.pop(future)
                 _finish(label, job, future.result())
                 durations.setdefault(job.group, []).append(time.perf_counter() - t0)
-                left = [(lb, j) for lb, j in pending] + [(v[0], v[1]) for v in running.values()]
+                left = pending + [(v[0], v[1]) for v in running.values()]
                 eta = _eta(left, durations, workers)
                 say(f"{label}: done in {durations[job.group][-1]:.0f} s; {eta}")
+    except BaseException:
+        if running:
+            say(f"stopping {len(running)} run(s) in progress (each checkpoints first)")
+        for process in list(getattr(pool, "_processes", {}).values()):
+            if process.is_alive():
+                process.terminate()  # SIGTERM: the worker's train_run checkpoints and exits
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    pool.shutdown(wait=True)
+
+
+def _raise_interrupt(signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _train(cfg: RunConfig, run_dir: Path, threads: int) -> int:
@@ -136,17 +173,19 @@ def _finish(label: str, job: Job, code: int) -> None:
 def _eta(
     remaining: list[tuple[str, Job]], durations: dict[str, list[float]], workers: int = 1
 ) -> str:
-    """Time left, from the mean duration of the finished runs of each group."""
+    """Time left, from the mean duration of the finished runs of each group (a rough figure:
+    runs in progress count whole, and ``workers`` runs go at once)."""
     if not remaining:
         return "all runs done"
-    known, unknown = 0.0, set()
+    known, longest, unknown = 0.0, 0.0, set()
     for _, job in remaining:
         done = durations.get(job.group)
         if done:
             known += sum(done) / len(done)
+            longest = max(longest, sum(done) / len(done))
         else:
             unknown.add(job.group)
-    known /= workers
+    known = max(known / workers, longest)
     minutes = f"about {known / 60:.0f} min" if known >= 60 else "under a minute"
     text = f"{minutes} left" if known else "time left:"
     if unknown:

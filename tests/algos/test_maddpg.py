@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
+import math
+
 import torch
 from torch.nn.functional import one_hot
 
@@ -58,21 +59,30 @@ def test_straight_through_is_one_hot_forward_with_the_soft_gradient():
 def test_the_actor_step_changes_only_the_actor_and_the_critic_step_only_the_critic():
     env_cfg = SpreadConfig(n_agents=2)
     cfg = MADDPGConfig(num_envs=8, learning_starts=8, batch_size=32)
-    trainer = MADDPGTrainer(
-        SpreadEnv(env_cfg, num_envs=8, seed=0, check_actions=False), cfg, 400, 0
-    )
+    env = SpreadEnv(env_cfg, num_envs=8, seed=0, check_actions=False)
+    trainer = MADDPGTrainer(env, cfg, 400, 0)
     trainer.collect()
-    actor = [p.clone() for p in trainer.agents.actor.parameters()]
-    critic = [p.clone() for p in trainer.agents.critic.parameters()]
-    trainer.update()
-    actor_after, critic_after = (
-        trainer.agents.actor.parameters(),
-        trainer.agents.critic.parameters(),
-    )
-    assert all(not torch.equal(a, b) for a, b in zip(actor, actor_after, strict=True))
-    assert all(not torch.equal(a, b) for a, b in zip(critic, critic_after, strict=True))
-    # The critic moved by its own step only: its gradient of the actor loss was dropped.
-    assert all(p.grad is None for p in trainer.agents.critic.parameters())
+    agents, replay = trainer.agents, trainer.replay
+    obs = agents.normalize(replay.obs[:, 0])
+    taken = one_hot(replay.actions[:, 0], 5).float()
+
+    def snapshot(module):
+        return [p.detach().clone() for p in module.parameters()]
+
+    def same(before, module):
+        return [torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=True)]
+
+    actor, critic = snapshot(agents.actor), snapshot(agents.critic)
+    trainer.critic_step(obs, taken, torch.zeros(obs.shape[:2]))
+    assert all(same(actor, agents.actor)) and not any(same(critic, agents.critic))
+    critic = snapshot(agents.critic)
+    grads = [p.grad.clone() for p in agents.critic.parameters()]
+    trainer.actor_step(obs, taken)
+    assert not any(same(actor, agents.actor)) and all(same(critic, agents.critic))
+    # The actor loss reached the critic's inputs, not its parameters: their gradients are the
+    # critic step's, untouched.
+    after = [p.grad for p in agents.critic.parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(grads, after, strict=True))
 
 
 def test_maddpg_beats_random():
@@ -89,4 +99,4 @@ def test_maddpg_beats_random():
     # Measured at this budget (seed 0): -4.9 against -15.3, success 0.57.
     assert learned["agent_return"] > rand["agent_return"] + 5.0, (learned, rand)
     assert learned["success"] > 0.2
-    assert learned["entropy"] == pytest.approx(learned["entropy"])  # a policy: entropy is scored
+    assert 0.0 < learned["entropy"] <= math.log(5)  # a policy: its entropy is scored

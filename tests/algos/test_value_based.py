@@ -91,3 +91,13 @@ def test_q_learners_beat_random(algo, n_agents):
     # vs random -21.3 (N = 2).
     assert learned["agent_return"] > rand["agent_return"] + 4.0, (learned, rand)
     assert "entropy" not in learned  # a Q-learner has no action probabilities to score
+
+
+@pytest.mark.parametrize("algo", ["qmix", "maddpg"])
+def test_a_replay_that_could_never_train_is_refused(algo):
+    from spreadlab.config import ConfigError, resolve
+
+    with pytest.raises(ConfigError, match=r"algo\.learning_starts must be <= buffer_episodes"):
+        resolve({}, [f"algo={algo}", "algo.buffer_episodes=100"])  # learning_starts 256
+    with pytest.raises(ConfigError, match=r"algo\.buffer_episodes must be >= num_envs"):
+        resolve({}, [f"algo={algo}", "algo.buffer_episodes=32", "algo.learning_starts=0"])

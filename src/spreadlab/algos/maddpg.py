@@ -27,7 +27,7 @@ from torch import Tensor, nn
 from torch.nn.functional import one_hot
 
 from spreadlab.algos.ippo import sample
-from spreadlab.algos.qlearning import polyak
+from spreadlab.algos.qlearning import check_replay, polyak
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm
 from spreadlab.common.replay import EpisodeReplay, nstep_targets
@@ -86,6 +86,7 @@ class MADDPGConfig:
         check.at_least(self, ("layers", "learning_starts"), 0)
         check.at_least(self, ("logit_penalty",), 0)
         check.positive(self, ("actor_lr", "critic_lr", "temperature", "target_tau"))
+        check_replay(self)
         check.in_unit_interval(self, ("gamma", "target_tau"))
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
@@ -205,7 +206,8 @@ class MADDPGTrainer:
         return rewards.sum(1)
 
     def update(self) -> Tensor:
-        """One critic step and one actor step; returns (critic loss, actor loss, mean Q)."""
+        """One critic step and one actor step on one batch, then the target networks follow;
+        returns (critic loss, actor loss, mean Q)."""
         cfg, agents, replay = self.cfg, self.agents, self.replay
         episode, step = replay.sample(cfg.batch_size, self.generator)
         obs = agents.normalize(replay.obs[episode, step])  # [B, N, D]
@@ -215,32 +217,49 @@ class MADDPGTrainer:
             rewards, replay.terminated[episode], step, cfg.n_step, cfg.gamma
         )
         with torch.no_grad():
-            y = critic_targets(
-                self.target, agents.normalize(replay.obs[episode, boot]), ret, discount
-            )
-        q = agents.q(obs, taken)
-        critic_loss = (q - y).pow(2).mean()
-        clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        nn.utils.clip_grad_norm_(agents.critic.parameters(), clip, foreach=True)
-        self.critic_optimizer.step()
+            next_obs = agents.normalize(replay.obs[episode, boot])
+            y = critic_targets(self.target, next_obs, ret, discount)
+        critic_loss, q_mean = self.critic_step(obs, taken, y)
+        actor_loss = self.actor_step(obs, taken)
+        polyak(self.target, agents, cfg.target_tau)
+        return torch.stack((critic_loss, actor_loss, q_mean))
 
-        # Actor i: its own action from its policy (straight-through), the others' from replay.
+    def critic_step(self, obs: Tensor, taken: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+        """Regress every ``Q_i(s, a)`` of the replayed joint action on its target ``y``."""
+        q = self.agents.q(obs, taken)
+        loss = (q - y).pow(2).mean()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.agents.critic.parameters(), self._clip(), foreach=True)
+        self.critic_optimizer.step()
+        return loss.detach(), q.detach().mean()
+
+    def actor_step(self, obs: Tensor, taken: Tensor) -> Tensor:
+        """Ascend each ``Q_i`` in agent i's own action: a straight-through sample of its current
+        policy in place of its replayed action, the others' replayed actions unchanged."""
+        agents, cfg = self.agents, self.cfg
         logits = agents.actor(obs)
         own = straight_through(logits, cfg.temperature, self.action_generator)  # [B, N, A]
         n = obs.shape[1]
         eye = torch.eye(n, device=obs.device, dtype=obs.dtype).view(1, n, n, 1)
         joint = eye * own.unsqueeze(1) + (1 - eye) * taken.unsqueeze(1)  # [B, N(critic), N, A]
         # joint[:, i, j] = own[:, j] if i == j else taken[:, j]
-        actor_loss = -agents.q(obs, joint).mean() + cfg.logit_penalty * logits.pow(2).mean()
+        critic = list(agents.critic.parameters())
+        for p in critic:  # the gradient goes through the critics to the actions, not into them
+            p.requires_grad_(False)
+        try:
+            loss = -agents.q(obs, joint).mean() + cfg.logit_penalty * logits.pow(2).mean()
+        finally:
+            for p in critic:
+                p.requires_grad_(True)
         self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        nn.utils.clip_grad_norm_(agents.actor.parameters(), clip, foreach=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(agents.actor.parameters(), self._clip(), foreach=True)
         self.actor_optimizer.step()
-        self.critic_optimizer.zero_grad(set_to_none=True)  # the actor loss reached the critic too
-        polyak(self.target, agents, cfg.target_tau)
-        return torch.stack((critic_loss.detach(), actor_loss.detach(), q.detach().mean()))
+        return loss.detach()
+
+    def _clip(self) -> float:
+        return self.cfg.max_grad_norm if self.cfg.max_grad_norm is not None else math.inf
 
     def iterate(self) -> dict[str, float]:
         cfg = self.cfg

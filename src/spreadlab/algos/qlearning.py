@@ -89,11 +89,26 @@ class QConfig:
         )  # fmt: skip
         check.at_least(self, ("layers", "learning_starts"), 0)
         check.positive(self, ("lr", "target_tau"))
+        check_replay(self)
         check.in_unit_interval(
             self, ("gamma", "epsilon_start", "epsilon_final", "epsilon_fraction", "target_tau")
         )
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
+
+
+def check_replay(cfg: Any) -> None:
+    """A replay that holds one iteration's episodes and fills up to ``learning_starts`` (else
+    a run would never train, or overwrite episodes it is still writing)."""
+    if cfg.buffer_episodes < cfg.num_envs:
+        raise ValueError(
+            f"buffer_episodes must be >= num_envs ({cfg.num_envs}), got {cfg.buffer_episodes}"
+        )
+    if cfg.learning_starts > cfg.buffer_episodes:
+        raise ValueError(
+            f"learning_starts must be <= buffer_episodes ({cfg.buffer_episodes}), "
+            f"got {cfg.learning_starts}"
+        )
 
 
 class Mixer(nn.Module):
@@ -218,6 +233,8 @@ class QTrainer:
         return self.iteration * self.steps_per_iteration
 
     def epsilon(self) -> float:
+        """Linear from ``epsilon_start`` to ``epsilon_final`` over ``epsilon_fraction`` of the
+        iterations (a resumed run with a larger budget stretches it, as it does the lr anneal)."""
         cfg = self.cfg
         progress = min(1.0, self.iteration / max(1.0, cfg.epsilon_fraction * self.iterations))
         return cfg.epsilon_start + (cfg.epsilon_final - cfg.epsilon_start) * progress

@@ -58,6 +58,8 @@ class QMixer(Mixer):
 
 
 def make_trainer(env: BatchedEnv, cfg: QMIXConfig, env_steps: int, seed: int) -> QTrainer:
-    torch.manual_seed(seed)  # the mixer's initialisation (the trainer seeds the agents' nets)
+    # The mixer's initialisation; the trainer then reseeds with the same seed for the agents'
+    # networks (two different modules: sharing a stream start does no harm).
+    torch.manual_seed(seed)
     mixer = QMixer(env.n_agents, env.state_dim, cfg.mixing_embed, cfg.hypernet_hidden)
     return QTrainer(env, cfg, mixer, env_steps, seed, "qmix")

@@ -163,12 +163,13 @@ class ValueNorm(nn.Module):
         self.weight.mul_(b).add_(1 - b)
 
     def stats(self) -> tuple[Tensor, Tensor]:
-        """Debiased mean and standard deviation (0 and 1 before the first update)."""
-        if float(self.weight) == 0.0:
-            return self.mean.new_tensor(0.0), self.mean.new_tensor(1.0)
-        mean = self.mean / self.weight
-        var = (self.mean_sq / self.weight - mean**2).clamp(min=self.eps)
-        return mean, var.sqrt()
+        """Debiased mean and standard deviation (0 and 1 before the first update); no host
+        synchronisation, so it costs nothing extra on a GPU."""
+        seen = self.weight > 0
+        weight = torch.where(seen, self.weight, torch.ones_like(self.weight))
+        mean = self.mean / weight
+        var = (self.mean_sq / weight - mean**2).clamp(min=self.eps)
+        return mean, torch.where(seen, var.sqrt(), torch.ones_like(var))
 
     def normalize(self, values: Tensor) -> Tensor:
         mean, std = self.stats()

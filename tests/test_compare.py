@@ -1,0 +1,123 @@
+"""spreadlab compare: the plan, the table from the runs, the JSON, reruns and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from spreadlab.analysis.runs import Run
+from spreadlab.compare import FINAL_METRICS, TRAINING_METRICS, parse_algos, plan, reached, table
+from spreadlab.config import ConfigError
+
+TINY = ["env.compile=false", "train.eval_episodes=20", "train.final_eval_episodes=50"]
+
+
+def spreadlab(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "spreadlab.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+
+
+def fake_run(successes: list[float | None], final: dict[str, float], seconds: float = 2.0) -> Run:
+    rows = []
+    for i, value in enumerate(successes, start=1):
+        row = {"iteration": i, "train/env_steps": 1000 * i, "time/rollout_s": seconds / 2,
+               "time/update_s": seconds / 2, "time/elapsed_s": 99.0 * i}  # fmt: skip
+        if value is not None:
+            row["eval/success"] = value
+        rows.append(row)
+    run = Run(Path("/nonexistent"), {"algo": {"name": "ippo"}}, rows, {"status": "finished"})
+    run.__dict__["final_eval"] = final  # the cached property, as if read from eval/
+    return run
+
+
+def test_time_to_a_level_is_the_first_evaluation_that_reached_it():
+    run = fake_run([None, 0.5, None, 0.85, 0.95], {})
+    # Seconds are training seconds (rollout + update: 2 per row), not time/elapsed_s.
+    assert reached(run, 0.8) == (4000.0, 8.0)
+    assert reached(run, 0.9) == (5000.0, 10.0)
+    assert all(math.isnan(v) for v in reached(run, 0.99))
+
+
+def test_table_aggregates_the_final_evaluations_over_seeds():
+    runs = [
+        fake_run([0.9], {"success": 0.8, "agent_return": -10.0}),
+        fake_run([0.1], {"success": 0.6, "agent_return": -12.0}),
+    ]
+    stats = table({"ippo": runs})["ippo"]
+    assert set(stats) == {*FINAL_METRICS, *TRAINING_METRICS}
+    assert stats["success"].mean == pytest.approx(0.7)
+    assert stats["success"].std == pytest.approx(math.sqrt(0.02))  # sample std (ddof 1)
+    assert stats["agent_return"].mean == pytest.approx(-11.0)
+    # Only one seed reached 0.8; the other is left out, and n says so.
+    assert stats["env_steps_to_0.8"].n == 1 and stats["env_steps_to_0.8"].mean == 1000.0
+    assert stats["entropy"].n == 0  # no seed has it: n/a, not 0
+    assert stats["env_steps_per_s"].mean == pytest.approx(1000 / 2.0)
+
+
+def test_algorithm_names_and_settings_are_checked():
+    assert parse_algos("ippo, qmix,ippo-ns") == ["ippo", "qmix", "ippo-ns"]
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
+        parse_algos("ippo,dqn")
+    with pytest.raises(ValueError, match="listed twice"):
+        parse_algos("vdn,vdn")
+    for bad in ("algo.lr=1e-3", "seed=3", "train.env_steps=5"):
+        with pytest.raises(ConfigError, match="compare takes env"):
+            plan(Path("x"), ["ippo"], 1, 6400, [bad])
+
+
+def test_every_algorithm_gets_the_same_env_and_budget_and_an_eval_every_100k_steps(tmp_path):
+    jobs = plan(tmp_path, ["ippo", "qmix", "ippo-ns", "scripted"], 2, 400_000, ["env.n_agents=2"])
+    assert [j.label for j in jobs][:3] == ["ippo seed 0", "ippo seed 1", "qmix seed 0"]
+    assert {j.cfg.env.n_agents for j in jobs} == {2}
+    assert {j.cfg.train.env_steps for j in jobs} == {400_000}
+    every = {j.group: j.cfg.train.eval_every for j in jobs}
+    assert every["ippo"] == 16 and every["qmix"] == 62  # 6,400 and 1,600 env steps per iteration
+    ns = next(j for j in jobs if j.group == "ippo-ns")
+    assert ns.cfg.algo_name == "ippo" and not ns.cfg.algo.share_parameters
+    assert jobs[-1].run_dir == tmp_path / "scripted" / "s1"
+
+
+def test_compare_end_to_end_json_report_and_rerun(tmp_path):
+    out = tmp_path / "cmp"
+    args = ["compare", "--algos", "ippo,random", "--seeds", "2", "--budget", "6400",
+            "--out", str(out), "--json", *TINY]  # fmt: skip
+    done = spreadlab(*args)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert list(result) == ["ippo", "random"]
+    for metrics in result.values():
+        assert set(metrics["success"]) == {"mean", "std", "iqm", "ci_low", "ci_high", "n"}
+    assert result["random"]["success"]["mean"] == 0.0
+    assert result["random"]["entropy"]["mean"] == pytest.approx(math.log(5))
+    assert result["ippo"]["env_steps_per_s"]["n"] == 2
+    assert json.loads((out / "compare.json").read_text()) == result
+    page = (out / "report.html").read_text()
+    assert "Comparison" in page and "6,400 env steps" in page and "learning run" in page
+    for algo in ("ippo", "random"):
+        final = json.loads((out / algo / "s1" / "eval" / "final_greedy.json").read_text())
+        assert final["episodes"] == 50
+    # A rerun trains nothing and gives the same table; other settings are refused untouched.
+    again = spreadlab(*args)
+    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 4
+    assert json.loads(again.stdout) == result
+    before = (out / "ippo" / "s0" / "metrics.jsonl").read_text()
+    other = spreadlab(*[a if a != "6400" else "12800" for a in args])
+    assert other.returncode == 2 and other.stderr.count("\n") == 1
+    assert "holds a run with other settings (train.env_steps)" in other.stderr
+    assert (out / "ippo" / "s0" / "metrics.jsonl").read_text() == before
+
+
+def test_bad_compare_input_is_one_line_and_writes_nothing(tmp_path):
+    out = tmp_path / "cmp"
+    for args in (["--algos", "ippo,nope"], ["--seeds", "0"], ["--budget", "x"], ["algo.lr=1"]):
+        done = spreadlab("compare", "--out", str(out), *args)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+        assert "Traceback" not in done.stderr
+    assert not out.exists()
