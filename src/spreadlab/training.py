@@ -51,6 +51,8 @@ RESUME_FIXED_KEYS = (
     "env.local_ratio",
     "env.max_cycles",
     "env.continuous_actions",
+    "env.num_landmark_neighbors",
+    "env.num_agent_neighbors",
     "env.backend",
     "env.device",
     "env.dtype",

@@ -96,3 +96,27 @@ def test_continuous_actions_outside_the_box_are_clipped_like_mpe2(n_agents):
     for seed in range(3):
         gap = compare_episode(cfg, seed, "float64", spill=0.5)
         assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"
+
+
+@pytest.mark.parametrize(
+    ("n_agents", "n_landmarks", "landmark_k", "agent_k"),
+    [(5, None, 2, 3), (3, None, 5, 4), (6, 8, 3, None), (4, None, None, 1), (1, 2, 1, 2)],
+)
+def test_float64_partial_observability_matches_mpe2(n_agents, n_landmarks, landmark_k, agent_k):
+    # The k nearest, nearest first, zero-padded where fewer exist (k > L, k > N - 1 included).
+    cfg = SpreadConfig(
+        n_agents=n_agents,
+        n_landmarks=n_landmarks,
+        num_landmark_neighbors=landmark_k,
+        num_agent_neighbors=agent_k,
+    )
+    for seed in range(2):
+        gap = compare_episode(cfg, seed, "float64")
+        assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"
+
+
+def test_compiled_partial_observability_matches_mpe2():
+    cfg = SpreadConfig(n_agents=5, num_landmark_neighbors=2, num_agent_neighbors=6)
+    gap = compare_episode(cfg, 0, "float64", compile=True)
+    assert gap.compiled, "the compiled path fell back to eager"
+    assert max(gap.obs, gap.reward, gap.state) < 1e-6, gap

@@ -431,3 +431,27 @@ def test_off_diagonal_keeps_each_row_in_order_without_its_diagonal():
         pairs = torch.arange(n * n * 2).reshape(n, n, 2)
         mask = ~torch.eye(n, dtype=torch.bool)
         torch.testing.assert_close(spread.off_diagonal(pairs), pairs[mask].reshape(n, n - 1, 2))
+
+
+def test_nearest_keeps_the_k_closest_in_order_and_pads_with_zeros():
+    from spreadlab.envs.spread import nearest
+
+    # One agent, three entities at distances 3, 1, 2 (envs-last: [N, M, 2, E] with E = 1).
+    rel = torch.tensor([[[3.0, 0.0], [0.0, -1.0], [2.0, 0.0]]]).unsqueeze(-1)
+    assert nearest(rel, 2)[0, :, :, 0].tolist() == [[0.0, -1.0], [2.0, 0.0]]
+    padded = nearest(rel, 5)[0, :, :, 0].tolist()
+    assert padded == [[0.0, -1.0], [2.0, 0.0], [3.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    assert nearest(rel[:, :0], 2).shape == (1, 2, 2, 1)  # nobody to see: all padding
+
+
+def test_partial_observation_size_does_not_depend_on_n():
+    sizes = set()
+    for n in (3, 10, 40):
+        cfg = SpreadConfig(n_agents=n, num_landmark_neighbors=3, num_agent_neighbors=2)
+        env = SpreadEnv(cfg, num_envs=2, seed=0)
+        obs, *_ = env.step(torch.zeros(2, n, dtype=torch.int64))
+        assert obs.shape == (2, n, cfg.obs_dim)
+        sizes.add(cfg.obs_dim)
+    assert sizes == {4 + 2 * 3 + 4 * 2}
+    with pytest.raises(ValueError, match="num_agent_neighbors must be >= 1"):
+        SpreadConfig(num_agent_neighbors=0)

@@ -150,6 +150,12 @@ class ReferenceTrainer:
     def __init__(self, env: BatchedEnv, cfg: RandomConfig | ScriptedConfig, seed: int) -> None:
         if env.config.continuous_actions:
             raise ValueError("env.continuous_actions must be false for the references (discrete)")
+        partial = env.config.view != (None, None)
+        if isinstance(cfg, ScriptedConfig) and partial:
+            raise ValueError(
+                "scripted reads every landmark and agent from its observation: leave "
+                "env.num_landmark_neighbors and env.num_agent_neighbors unset"
+            )
         self.cfg = cfg
         self.env_cfg = env.config
         self.iteration = 0

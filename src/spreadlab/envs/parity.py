@@ -36,6 +36,8 @@ def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
         local_ratio=cfg.local_ratio,
         max_cycles=cfg.max_cycles,
         continuous_actions=cfg.continuous_actions,
+        num_agent_neighbors=cfg.num_agent_neighbors,
+        num_landmark_neighbors=cfg.num_landmark_neighbors,
     )
     env.reset(seed=seed)
     world = env.unwrapped.world

@@ -54,6 +54,8 @@ def make_reference_env(config: SpreadConfig) -> Any:
         local_ratio=config.local_ratio,
         max_cycles=config.max_cycles,
         continuous_actions=config.continuous_actions,
+        num_agent_neighbors=config.num_agent_neighbors,
+        num_landmark_neighbors=config.num_landmark_neighbors,
     )
     env = ss.pad_observations_v0(env)
     return ss.pad_action_space_v0(env)

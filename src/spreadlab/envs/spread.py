@@ -64,11 +64,21 @@ class SpreadConfig:
     """Steps per episode; an episode is truncated after exactly this many steps, as in mpe2."""
     continuous_actions: bool = False
     """False: actions are int64 indices in 0..4; True: float vectors of 5 in [0, 1] (mpe2's Box)."""
+    num_landmark_neighbors: int | None = None
+    """Partial observability: each agent sees its k nearest landmarks (nearest first, zero slots
+    where fewer exist), mpe2's option of the same name; None: every landmark, in index order."""
+    num_agent_neighbors: int | None = None
+    """Partial observability: each agent sees its k nearest other agents (and their comm),
+    nearest first, zero-padded, as mpe2; None: every other agent, in index order. With both set
+    the observation size does not depend on N, so one policy runs at any N."""
 
     def __post_init__(self) -> None:
         _check_int("n_agents", self.n_agents, 1)
         if self.n_landmarks is not None:
             _check_int("n_landmarks", self.n_landmarks, 1)
+        for name in ("num_landmark_neighbors", "num_agent_neighbors"):
+            if getattr(self, name) is not None:
+                _check_int(name, getattr(self, name), 1)
         _check_int("max_cycles", self.max_cycles, 1)
         if isinstance(self.local_ratio, bool) or not isinstance(self.local_ratio, (int, float)):
             raise ValueError(f"local_ratio must be a number in [0, 1], got {self.local_ratio!r}")
@@ -85,9 +95,27 @@ class SpreadConfig:
         return self.n_agents if self.n_landmarks is None else self.n_landmarks
 
     @property
+    def view(self) -> View:
+        """How many landmarks and other agents an observation holds (None: all)."""
+        return View(self.num_landmark_neighbors, self.num_agent_neighbors)
+
+    @property
+    def observed_landmarks(self) -> int:
+        """Landmark slots per observation: k, or L under full observability."""
+        k = self.num_landmark_neighbors
+        return self.num_landmarks if k is None else k
+
+    @property
+    def observed_agents(self) -> int:
+        """Other-agent slots per observation: k, or N - 1 under full observability."""
+        k = self.num_agent_neighbors
+        return self.n_agents - 1 if k is None else k
+
+    @property
     def obs_dim(self) -> int:
-        """D = vel 2 + pos 2 + landmarks 2L + other agents 2(N-1) + their (silent) comm 2(N-1)."""
-        return 4 + 2 * self.num_landmarks + (2 + COMM_DIM) * (self.n_agents - 1)
+        """D = vel 2 + pos 2 + landmarks 2L + other agents 2(N-1) + their (silent) comm 2(N-1),
+        with k slots instead of L or N - 1 under partial observability."""
+        return 4 + 2 * self.observed_landmarks + (2 + COMM_DIM) * self.observed_agents
 
     @property
     def state_dim(self) -> int:
@@ -113,6 +141,16 @@ def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) 
 
 
 MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes a signed 64-bit integer
+
+
+class View(NamedTuple):
+    """What an observation holds: the k nearest landmarks and other agents (None: all)."""
+
+    landmarks: int | None = None
+    agents: int | None = None
+
+
+FULL_VIEW = View()
 
 
 class SpreadState(NamedTuple):
@@ -237,16 +275,26 @@ def integrate(agent_pos: Tensor, agent_vel: Tensor, force: Tensor) -> tuple[Tens
 
 
 def observe(
-    agent_pos: Tensor, agent_vel: Tensor, landmark_rel: Tensor, agent_rel: Tensor
+    agent_pos: Tensor,
+    agent_vel: Tensor,
+    landmark_rel: Tensor,
+    agent_rel: Tensor,
+    view: View = FULL_VIEW,
 ) -> Tensor:
     """Observations ``[E, N, D]``: ``[self_vel, self_pos, landmark_rel..., other_rel..., comm...]``.
 
     ``landmark_rel[i, l] = landmark_l - pos_i`` ``[N, L, 2, E]``; ``agent_rel`` from ``pairwise``.
     Other agents appear in index order without the observer; their comm is zero (silent agents).
+    Under partial observability (``view``) only the k nearest of each, nearest first, zero-padded
+    to k slots (``nearest``).
     """
     n, _, e = agent_pos.shape
     other_rel = off_diagonal(agent_rel)  # [N, N-1, 2, E]: for each i, every j != i in order
-    comm = agent_pos.new_zeros(n, COMM_DIM * (n - 1), e)
+    if view.landmarks is not None:
+        landmark_rel = nearest(landmark_rel, view.landmarks)
+    if view.agents is not None:
+        other_rel = nearest(other_rel, view.agents)
+    comm = agent_pos.new_zeros(n, COMM_DIM * other_rel.shape[1], e)
     parts = (
         agent_vel,
         agent_pos,
@@ -260,6 +308,21 @@ def observe(
     # Eagerly, writing the concatenation straight into the [E, N, D] result fuses the transpose.
     torch.cat(parts, dim=1, out=obs.permute(1, 2, 0))
     return obs
+
+
+def nearest(rel: Tensor, k: int) -> Tensor:
+    """The k nearest of M relative positions per agent, nearest first: ``[N, M, 2, E] ->
+    [N, k, 2, E]``, zero slots where M < k (mpe2's ``padded_relative_positions``)."""
+    n, m, _, e = rel.shape
+    keep = min(k, m)
+    if keep:
+        order = _norm(rel).topk(keep, dim=1, largest=False, sorted=True).indices  # [N, keep, E]
+        rel = rel.gather(1, order.unsqueeze(2).expand(n, keep, 2, e))
+    else:
+        rel = rel[:, :0]
+    if keep < k:
+        rel = torch.cat((rel, rel.new_zeros(n, k - keep, 2, e)), dim=1)
+    return rel
 
 
 def off_diagonal(pairs: Tensor) -> Tensor:
@@ -306,7 +369,12 @@ def _landmark_rel(agent_pos: Tensor, landmark_pos: Tensor) -> Tensor:
 
 
 def transition(
-    agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor, force: Tensor, local_ratio: float
+    agent_pos: Tensor,
+    agent_vel: Tensor,
+    landmark_pos: Tensor,
+    force: Tensor,
+    local_ratio: float,
+    view: View = FULL_VIEW,
 ) -> Transition:
     """One world step (``World.step``), then the observation and reward of the new state.
 
@@ -317,15 +385,18 @@ def transition(
     new_pos, new_vel = integrate(agent_pos, agent_vel, total_force)
     landmark_rel = _landmark_rel(new_pos, landmark_pos)
     agent_rel, agent_dist = pairwise(new_pos)
-    obs = observe(new_pos, new_vel, landmark_rel, agent_rel)
+    obs = observe(new_pos, new_vel, landmark_rel, agent_rel, view)
     per_agent, collisions = reward(_norm(landmark_rel), agent_dist, local_ratio)
     return Transition(new_pos, new_vel, obs, per_agent, collisions)
 
 
-def observe_state(agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor) -> Tensor:
+def observe_state(
+    agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor, view: View = FULL_VIEW
+) -> Tensor:
     """Observations ``[E, N, D]`` of an envs-last state (after reset and ``set_state``)."""
     agent_rel, _ = pairwise(agent_pos)
-    return observe(agent_pos, agent_vel, _landmark_rel(agent_pos, landmark_pos), agent_rel)
+    landmark_rel = _landmark_rel(agent_pos, landmark_pos)
+    return observe(agent_pos, agent_vel, landmark_rel, agent_rel, view)
 
 
 def sample_state(
@@ -379,7 +450,7 @@ def resolve_dtype(dtype: str | torch.dtype) -> torch.dtype:
     raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
 
 
-TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float], Transition]
+TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float, View], Transition]
 
 
 class BatchedEnv:
@@ -481,7 +552,7 @@ class SpreadEnv(BatchedEnv):
         # While every env is at the same step (always, unless set_state said otherwise), the host
         # knows when episodes end and needs no device sync to find out.
         self._lockstep: int | None = 0
-        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+        self._obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
 
     @property
     def compiled(self) -> bool:
@@ -508,7 +579,7 @@ class SpreadEnv(BatchedEnv):
         self._steps.zero_()
         self._lockstep = 0
         self._episode_return.zero_()
-        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+        self._obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
         return self._obs
 
     def state_dict(self) -> dict[str, Any]:
@@ -575,7 +646,7 @@ class SpreadEnv(BatchedEnv):
         self._steps = steps_t
         self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
         self._episode_return.zero_()
-        self._obs = observe_state(self._pos, self._vel, self._landmarks)
+        self._obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
         return self._obs
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Tensor]]:
@@ -629,17 +700,18 @@ class SpreadEnv(BatchedEnv):
         self, agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor, force: Tensor
     ) -> Transition:
         local_ratio = float(self.config.local_ratio)
+        view = self.config.view
         if not self._compiled:
-            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
+            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio, view)
         try:
-            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
+            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio, view)
         except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
             raise  # not the compiler's fault: eager would fail the same way
         except Exception as err:  # the compiler failed (no C++ toolchain, ...): run eagerly
             log.warning("torch.compile failed (%s); running the env eagerly", first_line(err))
             self._transition = transition
             self._compiled = False
-            return transition(agent_pos, agent_vel, landmark_pos, force, local_ratio)
+            return transition(agent_pos, agent_vel, landmark_pos, force, local_ratio, view)
 
     def _auto_reset(self, done: Tensor, everyone: bool) -> None:
         """Start new episodes where ``done`` [E] (``everyone``: all of them). The generator
@@ -648,7 +720,7 @@ class SpreadEnv(BatchedEnv):
         pos, vel, landmarks = sample_state(self.num_envs, self.config, self._generator, self.dtype)
         if everyone:
             self._pos, self._vel, self._landmarks = pos, vel, landmarks
-            self._obs = observe_state(pos, vel, landmarks)
+            self._obs = observe_state(pos, vel, landmarks, self.config.view)
             self._steps.zero_()
             self._episode_return.zero_()
             return
@@ -656,7 +728,7 @@ class SpreadEnv(BatchedEnv):
         self._pos = torch.where(mask, pos, self._pos)
         self._vel = torch.where(mask, vel, self._vel)
         self._landmarks = torch.where(mask, landmarks, self._landmarks)
-        fresh_obs = observe_state(self._pos, self._vel, self._landmarks)
+        fresh_obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
         self._obs = torch.where(done.view(-1, 1, 1), fresh_obs, self._obs)
         self._steps.masked_fill_(done, 0)
         self._episode_return.masked_fill_(done.view(-1, 1), 0.0)
@@ -788,6 +860,8 @@ __all__ = [
     "integrate",
     "observe",
     "observe_state",
+    "nearest",
+    "View",
     "off_diagonal",
     "pairwise",
     "reward",
