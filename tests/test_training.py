@@ -324,3 +324,20 @@ def test_off_policy_runs_resume_exactly_with_their_replay(tmp_path, algo):
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from ckpt_" in resumed.stderr
     assert rows(run) == rows(whole)
+
+
+def test_eval_at_another_n_runs_a_partially_observing_policy(tmp_path, reference):
+    run = tmp_path / "po"
+    po = ["env.num_landmark_neighbors=3", "env.num_agent_neighbors=2", "algo.agent_ids=false"]
+    done = spreadlab("train", "--run-dir", str(run), *TINY, "train.env_steps=1600", *po)
+    assert done.returncode == 0, done.stderr
+    moved = spreadlab("eval", str(run), "--episodes", "30", "--json", "env.n_agents=6")
+    assert moved.returncode == 0, moved.stderr
+    assert 0.0 <= json.loads(moved.stdout)["success"] <= 1.0
+    assert (run / "eval" / "greedy_30_env.n_agents=6.json").is_file()
+    # A policy whose inputs grow with N cannot, and says what would.
+    full = spreadlab("eval", str(reference), "env.n_agents=6")
+    assert full.returncode == 2 and full.stderr.count("\n") == 1
+    assert "to transfer across N, train with env.num_landmark_neighbors" in full.stderr
+    other = spreadlab("eval", str(reference), "algo.lr=1")
+    assert other.returncode == 2 and "eval takes env.* settings only" in other.stderr

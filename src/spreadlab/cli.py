@@ -141,7 +141,9 @@ def _eval(args: argparse.Namespace) -> int:
 
     from spreadlab.training import evaluate_run
 
-    summary = evaluate_run(Path(args.run_dir), args.episodes, greedy=not args.sampled)
+    summary = evaluate_run(
+        Path(args.run_dir), args.episodes, greedy=not args.sampled, env_overrides=args.overrides
+    )
     if args.json:
         from spreadlab.training import to_json
 
@@ -201,6 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
         "metrics (DESIGN.md names) and save the episodes under RUN_DIR/eval/.",
     )
     evaluate.add_argument("run_dir", metavar="RUN_DIR")
+    evaluate.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="evaluate on another env (env.* only, e.g. env.n_agents=10: zero-shot transfer)",
+    )
     evaluate.add_argument("--episodes", type=_positive_int, default=1000, help="episodes (1000)")
     evaluate.add_argument(
         "--sampled",
@@ -456,7 +464,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="spreadlab: %(levelname)s: %(message)s")
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, unknown = parser.parse_known_args(argv)
+        # KEY=VALUE settings may follow options (``eval RUN --json env.n_agents=10``).
+        settings = [a for a in unknown if "=" in a and not a.startswith("-")]
+        if unknown and (len(settings) < len(unknown) or not hasattr(args, "overrides")):
+            parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+        if settings:
+            args.overrides = [*args.overrides, *settings]
         if getattr(args, "device", None) is not None:
             from spreadlab.envs.spread import resolve_device
 

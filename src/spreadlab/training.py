@@ -62,6 +62,7 @@ RESUME_FIXED_KEYS = (
     "algo.layers",
     "algo.activation",
     "algo.share_parameters",
+    "algo.agent_ids",
     "algo.centralized_critic",
     "algo.critic_heads",
     "algo.normalize_obs",
@@ -402,26 +403,46 @@ def build_trainer(cfg: RunConfig) -> Any:
     return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 
 
-def _restored(run_dir: Path) -> tuple[Any, RunConfig]:
-    """The trainer of a run directory at its latest valid checkpoint, and the run's config."""
+def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Any, RunConfig]:
+    """The trainer of a run directory at its latest valid checkpoint, and the run's config.
+
+    ``env_overrides`` (``env.*`` only, e.g. ``env.n_agents=10``) evaluate the policy on another
+    env: the trainer is built for it and only the policy's weights are loaded (the critics may
+    not fit another N); a policy whose inputs do not fit is a RunError saying why.
+    """
     from spreadlab.config import load_yaml, resolve
 
     paths = RunPaths(run_dir)
     if not paths.config.is_file():
         raise RunError(f"{run_dir}: not a run directory (no config.yaml)")
-    cfg = resolve(load_yaml(paths.config), [])
+    overrides = env_overrides or []
+    for pair in overrides:
+        if not pair.partition("=")[0].strip().startswith("env."):
+            raise RunError(f"{pair}: eval takes env.* settings only (e.g. env.n_agents=10)")
+    saved = load_yaml(paths.config)
+    cfg = resolve(saved, [])
+    target = resolve(saved, overrides) if overrides else cfg
     found = latest_valid(paths.checkpoints)
     if found is None:
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
-    trainer = build_trainer(cfg)
+    trainer = build_trainer(target)
     try:
-        trainer.load_state_dict(found[1]["trainer"])
+        if target == cfg:
+            trainer.load_state_dict(found[1]["trainer"])
+        else:
+            trainer.load_policy_state(found[1]["trainer"])
     except (KeyError, ValueError, RuntimeError) as err:
+        if target != cfg:
+            raise RunError(
+                f"the policy of {run_dir} does not run with {' '.join(overrides)} "
+                f"({first_line(err)}); to transfer across N, train with "
+                "env.num_landmark_neighbors, env.num_agent_neighbors and algo.agent_ids=false"
+            ) from None
         raise RunError(
             f"{found[0].name} does not fit this version's networks for the run's config "
             f"({first_line(err)}); it was written by another version of spreadlab"
         ) from None
-    return trainer, cfg
+    return trainer, target
 
 
 def rollout_run(run_dir: Path, episodes: int, greedy: bool = True) -> Episodes:
@@ -430,13 +451,17 @@ def rollout_run(run_dir: Path, episodes: int, greedy: bool = True) -> Episodes:
     return evaluate(trainer, cfg, episodes, greedy, salt=0)[0]
 
 
-def evaluate_run(run_dir: Path, episodes: int, greedy: bool = True) -> dict[str, float]:
-    """Evaluate a run's latest valid checkpoint; saves the episodes and metrics under eval/."""
+def evaluate_run(
+    run_dir: Path, episodes: int, greedy: bool = True, env_overrides: list[str] | None = None
+) -> dict[str, float]:
+    """Evaluate a run's latest valid checkpoint (on another env with ``env_overrides``); saves
+    the episodes and metrics under ``eval/<greedy|sampled>_<episodes>[_<key>=<value>...]``."""
     paths = RunPaths(run_dir)
-    trainer, cfg = _restored(run_dir)
+    trainer, cfg = _restored(run_dir, env_overrides)
     recorded, summary = evaluate(trainer, cfg, episodes, greedy, salt=0)
     paths.eval.mkdir(exist_ok=True)
     name = f"{'greedy' if greedy else 'sampled'}_{episodes}"
+    name += "".join(f"_{pair.replace(' ', '')}" for pair in sorted(env_overrides or []))
     save_episodes(paths.eval / f"{name}.npz", recorded)
     atomic_write(paths.eval / f"{name}.json", (to_json(summary, indent=2) + "\n").encode())
     return summary

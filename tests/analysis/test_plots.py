@@ -169,3 +169,28 @@ def test_episode_figures_come_once_per_group(run_dirs, tmp_path):
     names = [s.name for s in plots.all_figures(load_runs([*run_dirs, other]))]
     assert names.count("trajectories-1") == names.count("trajectories-2") == 1
     assert "visitation-2" in names and "actions-1" in names
+
+
+def test_transfer_figure_reads_the_evaluations_at_other_n(run_dirs):
+    import json
+
+    for run, offset in zip(run_dirs, (0.0, 0.2), strict=True):
+        final = json.loads((run / "eval" / "final_greedy.json").read_text())
+        final["coverage"] = 0.9
+        (run / "eval" / "final_greedy.json").write_text(json.dumps(final))
+        for n, success in ((5, 0.4), (10, 0.1)):
+            name = f"greedy_1000_env.n_agents={n}.json"
+            body = {"success": success + offset, "coverage": 0.5, "episodes": 1000.0}
+            (run / "eval" / name).write_text(json.dumps(body))
+        # A smaller evaluation at N = 5 is ignored: the one with more episodes counts.
+        (run / "eval" / "greedy_10_env.n_agents=5.json").write_text('{"success": 1.0}')
+        (run / "eval" / "greedy_1000_env.n_agents=5_env.local_ratio=0.json").write_text("{}")
+    runs = load_runs(run_dirs)
+    assert list(runs[0].transfer_evals()) == [3, 5, 10]
+    assert runs[1].transfer_evals()[5]["success"] == pytest.approx(0.6)
+    spec = plots.transfer(runs)
+    line = spec.panels[0].traces[0]
+    assert line.x.tolist() == [3.0, 5.0, 10.0]
+    # Mean over the two seeds: N = 3 from final_greedy.json (0.25, 0.75), then 0.5 and 0.2.
+    assert line.y.tolist() == pytest.approx([0.5, 0.5, 0.2])
+    assert "transfer" in [s.name for s in plots.all_figures(runs)]

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm, ValueNorm
+from spreadlab.common.nets import GroupedMLP, RunningNorm, ValueNorm, load_parts
 from spreadlab.common.returns import discounted_returns, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -41,6 +41,10 @@ class IPPOConfig:
     """Hidden activation: tanh or relu."""
     share_parameters: bool = True
     """One actor and one critic for all agents, with a one-hot agent id as input."""
+    agent_ids: bool = True
+    """Shared networks are told which agent they run for (a learned per-agent bias, the same
+    function as a one-hot id input); false: one function for every agent, which also runs at
+    another N (zero-shot transfer, with partial observability)."""
     centralized_critic: bool = True
     """Critic sees the global state (all observations); False: only the agent's own."""
     critic_heads: bool = False
@@ -108,7 +112,7 @@ class IPPOAgent(nn.Module):
         self.share = cfg.share_parameters
         self.centralized = cfg.centralized_critic
         groups = 1 if self.share else n
-        ids = n if self.share else 0  # shared weights are told which agent they run for
+        ids = n if self.share and cfg.agent_ids else 0  # which agent shared weights run for
         critic_in = env_cfg.state_dim if self.centralized else d
         self.actor = GroupedMLP(
             groups, d, N_ACTIONS, cfg.hidden, cfg.layers, cfg.activation, 0.01, agent_ids=ids
@@ -143,7 +147,8 @@ class IPPOAgent(nn.Module):
         if self.heads:
             return self.critic(obs_n.flatten(1)).squeeze(1)
         if self.centralized:  # the global state: every agent's critic reads the same [B, N * D]
-            return self.critic(obs_n.flatten(1)).squeeze(-1)
+            # Without agent ids a shared critic gives every agent the same value: [B, 1] -> [B, N].
+            return self.critic(obs_n.flatten(1)).squeeze(-1).expand(-1, self.n_agents)
         return self.critic(obs_n).squeeze(-1)
 
     def value_target(self, returns: Tensor) -> Tensor:
@@ -399,6 +404,11 @@ class IPPOTrainer:
             "env": self.env.state_dict(),
             "iteration": self.iteration,
         }
+
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Only what acting needs (the actor and the observation statistics), so a policy can be
+        evaluated on an env whose critic input differs (another N)."""
+        load_parts(self.agent, state["agent"], ("actor.", "obs_norm."))
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])

@@ -29,7 +29,7 @@ from torch.nn.functional import one_hot
 from spreadlab.algos.ippo import sample
 from spreadlab.algos.qlearning import check_replay, polyak
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm
+from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
 from spreadlab.common.replay import EpisodeReplay, nstep_targets
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -47,6 +47,10 @@ class MADDPGConfig:
     """Hidden layers, actors and critics."""
     share_parameters: bool = True
     """One actor and one critic for all agents, told apart by an agent id; False: one per agent."""
+    agent_ids: bool = True
+    """Shared networks are told which agent they run for (a learned per-agent bias, the same
+    function as a one-hot id input); false: one function for every agent, which also runs at
+    another N (zero-shot transfer, with partial observability)."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
     normalize_rewards: bool = True
@@ -99,7 +103,7 @@ class MADDPGAgents(nn.Module):
         super().__init__()
         n, d = env_cfg.n_agents, env_cfg.obs_dim
         self.n_agents = n
-        groups, ids = (1, n) if cfg.share_parameters else (n, 0)
+        groups, ids = (1, n if cfg.agent_ids else 0) if cfg.share_parameters else (n, 0)
         self.actor = GroupedMLP(groups, d, N_ACTIONS, cfg.hidden, cfg.layers, "relu", 0.01, ids)
         critic_in = env_cfg.state_dim + n * N_ACTIONS
         self.critic = GroupedMLP(groups, critic_in, 1, cfg.hidden, cfg.layers, "relu", 1.0, ids)
@@ -317,6 +321,10 @@ class MADDPGTrainer:
             "iteration": self.iteration,
             "updates": self.updates,
         }
+
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Only what acting needs: the actors and the observation statistics."""
+        load_parts(self.agents, state["agents"], ("actor.", "obs_norm."))
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.agents.load_state_dict(state["agents"])

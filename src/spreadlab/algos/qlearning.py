@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm
+from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
 from spreadlab.common.replay import EpisodeReplay, nstep_targets
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -47,6 +47,10 @@ class QConfig:
     """Hidden layers of the agents' Q-network (ReLU)."""
     share_parameters: bool = True
     """One Q-network for all agents, told apart by an agent id; False: one per agent."""
+    agent_ids: bool = True
+    """Shared networks are told which agent they run for (a learned per-agent bias, the same
+    function as a one-hot id input); false: one function for every agent, which also runs at
+    another N (zero-shot transfer, with partial observability)."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
     normalize_rewards: bool = True
@@ -125,7 +129,7 @@ class QAgents(nn.Module):
     def __init__(self, env_cfg: SpreadConfig, cfg: QConfig) -> None:
         super().__init__()
         n = env_cfg.n_agents
-        groups, ids = (1, n) if cfg.share_parameters else (n, 0)
+        groups, ids = (1, n if cfg.agent_ids else 0) if cfg.share_parameters else (n, 0)
         self.q = GroupedMLP(
             groups, env_cfg.obs_dim, N_ACTIONS, cfg.hidden, cfg.layers, "relu", 1.0, agent_ids=ids
         )
@@ -342,6 +346,10 @@ class QTrainer:
             "iteration": self.iteration,
             "updates": self.updates,
         }
+
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Only what acting needs: the agents' Q-networks and observation statistics."""
+        load_parts(self.agents, state["agents"], ("q.", "obs_norm."))
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.agents.load_state_dict(state["agents"])

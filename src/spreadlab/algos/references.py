@@ -202,6 +202,9 @@ class ReferenceTrainer:
     def state_dict(self) -> dict[str, Any]:
         return {"iteration": self.iteration}
 
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Nothing to load: the references do not learn."""
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.iteration = int(state["iteration"])
 

@@ -199,6 +199,33 @@ def success_and_coverage(runs: list[Run]) -> FigureSpec:
     return FigureSpec("success_coverage", "Success and coverage", panels, cols=2, caption=caption)
 
 
+def transfer(runs: list[Run]) -> FigureSpec:
+    """Zero-shot transfer: greedy success (and coverage) of each group's policy at the agent
+    counts it was evaluated at (``spreadlab eval RUN env.n_agents=K``), mean over seeds."""
+    panels = []
+    for key, label in (("success", "success (final step)"), ("coverage", "coverage")):
+        traces: list[Trace] = []
+        for i, (group, members) in enumerate(by_group(runs).items()):
+            by_n: dict[int, list[float]] = defaultdict(list)
+            trained = sorted({r.n_agents for r in members})
+            for run in members:
+                for n, summary in run.transfer_evals().items():
+                    by_n[n].append(summary.get(key, np.nan))
+            if len(by_n) < 2:
+                continue
+            ns = np.array(sorted(by_n), dtype=float)
+            mean = np.array([np.nanmean(by_n[int(n)]) for n in ns])
+            name = f"{group} (trained at N = {'/'.join(map(str, trained))})"
+            traces.append(Trace("line", ns, mean, name, color(i), width=2.0))
+            traces.append(Trace("scatter", ns, mean, name, color(i), legend=False))
+        panels.append(Panel(traces, label, "agents N (landmarks follow N)", label, ylim=(0, 1)))
+    caption = (
+        "Greedy evaluation of each trained policy at other agent counts, without retraining "
+        "(partial observability keeps the observation size fixed); mean over seeds."
+    )
+    return FigureSpec("transfer", "Zero-shot transfer across N", panels, cols=2, caption=caption)
+
+
 def failure_classes(runs: list[Run]) -> FigureSpec:
     """Why the failed final-evaluation episodes failed, per group: the fraction of all its seeds'
     failed episodes in each class (seeds weighted by how many episodes they failed)."""
@@ -249,6 +276,8 @@ def all_figures(runs: list[Run]) -> list[FigureSpec]:
         specs.append(success_and_coverage(runs))
     if any(r.final_eval for r in runs):
         specs.append(failure_classes(runs))
+    if any(len(r.transfer_evals()) > 1 for r in runs):
+        specs.append(transfer(runs))
     groups = by_group(runs)
     for index, members in enumerate(groups.values()):
         found = next(((r, e) for r in members if (e := r.episodes()) is not None), None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -25,6 +26,9 @@ NOT_EXPERIMENT = {
 }
 """Config keys that do not change what is learned (section: None = all of it): runs differing
 only in these are seeds of one experiment, wherever they ran."""
+
+
+TRANSFER_FILE = re.compile(r"greedy_(\d+)_env\.n_agents=(\d+)\.json")
 
 
 class AnalysisError(ValueError):
@@ -107,6 +111,24 @@ class Run:
         if not path.is_file():
             return {}
         return {k: (np.nan if v is None else float(v)) for k, v in _read_json(path).items()}
+
+    def transfer_evals(self) -> dict[int, dict[str, float]]:
+        """Greedy evaluations at other agent counts (``spreadlab eval RUN env.n_agents=K``, files
+        ``eval/greedy_<episodes>_env.n_agents=<K>.json``) and the final one at the run's own N,
+        by N; where several exist for one N, the one with the most episodes."""
+        found: dict[int, tuple[int, dict[str, float]]] = {}
+        if self.final_eval:
+            found[self.n_agents] = (int(self.final_eval.get("episodes", 0)), self.final_eval)
+        for path in sorted(RunPaths(self.root).eval.glob("greedy_*_env.n_agents=*.json")):
+            match = TRANSFER_FILE.fullmatch(path.name)
+            if match is None:
+                continue
+            episodes, n = int(match.group(1)), int(match.group(2))
+            if n not in found or episodes > found[n][0]:
+                values = _read_json(path)
+                found[n] = (episodes, {k: np.nan if v is None else float(v)
+                                       for k, v in values.items()})  # fmt: skip
+        return {n: found[n][1] for n in sorted(found)}
 
     def episodes(self, name: str = "final_greedy") -> Episodes | None:
         """Saved evaluation episodes ``eval/<name>.npz``, or None when there are none."""

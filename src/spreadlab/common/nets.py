@@ -178,3 +178,21 @@ class ValueNorm(nn.Module):
     def denormalize(self, values: Tensor) -> Tensor:
         mean, std = self.stats()
         return values * std.to(values.dtype) + mean.to(values.dtype)
+
+
+def load_parts(module: nn.Module, state: dict[str, Tensor], prefixes: tuple[str, ...]) -> None:
+    """Load the entries of ``state`` under ``prefixes`` into ``module`` (strictly: each must
+    exist and fit), leaving the rest of ``module`` as it is; a ValueError says what does not
+    fit."""
+    own = module.state_dict()
+    wanted = {k: v for k, v in state.items() if k.startswith(prefixes)}
+    missing = sorted(k for k in own if k.startswith(prefixes) and k not in wanted)
+    extra = sorted(k for k in wanted if k not in own)
+    if missing or extra:
+        raise ValueError(f"checkpoint lacks {missing[:3]} / has unknown {extra[:3]}")
+    for key, value in wanted.items():
+        if tuple(value.shape) != tuple(own[key].shape):
+            raise ValueError(
+                f"{key} is {list(value.shape)} in the checkpoint, {list(own[key].shape)} here"
+            )
+    module.load_state_dict({**own, **wanted})
