@@ -61,7 +61,7 @@ def test_the_actor_step_changes_only_the_actor_and_the_critic_step_only_the_crit
     cfg = MADDPGConfig(num_envs=8, learning_starts=8, batch_size=32)
     env = SpreadEnv(env_cfg, num_envs=8, seed=0, check_actions=False)
     trainer = MADDPGTrainer(env, cfg, 400, 0)
-    trainer.collect()
+    trainer.collect(lambda obs: torch.randint(0, 5, obs.shape[:2]))
     agents, replay = trainer.agents, trainer.replay
     obs = agents.normalize(replay.obs[:, 0])
     taken = one_hot(replay.actions[:, 0], 5).float()

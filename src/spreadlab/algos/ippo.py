@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +21,7 @@ from torch import Tensor, nn
 
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm, ValueNorm, load_parts
-from spreadlab.common.returns import discounted_returns, gae
+from spreadlab.common.returns import discounted_returns, episode_rows, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
@@ -175,6 +176,24 @@ def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
     cdf = torch.softmax(logits, dim=-1).cumsum(-1)
     u = torch.rand((*logits.shape[:-1], 1), generator=generator, device=logits.device)
     return (cdf <= u * cdf[..., -1:]).sum(-1).clamp_max(N_ACTIONS - 1)
+
+
+def logits_policy(
+    logits_of: Callable[[Tensor], Tensor], greedy: bool, generator: torch.Generator | None
+) -> Policy:
+    """An evaluation policy from a logits function: the most likely action (greedy) or a sample
+    from ``generator``, with the action probabilities (for the entropy metrics)."""
+
+    @torch.no_grad()
+    def act(obs: Tensor) -> tuple[Tensor, Tensor]:
+        logits = logits_of(obs)
+        probs = torch.softmax(logits, dim=-1)
+        if greedy:
+            return logits.argmax(-1), probs
+        assert generator is not None, "a sampled policy needs its own generator"
+        return sample(logits, generator), probs
+
+    return act
 
 
 def collect(
@@ -365,12 +384,7 @@ class IPPOTrainer:
         t2 = time.perf_counter()
         self.iteration += 1
         if batch.episode_returns.numel():
-            per_agent = batch.episode_returns.mean(0).tolist()  # [N]
-            row["train/team_return"] = sum(per_agent)
-            row["train/agent_return"] = sum(per_agent) / len(per_agent)
-            for i, value in enumerate(per_agent):
-                row[f"train/agent_return/{i}"] = value
-            row["train/episodes"] = float(batch.episode_returns.shape[0])
+            row.update(episode_rows(batch.episode_returns))
         row["train/lr"] = self.optimizer.param_groups[0]["lr"]
         row["train/entropy_coef"] = entropy_coef
         row["time/rollout_s"] = t1 - t0
@@ -380,17 +394,7 @@ class IPPOTrainer:
     def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
         """The current decentralised policy for evaluation: obs -> (actions, probabilities)."""
         agent = self.agent
-
-        @torch.no_grad()
-        def act(obs: Tensor) -> tuple[Tensor, Tensor]:
-            logits = agent.logits(agent.normalize(obs))
-            probs = torch.softmax(logits, dim=-1)
-            if greedy:
-                return logits.argmax(-1), probs
-            assert generator is not None, "a sampled policy needs its own generator"
-            return sample(logits, generator), probs
-
-        return act
+        return logits_policy(lambda obs: agent.logits(agent.normalize(obs)), greedy, generator)
 
     def parameters_finite(self) -> bool:
         return all(bool(torch.isfinite(p).all()) for p in self.agent.parameters())

@@ -26,74 +26,35 @@ import torch
 from torch import Tensor, nn
 from torch.nn.functional import one_hot
 
-from spreadlab.algos.ippo import sample
-from spreadlab.algos.qlearning import check_replay, polyak
+from spreadlab.algos.ippo import logits_policy, sample
+from spreadlab.algos.qlearning import polyak
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
-from spreadlab.common.replay import EpisodeReplay, nstep_targets
+from spreadlab.common.replay import ReplayConfig, ReplayTrainer, nstep_targets
+from spreadlab.common.returns import episode_rows
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
 
 @dataclass(frozen=True)
-class MADDPGConfig:
-    """MADDPG's settings."""
+class MADDPGConfig(ReplayConfig):
+    """MADDPG's settings: the replay learners' (``common/replay.py``) and these."""
 
-    num_envs: int = 64
-    """Envs per iteration; each plays one whole episode per iteration."""
-    hidden: int = 64
-    """Width of each hidden layer, actors and critics (ReLU)."""
-    layers: int = 2
-    """Hidden layers, actors and critics."""
-    share_parameters: bool = True
-    """One actor and one critic for all agents, told apart by an agent id; False: one per agent."""
-    agent_ids: bool = True
-    """Shared networks are told which agent they run for (a learned per-agent bias, the same
-    function as a one-hot id input); false: one function for every agent, which also runs at
-    another N (zero-shot transfer, with partial observability)."""
-    normalize_obs: bool = True
-    """Running mean/std normalisation of observations."""
-    normalize_rewards: bool = True
-    """Train on rewards standardised by their running mean and std (see the Q-learners)."""
     actor_lr: float = 5e-4
     """Adam learning rate of the actors."""
     critic_lr: float = 1e-3
     """Adam learning rate of the critics."""
-    gamma: float = 0.99
-    """Discount."""
-    n_step: int = 3
-    """Steps of reward summed before bootstrapping (1: the paper's one-step target)."""
-    buffer_episodes: int = 4000
-    """Replay capacity in episodes."""
-    batch_size: int = 512
-    """Transitions per gradient step."""
-    updates_per_iteration: int = 8
-    """Gradient steps (critic, then actor) after each iteration's episodes."""
-    learning_starts: int = 256
-    """Episodes in the replay before the first gradient step."""
     temperature: float = 1.0
     """Gumbel-softmax temperature of the actor's relaxed sample."""
     logit_penalty: float = 1e-3
     """Weight of the mean squared logits in the actor loss (the reference code's regulariser)."""
-    target_tau: float = 0.01
-    """Polyak step of the target networks, per gradient step."""
     max_grad_norm: float | None = 0.5
     """Gradient-norm clip of actors and critics (each); None for no clipping."""
 
     def __post_init__(self) -> None:
-        check.at_least(
-            self,
-            ("num_envs", "hidden", "n_step", "buffer_episodes", "batch_size",
-             "updates_per_iteration"),
-            1,
-        )  # fmt: skip
-        check.at_least(self, ("layers", "learning_starts"), 0)
+        super().__post_init__()
         check.at_least(self, ("logit_penalty",), 0)
-        check.positive(self, ("actor_lr", "critic_lr", "temperature", "target_tau"))
-        check_replay(self)
-        check.in_unit_interval(self, ("gamma", "target_tau"))
-        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
-            raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
+        check.positive(self, ("actor_lr", "critic_lr", "temperature"))
 
 
 class MADDPGAgents(nn.Module):
@@ -150,15 +111,11 @@ def straight_through(logits: Tensor, temperature: float, generator: torch.Genera
     return hard + soft - soft.detach()
 
 
-class MADDPGTrainer:
+class MADDPGTrainer(ReplayTrainer):
     """One MADDPG run; ``state_dict`` holds everything, replay included (exact resume)."""
 
     def __init__(self, env: BatchedEnv, cfg: MADDPGConfig, env_steps: int, seed: int) -> None:
-        if env.config.continuous_actions:
-            raise ValueError("env.continuous_actions must be false for maddpg (discrete actions)")
-        self.env = env
-        self.cfg = cfg
-        self.t_len = env.config.max_cycles
+        super().__init__(env, cfg, env_steps, seed, "maddpg")
         torch.manual_seed(seed)
         self.agents = MADDPGAgents(env.config, cfg).to(env.device)
         self.target = copy.deepcopy(self.agents)
@@ -166,48 +123,6 @@ class MADDPGTrainer:
             p.requires_grad_(False)
         self.actor_optimizer = torch.optim.Adam(self.agents.actor.parameters(), lr=cfg.actor_lr)
         self.critic_optimizer = torch.optim.Adam(self.agents.critic.parameters(), lr=cfg.critic_lr)
-        self.replay = EpisodeReplay(
-            cfg.buffer_episodes, self.t_len, env.n_agents, env.obs_dim, env.device
-        )
-        self.generator = torch.Generator().manual_seed(seed)  # replay sampling (CPU)
-        self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
-        self.steps_per_iteration = env.num_envs * self.t_len
-        self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
-        self.iteration = 0
-        self.updates = 0
-
-    @property
-    def env_steps(self) -> int:
-        return self.iteration * self.steps_per_iteration
-
-    def collect(self) -> Tensor:
-        """One episode in every env into the replay; returns the per-agent returns ``[E, N]``."""
-        env = self.env
-        obs = env.observations()
-        obs_l, act_l, rew_l, term_l = [], [], [], []
-        with torch.no_grad():
-            for t in range(self.t_len):
-                actions = sample(
-                    self.agents.actor(self.agents.normalize(obs)), self.action_generator
-                )
-                obs_l.append(obs)
-                act_l.append(actions)
-                obs, reward, terminated, truncated, info = env.step(actions)
-                rew_l.append(reward)
-                term_l.append(terminated)
-                if t < self.t_len - 1 and bool((terminated | truncated).any()):
-                    raise RuntimeError("an episode ended early: maddpg needs whole episodes")
-            if not bool(truncated.all()):
-                raise RuntimeError("envs out of step: every env must end its episode together")
-            obs_l.append(info["final_obs"])
-        episodes = torch.stack(obs_l, 1)
-        rewards = torch.stack(rew_l, 1)
-        self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
-        if self.agents.obs_norm is not None:
-            self.agents.obs_norm.update(episodes[:, 1:])
-        if self.agents.reward_norm is not None:
-            self.agents.reward_norm.update(rewards.reshape(-1, 1))
-        return rewards.sum(1)
 
     def update(self) -> Tensor:
         """One critic step and one actor step on one batch, then the target networks follow;
@@ -268,7 +183,8 @@ class MADDPGTrainer:
     def iterate(self) -> dict[str, float]:
         cfg = self.cfg
         t0 = time.perf_counter()
-        returns = self.collect()
+        agents, generator = self.agents, self.action_generator
+        returns = self.collect(lambda obs: sample(agents.actor(agents.normalize(obs)), generator))
         t1 = time.perf_counter()
         row: dict[str, float] = {}
         if self.replay.size >= max(1, cfg.learning_starts):
@@ -280,12 +196,7 @@ class MADDPGTrainer:
             row.update({"loss/critic": critic, "loss/actor": actor, "loss/q_mean": q_mean})
         t2 = time.perf_counter()
         self.iteration += 1
-        per_agent = returns.mean(0).tolist()
-        row["train/team_return"] = sum(per_agent)
-        row["train/agent_return"] = sum(per_agent) / len(per_agent)
-        for i, value in enumerate(per_agent):
-            row[f"train/agent_return/{i}"] = value
-        row["train/episodes"] = float(returns.shape[0])
+        row.update(episode_rows(returns))
         row["train/updates"] = float(self.updates)
         row["time/rollout_s"] = t1 - t0
         row["time/update_s"] = t2 - t1
@@ -293,17 +204,7 @@ class MADDPGTrainer:
 
     def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
         agents = self.agents
-
-        @torch.no_grad()
-        def act(obs: Tensor) -> tuple[Tensor, Tensor]:
-            logits = agents.actor(agents.normalize(obs))
-            probs = torch.softmax(logits, dim=-1)
-            if greedy:
-                return logits.argmax(-1), probs
-            assert generator is not None, "a sampled policy needs its own generator"
-            return sample(logits, generator), probs
-
-        return act
+        return logits_policy(lambda obs: agents.actor(agents.normalize(obs)), greedy, generator)
 
     def parameters_finite(self) -> bool:
         return all(bool(torch.isfinite(p).all()) for p in self.agents.parameters())
@@ -314,12 +215,7 @@ class MADDPGTrainer:
             "target": self.target.state_dict(),
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(),
-            "replay": self.replay.state_dict(),
-            "generator": self.generator.get_state(),
-            "action_generator": self.action_generator.get_state().cpu(),
-            "env": self.env.state_dict(),
-            "iteration": self.iteration,
-            "updates": self.updates,
+            **self.base_state(),
         }
 
     def load_policy_state(self, state: dict[str, Any]) -> None:
@@ -331,12 +227,7 @@ class MADDPGTrainer:
         self.target.load_state_dict(state["target"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.replay.load_state_dict(state["replay"])
-        self.generator.set_state(state["generator"])
-        self.action_generator.set_state(state["action_generator"])
-        self.env.load_state_dict(state["env"])
-        self.iteration = int(state["iteration"])
-        self.updates = int(state["updates"])
+        self.load_base_state(state)
 
 
 def make_trainer(env: BatchedEnv, cfg: MADDPGConfig, env_steps: int, seed: int) -> MADDPGTrainer:

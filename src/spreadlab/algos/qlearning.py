@@ -30,89 +30,32 @@ from torch import Tensor, nn
 
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
-from spreadlab.common.replay import EpisodeReplay, nstep_targets
+from spreadlab.common.replay import EpisodeReplay, ReplayConfig, ReplayTrainer, nstep_targets
+from spreadlab.common.returns import episode_rows
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
 
 @dataclass(frozen=True)
-class QConfig:
-    """Settings every Q-learner shares (defaults tuned on the default env, docs/algorithms.md)."""
+class QConfig(ReplayConfig):
+    """Settings every Q-learner shares (defaults: docs/algorithms.md): the replay learners'
+    (``common/replay.py``) and these."""
 
-    num_envs: int = 64
-    """Envs per iteration; each plays one whole episode per iteration."""
-    hidden: int = 64
-    """Width of each hidden layer of the agents' Q-network."""
-    layers: int = 2
-    """Hidden layers of the agents' Q-network (ReLU)."""
-    share_parameters: bool = True
-    """One Q-network for all agents, told apart by an agent id; False: one per agent."""
-    agent_ids: bool = True
-    """Shared networks are told which agent they run for (a learned per-agent bias, the same
-    function as a one-hot id input); false: one function for every agent, which also runs at
-    another N (zero-shot transfer, with partial observability)."""
-    normalize_obs: bool = True
-    """Running mean/std normalisation of observations."""
-    normalize_rewards: bool = True
-    """Train on rewards standardised by their running mean and std (what EPyMARL's
-    ``standardise_rewards`` does). Shifting every reward by a constant leaves the optimal policy
-    unchanged only where episodes end by time limit alone, which simple_spread's always do."""
     lr: float = 5e-4
     """Adam learning rate."""
-    gamma: float = 0.99
-    """Discount."""
-    n_step: int = 3
-    """Steps of reward summed before bootstrapping (1: one-step Q-learning)."""
     double_q: bool = True
     """Double Q-learning: the online network picks the bootstrap action, the target values it."""
-    buffer_episodes: int = 4000
-    """Replay capacity in episodes (100,000 transitions at 25 steps)."""
-    batch_size: int = 512
-    """Transitions per gradient step."""
-    updates_per_iteration: int = 8
-    """Gradient steps after each iteration's episodes."""
-    learning_starts: int = 256
-    """Episodes in the replay before the first gradient step."""
     epsilon_start: float = 1.0
     """Exploration: probability of a uniform random action at the start..."""
     epsilon_final: float = 0.05
     """...annealed linearly to this (also the sampled evaluation's epsilon)..."""
     epsilon_fraction: float = 0.3
     """...over this fraction of the budget."""
-    target_tau: float = 0.01
-    """Polyak step of the target networks toward the online ones, per gradient step."""
-    max_grad_norm: float | None = 10.0
-    """Gradient-norm clip; None for no clipping."""
 
     def __post_init__(self) -> None:
-        check.at_least(
-            self,
-            ("num_envs", "hidden", "n_step", "buffer_episodes", "batch_size",
-             "updates_per_iteration"),
-            1,
-        )  # fmt: skip
-        check.at_least(self, ("layers", "learning_starts"), 0)
-        check.positive(self, ("lr", "target_tau"))
-        check_replay(self)
-        check.in_unit_interval(
-            self, ("gamma", "epsilon_start", "epsilon_final", "epsilon_fraction", "target_tau")
-        )
-        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
-            raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
-
-
-def check_replay(cfg: Any) -> None:
-    """A replay that holds one iteration's episodes and fills up to ``learning_starts`` (else
-    a run would never train, or overwrite episodes it is still writing)."""
-    if cfg.buffer_episodes < cfg.num_envs:
-        raise ValueError(
-            f"buffer_episodes must be >= num_envs ({cfg.num_envs}), got {cfg.buffer_episodes}"
-        )
-    if cfg.learning_starts > cfg.buffer_episodes:
-        raise ValueError(
-            f"learning_starts must be <= buffer_episodes ({cfg.buffer_episodes}), "
-            f"got {cfg.learning_starts}"
-        )
+        super().__post_init__()
+        check.positive(self, ("lr",))
+        check.in_unit_interval(self, ("epsilon_start", "epsilon_final", "epsilon_fraction"))
 
 
 class Mixer(nn.Module):
@@ -201,18 +144,14 @@ def polyak(target: nn.Module, online: nn.Module, tau: float) -> None:
         t.copy_(o)
 
 
-class QTrainer:
+class QTrainer(ReplayTrainer):
     """One Q-learning run with a given mixer; ``state_dict`` holds everything, replay included,
     so a resumed run continues exactly."""
 
     def __init__(
         self, env: BatchedEnv, cfg: QConfig, mixer: Mixer, env_steps: int, seed: int, name: str
     ) -> None:
-        if env.config.continuous_actions:
-            raise ValueError(f"env.continuous_actions must be false for {name} (discrete actions)")
-        self.env = env
-        self.cfg = cfg
-        self.t_len = env.config.max_cycles
+        super().__init__(env, cfg, env_steps, seed, name)
         torch.manual_seed(seed)  # network initialisation
         self.agents = QAgents(env.config, cfg).to(env.device)
         self.mixer = mixer.to(env.device)
@@ -222,19 +161,6 @@ class QTrainer:
             p.requires_grad_(False)
         params = [*self.agents.parameters(), *self.mixer.parameters()]
         self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
-        self.replay = EpisodeReplay(
-            cfg.buffer_episodes, self.t_len, env.n_agents, env.obs_dim, env.device
-        )
-        self.generator = torch.Generator().manual_seed(seed)  # replay sampling (CPU)
-        self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
-        self.steps_per_iteration = env.num_envs * self.t_len
-        self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
-        self.iteration = 0
-        self.updates = 0
-
-    @property
-    def env_steps(self) -> int:
-        return self.iteration * self.steps_per_iteration
 
     def epsilon(self) -> float:
         """Linear from ``epsilon_start`` to ``epsilon_final`` over ``epsilon_fraction`` of the
@@ -243,40 +169,14 @@ class QTrainer:
         progress = min(1.0, self.iteration / max(1.0, cfg.epsilon_fraction * self.iterations))
         return cfg.epsilon_start + (cfg.epsilon_final - cfg.epsilon_start) * progress
 
-    def collect(self, epsilon: float) -> Tensor:
-        """One episode in every env into the replay; returns the per-agent returns ``[E, N]``."""
-        env = self.env
-        obs = env.observations()
-        obs_l, act_l, rew_l, term_l = [], [], [], []
-        with torch.no_grad():
-            for t in range(self.t_len):
-                q = self.agents(self.agents.normalize(obs))
-                actions = epsilon_greedy(q, epsilon, self.action_generator)
-                obs_l.append(obs)
-                act_l.append(actions)
-                obs, reward, terminated, truncated, info = env.step(actions)
-                rew_l.append(reward)
-                term_l.append(terminated)
-                ended = terminated | truncated
-                if t < self.t_len - 1 and bool(ended.any()):
-                    raise RuntimeError("an episode ended early: the Q-learners need whole episodes")
-            if not bool(truncated.all()):
-                raise RuntimeError("envs out of step: every env must end its episode together")
-            obs_l.append(info["final_obs"])
-        episodes = torch.stack(obs_l, 1)  # [E, T+1, N, D]
-        rewards = torch.stack(rew_l, 1)
-        self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
-        if self.agents.obs_norm is not None:  # (targets are computed on the online statistics)
-            self.agents.obs_norm.update(episodes[:, 1:])
-        if self.agents.reward_norm is not None:
-            self.agents.reward_norm.update(rewards.reshape(-1, 1))
-        return rewards.sum(1)
-
     def iterate(self) -> dict[str, float]:
         cfg = self.cfg
         epsilon = self.epsilon()
         t0 = time.perf_counter()
-        returns = self.collect(epsilon)
+        agents, generator = self.agents, self.action_generator
+        returns = self.collect(
+            lambda obs: epsilon_greedy(agents(agents.normalize(obs)), epsilon, generator)
+        )
         t1 = time.perf_counter()
         row: dict[str, float] = {}
         if self.replay.size >= max(1, cfg.learning_starts):
@@ -301,12 +201,7 @@ class QTrainer:
             row.update({"loss/td": td, "loss/q_mean": q_mean, "loss/grad_norm": grad})
         t2 = time.perf_counter()
         self.iteration += 1
-        per_agent = returns.mean(0).tolist()
-        row["train/team_return"] = sum(per_agent)
-        row["train/agent_return"] = sum(per_agent) / len(per_agent)
-        for i, value in enumerate(per_agent):
-            row[f"train/agent_return/{i}"] = value
-        row["train/episodes"] = float(returns.shape[0])
+        row.update(episode_rows(returns))
         row["train/epsilon"] = epsilon
         row["train/updates"] = float(self.updates)
         row["time/rollout_s"] = t1 - t0
@@ -339,12 +234,7 @@ class QTrainer:
             "target_agents": self.target_agents.state_dict(),
             "target_mixer": self.target_mixer.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "replay": self.replay.state_dict(),
-            "generator": self.generator.get_state(),
-            "action_generator": self.action_generator.get_state().cpu(),
-            "env": self.env.state_dict(),
-            "iteration": self.iteration,
-            "updates": self.updates,
+            **self.base_state(),
         }
 
     def load_policy_state(self, state: dict[str, Any]) -> None:
@@ -357,9 +247,4 @@ class QTrainer:
         self.target_agents.load_state_dict(state["target_agents"])
         self.target_mixer.load_state_dict(state["target_mixer"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self.replay.load_state_dict(state["replay"])
-        self.generator.set_state(state["generator"])
-        self.action_generator.set_state(state["action_generator"])
-        self.env.load_state_dict(state["env"])
-        self.iteration = int(state["iteration"])
-        self.updates = int(state["updates"])
+        self.load_base_state(state)

@@ -9,10 +9,80 @@ episode really reached, not from the next episode's first observation.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor
+
+from spreadlab.common import validation as check
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Settings every off-policy learner here shares (IQL, VDN, QMIX, MADDPG)."""
+
+    num_envs: int = 64
+    """Envs per iteration; each plays one whole episode per iteration."""
+    hidden: int = 64
+    """Width of each hidden layer of the agents' networks (ReLU)."""
+    layers: int = 2
+    """Hidden layers of the agents' networks."""
+    share_parameters: bool = True
+    """One network (of each kind) for all agents, told apart by an agent id; False: one per
+    agent."""
+    agent_ids: bool = True
+    """Shared networks are told which agent they run for (a learned per-agent bias, the same
+    function as a one-hot id input); false: one function for every agent, which also runs at
+    another N (zero-shot transfer, with partial observability)."""
+    normalize_obs: bool = True
+    """Running mean/std normalisation of observations."""
+    normalize_rewards: bool = True
+    """Train on rewards standardised by their running mean and std (what EPyMARL's
+    ``standardise_rewards`` does). Shifting every reward by a constant leaves the optimal policy
+    unchanged only where episodes end by time limit alone, which simple_spread's always do."""
+    gamma: float = 0.99
+    """Discount."""
+    n_step: int = 3
+    """Steps of reward summed before bootstrapping (1: one-step targets)."""
+    buffer_episodes: int = 4000
+    """Replay capacity in episodes (100,000 transitions at 25 steps)."""
+    batch_size: int = 512
+    """Transitions per gradient step."""
+    updates_per_iteration: int = 8
+    """Gradient steps after each iteration's episodes."""
+    learning_starts: int = 256
+    """Episodes in the replay before the first gradient step."""
+    target_tau: float = 0.01
+    """Polyak step of the target networks toward the online ones, per gradient step."""
+    max_grad_norm: float | None = 10.0
+    """Gradient-norm clip; None for no clipping."""
+
+    def __post_init__(self) -> None:
+        check.at_least(
+            self,
+            ("num_envs", "hidden", "n_step", "buffer_episodes", "batch_size",
+             "updates_per_iteration"),
+            1,
+        )  # fmt: skip
+        check.at_least(self, ("layers", "learning_starts"), 0)
+        check.positive(self, ("target_tau",))
+        check.in_unit_interval(self, ("gamma", "target_tau"))
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
+        # A replay must hold one iteration's episodes and fill up to learning_starts (else a run
+        # would overwrite episodes it is still writing, or never train).
+        if self.buffer_episodes < self.num_envs:
+            raise ValueError(
+                f"buffer_episodes must be >= num_envs ({self.num_envs}), got {self.buffer_episodes}"
+            )
+        if self.learning_starts > self.buffer_episodes:
+            raise ValueError(
+                f"learning_starts must be <= buffer_episodes ({self.buffer_episodes}), "
+                f"got {self.learning_starts}"
+            )
 
 
 class EpisodeReplay:
@@ -105,3 +175,79 @@ def nstep_targets(
     boot = (step + n).clamp_max(t_len)
     discount = torch.where(alive, discount, torch.zeros_like(discount))
     return total, boot, discount
+
+
+class ReplayTrainer:
+    """What the off-policy trainers share: one whole episode per env per iteration into an
+    ``EpisodeReplay``, the replay-sampling and action generators, the counters, and their part
+    of ``state_dict``. Subclasses build their networks (with ``agents.obs_norm`` and
+    ``agents.reward_norm``, either may be None) and implement the updates."""
+
+    agents: Any
+
+    def __init__(self, env: Any, cfg: Any, env_steps: int, seed: int, name: str) -> None:
+        if env.config.continuous_actions:
+            raise ValueError(f"env.continuous_actions must be false for {name} (discrete actions)")
+        self.env = env
+        self.cfg = cfg
+        self.name = name
+        self.t_len = env.config.max_cycles
+        self.replay = EpisodeReplay(
+            cfg.buffer_episodes, self.t_len, env.n_agents, env.obs_dim, env.device
+        )
+        self.generator = torch.Generator().manual_seed(seed)  # replay sampling (CPU)
+        self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
+        self.steps_per_iteration = env.num_envs * self.t_len
+        self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
+        self.iteration = 0
+        self.updates = 0
+
+    @property
+    def env_steps(self) -> int:
+        return self.iteration * self.steps_per_iteration
+
+    def collect(self, act: Callable[[Tensor], Tensor]) -> Tensor:
+        """One episode in every env with ``act(obs) -> actions``, stored in the replay (and the
+        running statistics updated); returns the per-agent returns ``[E, N]``."""
+        env = self.env
+        obs = env.observations()
+        obs_l, act_l, rew_l, term_l = [], [], [], []
+        with torch.no_grad():
+            for t in range(self.t_len):
+                actions = act(obs)
+                obs_l.append(obs)
+                act_l.append(actions)
+                obs, reward, terminated, truncated, info = env.step(actions)
+                rew_l.append(reward)
+                term_l.append(terminated)
+                if t < self.t_len - 1 and bool((terminated | truncated).any()):
+                    raise RuntimeError(f"an episode ended early: {self.name} needs whole episodes")
+            if not bool(truncated.all()):
+                raise RuntimeError("envs out of step: every env must end its episode together")
+            obs_l.append(info["final_obs"])
+        episodes = torch.stack(obs_l, 1)  # [E, T+1, N, D]
+        rewards = torch.stack(rew_l, 1)
+        self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
+        if self.agents.obs_norm is not None:  # targets are computed on the online statistics
+            self.agents.obs_norm.update(episodes[:, 1:])
+        if self.agents.reward_norm is not None:
+            self.agents.reward_norm.update(rewards.reshape(-1, 1))
+        return rewards.sum(1)
+
+    def base_state(self) -> dict[str, Any]:
+        return {
+            "replay": self.replay.state_dict(),
+            "generator": self.generator.get_state(),
+            "action_generator": self.action_generator.get_state().cpu(),
+            "env": self.env.state_dict(),
+            "iteration": self.iteration,
+            "updates": self.updates,
+        }
+
+    def load_base_state(self, state: dict[str, Any]) -> None:
+        self.replay.load_state_dict(state["replay"])
+        self.generator.set_state(state["generator"])
+        self.action_generator.set_state(state["action_generator"])
+        self.env.load_state_dict(state["env"])
+        self.iteration = int(state["iteration"])
+        self.updates = int(state["updates"])

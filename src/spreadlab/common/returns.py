@@ -61,3 +61,17 @@ def discounted_returns(
         running = rewards[t] + gamma * tail
         out[t] = running
     return out
+
+
+def episode_rows(returns: Tensor) -> dict[str, float]:
+    """The ``train/`` rows of the episodes an iteration finished, per-agent returns ``[K, N]``:
+    team and agent return (means over the episodes), each agent's, and the episode count."""
+    per_agent = returns.mean(0).tolist()
+    row = {
+        "train/team_return": sum(per_agent),
+        "train/agent_return": sum(per_agent) / len(per_agent),
+    }
+    for i, value in enumerate(per_agent):
+        row[f"train/agent_return/{i}"] = value
+    row["train/episodes"] = float(returns.shape[0])
+    return row
