@@ -10,13 +10,9 @@ import torch
 from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer, ppo_loss, sample
 from spreadlab.config import resolve
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
-from spreadlab.eval.metrics import compute_metrics
-from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.training import build_trainer
 
-
-def random_policy(obs):
-    return torch.randint(0, 5, obs.shape[:2]), None
+from .learning import train_and_score
 
 
 def test_ippo_beats_random_on_a_small_task():
@@ -24,10 +20,7 @@ def test_ippo_beats_random_on_a_small_task():
     cfg = IPPOConfig(num_envs=64, epochs=4, minibatches=2, lr=3e-3)
     env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=0, check_actions=False)
     trainer = IPPOTrainer(env, cfg, env_steps=64 * 25 * 60, seed=0)
-    while trainer.iteration < trainer.iterations:
-        trainer.iterate()
-    learned = compute_metrics(rollout_episodes(trainer.policy(greedy=True), env_cfg, 200)).summary()
-    rand = compute_metrics(rollout_episodes(random_policy, env_cfg, 200)).summary()
+    learned, rand, _ = train_and_score(trainer, env_cfg)
     # One agent, one landmark: random play scores about -17 per episode; heading for the
     # landmark and stopping there scores far better.
     assert learned["agent_return"] > rand["agent_return"] + 5.0, (learned, rand)

@@ -15,8 +15,8 @@ from spreadlab.algos.maddpg import (
     straight_through,
 )
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
-from spreadlab.eval.metrics import compute_metrics
-from spreadlab.eval.rollout import rollout_episodes
+
+from .learning import train_and_score
 
 
 def test_critic_target_uses_the_target_actors_greedy_joint_action():
@@ -90,12 +90,7 @@ def test_maddpg_beats_random():
     cfg = MADDPGConfig(num_envs=32, learning_starts=64)
     env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=0, check_actions=False)
     trainer = MADDPGTrainer(env, cfg, 100_000, 0)
-    while trainer.iteration < trainer.iterations:
-        trainer.iterate()
-    learned = compute_metrics(rollout_episodes(trainer.policy(greedy=True), env_cfg, 200)).summary()
-    rand = compute_metrics(
-        rollout_episodes(lambda o: (torch.randint(0, 5, o.shape[:2]), None), env_cfg, 200)
-    ).summary()
+    learned, rand, _ = train_and_score(trainer, env_cfg)
     # Measured at this budget (seed 0): -4.9 against -15.3, success 0.57.
     assert learned["agent_return"] > rand["agent_return"] + 5.0, (learned, rand)
     assert learned["success"] > 0.2

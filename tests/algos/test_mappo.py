@@ -10,8 +10,8 @@ from spreadlab.algos.mappo import MAPPOConfig
 from spreadlab.common.nets import ValueNorm
 from spreadlab.config import ConfigError, resolve
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
-from spreadlab.eval.metrics import compute_metrics
-from spreadlab.eval.rollout import rollout_episodes
+
+from .learning import train_and_score
 
 
 def test_mappo_defaults_and_what_it_refuses():
@@ -49,12 +49,7 @@ def test_mappo_beats_random_on_a_small_task():
     cfg = MAPPOConfig(num_envs=64, epochs=4, minibatches=2, lr=3e-3)
     env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=0, check_actions=False)
     trainer = IPPOTrainer(env, cfg, env_steps=64 * 25 * 60, seed=0)
-    while trainer.iteration < trainer.iterations:
-        trainer.iterate()
-    learned = compute_metrics(rollout_episodes(trainer.policy(greedy=True), env_cfg, 200)).summary()
-    rand = compute_metrics(
-        rollout_episodes(lambda o: (torch.randint(0, 5, o.shape[:2]), None), env_cfg, 200)
-    ).summary()
+    learned, rand, _ = train_and_score(trainer, env_cfg)
     # Measured at this budget (seed 0): -4.2 against -15.0, success 1.00.
     assert learned["agent_return"] > rand["agent_return"] + 5.0, (learned, rand)
     assert learned["success"] > 0.5

@@ -12,12 +12,8 @@ from spreadlab.algos.qmix import QMixer
 from spreadlab.algos.vdn import SumMixer
 from spreadlab.common.replay import EpisodeReplay
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
-from spreadlab.eval.metrics import compute_metrics
-from spreadlab.eval.rollout import rollout_episodes
 
-
-def random_policy(obs):
-    return torch.randint(0, 5, obs.shape[:2]), None
+from .learning import train_and_score
 
 
 def test_qmix_is_monotonic_in_every_agent_q():
@@ -82,11 +78,8 @@ def test_q_learners_beat_random(algo, n_agents):
     cfg = ALGOS[algo].config(num_envs=32, learning_starts=64)
     env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=0, check_actions=False)
     trainer = ALGOS[algo].make_trainer(env, cfg, 100_000, 0)
-    while trainer.iteration < trainer.iterations:
-        row = trainer.iterate()
+    learned, rand, row = train_and_score(trainer, env_cfg)
     assert row["train/updates"] > 0
-    learned = compute_metrics(rollout_episodes(trainer.policy(greedy=True), env_cfg, 200)).summary()
-    rand = compute_metrics(rollout_episodes(random_policy, env_cfg, 200)).summary()
     # Measured at this budget (seed 0): iql -6.2 vs random -15.1 (N = 1); vdn -14.2 and qmix -14.1
     # vs random -21.3 (N = 2).
     assert learned["agent_return"] > rand["agent_return"] + 4.0, (learned, rand)

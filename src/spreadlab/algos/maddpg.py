@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 import math
-import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +31,6 @@ from spreadlab.algos.qlearning import polyak
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
 from spreadlab.common.replay import ReplayConfig, ReplayTrainer, nstep_targets
-from spreadlab.common.returns import episode_rows
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
@@ -124,6 +123,8 @@ class MADDPGTrainer(ReplayTrainer):
         self.actor_optimizer = torch.optim.Adam(self.agents.actor.parameters(), lr=cfg.actor_lr)
         self.critic_optimizer = torch.optim.Adam(self.agents.critic.parameters(), lr=cfg.critic_lr)
 
+    loss_names = ("critic", "actor", "q_mean")
+
     def update(self) -> Tensor:
         """One critic step and one actor step on one batch, then the target networks follow;
         returns (critic loss, actor loss, mean Q)."""
@@ -180,27 +181,9 @@ class MADDPGTrainer(ReplayTrainer):
     def _clip(self) -> float:
         return self.cfg.max_grad_norm if self.cfg.max_grad_norm is not None else math.inf
 
-    def iterate(self) -> dict[str, float]:
-        cfg = self.cfg
-        t0 = time.perf_counter()
+    def behaviour(self) -> tuple[Callable[[Tensor], Tensor], dict[str, float]]:
         agents, generator = self.agents, self.action_generator
-        returns = self.collect(lambda obs: sample(agents.actor(agents.normalize(obs)), generator))
-        t1 = time.perf_counter()
-        row: dict[str, float] = {}
-        if self.replay.size >= max(1, cfg.learning_starts):
-            sums = torch.zeros(3, device=self.env.device)
-            for _ in range(cfg.updates_per_iteration):
-                sums += self.update()
-                self.updates += 1
-            critic, actor, q_mean = (sums / cfg.updates_per_iteration).tolist()
-            row.update({"loss/critic": critic, "loss/actor": actor, "loss/q_mean": q_mean})
-        t2 = time.perf_counter()
-        self.iteration += 1
-        row.update(episode_rows(returns))
-        row["train/updates"] = float(self.updates)
-        row["time/rollout_s"] = t1 - t0
-        row["time/update_s"] = t2 - t1
-        return row
+        return lambda obs: sample(agents.actor(agents.normalize(obs)), generator), {}
 
     def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
         agents = self.agents

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import copy
 import math
-import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +31,6 @@ from torch import Tensor, nn
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
 from spreadlab.common.replay import EpisodeReplay, ReplayConfig, ReplayTrainer, nstep_targets
-from spreadlab.common.returns import episode_rows
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
@@ -169,44 +168,33 @@ class QTrainer(ReplayTrainer):
         progress = min(1.0, self.iteration / max(1.0, cfg.epsilon_fraction * self.iterations))
         return cfg.epsilon_start + (cfg.epsilon_final - cfg.epsilon_start) * progress
 
-    def iterate(self) -> dict[str, float]:
+    loss_names = ("td", "q_mean", "grad_norm")
+
+    def behaviour(self) -> tuple[Callable[[Tensor], Tensor], dict[str, float]]:
+        agents, generator, epsilon = self.agents, self.action_generator, self.epsilon()
+
+        def act(obs: Tensor) -> Tensor:
+            return epsilon_greedy(agents(agents.normalize(obs)), epsilon, generator)
+
+        return act, {"train/epsilon": epsilon}
+
+    def update(self) -> Tensor:
+        """One TD step of the agents' networks and the mixer; the targets follow."""
         cfg = self.cfg
-        epsilon = self.epsilon()
-        t0 = time.perf_counter()
-        agents, generator = self.agents, self.action_generator
-        returns = self.collect(
-            lambda obs: epsilon_greedy(agents(agents.normalize(obs)), epsilon, generator)
-        )
-        t1 = time.perf_counter()
-        row: dict[str, float] = {}
-        if self.replay.size >= max(1, cfg.learning_starts):
-            clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
-            sums = torch.zeros(3, device=self.env.device)
-            params = [*self.agents.parameters(), *self.mixer.parameters()]
-            for _ in range(cfg.updates_per_iteration):
-                episode, step = self.replay.sample(cfg.batch_size, self.generator)
-                loss, q_mean = td_loss(
-                    self.agents, self.target_agents, self.mixer, self.target_mixer,
-                    self.replay, episode, step, cfg,
-                )  # fmt: skip
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norm = nn.utils.clip_grad_norm_(params, clip, foreach=True)
-                self.optimizer.step()
-                polyak(self.target_agents, self.agents, cfg.target_tau)
-                polyak(self.target_mixer, self.mixer, cfg.target_tau)
-                sums += torch.stack((loss.detach(), q_mean, grad_norm))
-                self.updates += 1
-            td, q_mean, grad = (sums / cfg.updates_per_iteration).tolist()
-            row.update({"loss/td": td, "loss/q_mean": q_mean, "loss/grad_norm": grad})
-        t2 = time.perf_counter()
-        self.iteration += 1
-        row.update(episode_rows(returns))
-        row["train/epsilon"] = epsilon
-        row["train/updates"] = float(self.updates)
-        row["time/rollout_s"] = t1 - t0
-        row["time/update_s"] = t2 - t1
-        return row
+        episode, step = self.replay.sample(cfg.batch_size, self.generator)
+        loss, q_mean = td_loss(
+            self.agents, self.target_agents, self.mixer, self.target_mixer,
+            self.replay, episode, step, cfg,
+        )  # fmt: skip
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [*self.agents.parameters(), *self.mixer.parameters()]
+        clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
+        grad_norm = nn.utils.clip_grad_norm_(params, clip, foreach=True)
+        self.optimizer.step()
+        polyak(self.target_agents, self.agents, cfg.target_tau)
+        polyak(self.target_mixer, self.mixer, cfg.target_tau)
+        return torch.stack((loss.detach(), q_mean, grad_norm))
 
     def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
         """Greedy in Q, or epsilon-greedy with ``epsilon_final`` (no action probabilities: a

@@ -10,6 +10,7 @@ episode really reached, not from the next episode's first observation.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +19,7 @@ import torch
 from torch import Tensor
 
 from spreadlab.common import validation as check
+from spreadlab.common.returns import episode_rows
 
 
 @dataclass(frozen=True)
@@ -233,6 +235,41 @@ class ReplayTrainer:
         if self.agents.reward_norm is not None:
             self.agents.reward_norm.update(rewards.reshape(-1, 1))
         return rewards.sum(1)
+
+    loss_names: tuple[str, ...] = ()
+    """Names of the values ``update`` returns (logged as ``loss/<name>``, means per iteration)."""
+
+    def behaviour(self) -> tuple[Callable[[Tensor], Tensor], dict[str, float]]:
+        """The exploring policy of this iteration, ``obs -> actions``, and rows that describe it
+        (e.g. ``train/epsilon``)."""
+        raise NotImplementedError
+
+    def update(self) -> Tensor:
+        """One gradient step of every network on a replayed batch; ``loss_names`` values."""
+        raise NotImplementedError
+
+    def iterate(self) -> dict[str, float]:
+        """One episode in every env, then ``updates_per_iteration`` updates once the replay
+        holds ``learning_starts`` episodes; returns the iteration's rows."""
+        cfg = self.cfg
+        act, row = self.behaviour()
+        t0 = time.perf_counter()
+        returns = self.collect(act)
+        t1 = time.perf_counter()
+        if self.replay.size >= max(1, cfg.learning_starts):
+            sums = torch.zeros(len(self.loss_names), device=self.env.device)
+            for _ in range(cfg.updates_per_iteration):
+                sums += self.update()
+                self.updates += 1
+            means = (sums / cfg.updates_per_iteration).tolist()
+            row.update({f"loss/{k}": v for k, v in zip(self.loss_names, means, strict=True)})
+        t2 = time.perf_counter()
+        self.iteration += 1
+        row.update(episode_rows(returns))
+        row["train/updates"] = float(self.updates)
+        row["time/rollout_s"] = t1 - t0
+        row["time/update_s"] = t2 - t1
+        return row
 
     def base_state(self) -> dict[str, Any]:
         return {
