@@ -137,10 +137,10 @@ def td_loss(
 @torch.no_grad()
 def polyak(target: nn.Module, online: nn.Module, tau: float) -> None:
     """``target <- (1 - tau) target + tau online``; buffers (the normaliser) are copied."""
-    for t, o in zip(target.parameters(), online.parameters(), strict=True):
-        t.lerp_(o, tau)
-    for t, o in zip(target.buffers(), online.buffers(), strict=True):
-        t.copy_(o)
+    for param, source in zip(target.parameters(), online.parameters(), strict=True):
+        param.lerp_(source, tau)
+    for buffer, value in zip(target.buffers(), online.buffers(), strict=True):
+        buffer.copy_(value)
 
 
 class QTrainer(ReplayTrainer):

@@ -516,6 +516,20 @@ class BatchedEnv:
         same as mpe2's ``state()``)."""
         return self._obs.reshape(self.num_envs, self.config.state_dim)
 
+    # What each backend implements (documented on SpreadEnv).
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        raise NotImplementedError
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Tensor]]:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
 
 class SpreadEnv(BatchedEnv):
     """E simple_spread worlds stepped at once, with auto-reset.
