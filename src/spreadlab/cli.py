@@ -235,6 +235,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the page (default: RUN_DIR/report.html for one run, ./report.html for several)",
     )
     report.add_argument("--title", default="spreadlab report", help="page title")
+    report.add_argument(
+        "--by",
+        help="for a sweep folder (holding sweep.json): the swept dimensions that make a group, "
+        "separated by commas (default: all); the others are pooled with the seeds",
+    )
     report.set_defaults(handler=_report)
 
     render = commands.add_parser(
@@ -322,6 +327,28 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="env/train/log settings")
     comp.set_defaults(handler=_compare)
 
+    sweep = commands.add_parser(
+        "sweep",
+        help="a grid of algorithms x seeds x scenarios x settings, as ordinary run directories",
+        description="Train every run of SWEEP.yaml (keys: algos, seeds, budget, scenarios, grid, "
+        "settings; docs/sweeps.md) into OUT/<algo>/<scenario>/<key=value,...>/s<seed>, with "
+        "OUT/sweep.json listing them. Finished runs are kept and interrupted ones resumed; a "
+        "failing run does not stop the others and is reported at the end (exit status 1). "
+        "'spreadlab report OUT --by KEY' aggregates by any swept key.",
+    )
+    sweep.add_argument("spec", metavar="SWEEP.yaml")
+    sweep.add_argument("--out", help="folder (default: runs/sweep-<name of the YAML file>)")
+    sweep.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=None,
+        help="runs at once, each on its share of the CPU threads (default: one per CPU)",
+    )
+    sweep.add_argument(
+        "--backend", choices=["local"], default="local", help="where runs train (local)"
+    )
+    sweep.set_defaults(handler=_sweep)
+
     bench = commands.add_parser("bench", help="measure throughput (prints figures)")
     targets = bench.add_subparsers(dest="target", metavar="TARGET", parser_class=_Parser)
     targets.required = True
@@ -365,6 +392,7 @@ def _report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from spreadlab.analysis.report import build_report
+    from spreadlab.analysis.runs import load_sweep
 
     if args.output:
         out = Path(args.output)
@@ -374,8 +402,14 @@ def _report(args: argparse.Namespace) -> int:
         out = Path("report.html")
     if out.suffix.lower() not in (".html", ".htm"):
         raise UsageError(f"--output must end in .html, got {str(out)!r}")
-
-    path = build_report(args.run_dirs, out, title=args.title, say=_say)
+    sweep = len(args.run_dirs) == 1 and (Path(args.run_dirs[0]) / "sweep.json").is_file()
+    if args.by and not sweep:
+        raise UsageError("--by needs one sweep folder (a folder with sweep.json)")
+    runs = None
+    if sweep:
+        by = [k.strip() for k in args.by.split(",") if k.strip()] if args.by else None
+        runs = load_sweep(args.run_dirs[0], by)
+    path = build_report(args.run_dirs, out, title=args.title, say=_say, runs=runs)
     print(path)
     return 0
 
@@ -428,6 +462,23 @@ def _compare(args: argparse.Namespace) -> int:
     else:
         print("\n".join(summary_lines(result)))
         print(page)
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.sweep import cpu_count, load_spec, run_sweep
+
+    spec = load_spec(args.spec)
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.spec).stem}"
+    failures = run_sweep(spec, out, args.jobs or cpu_count(), say=_say)
+    if failures:
+        print(f"{len(failures)} run(s) failed:", file=sys.stderr)
+        for line in failures:
+            print(f"  {line}", file=sys.stderr)
+        return EXIT_FAILURE
+    print(out)
     return 0
 
 

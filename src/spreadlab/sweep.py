@@ -21,6 +21,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from spreadlab.common.errors import first_line
 from spreadlab.config import ConfigError, RunConfig, load_yaml, resolve
 from spreadlab.training import EXIT_INTERRUPTED, EXIT_OK, RunError, RunPaths, read_status, train_run
 
@@ -37,8 +38,9 @@ class Job:
     run_dir: Path
 
 
-def check_existing(job: Job) -> None:
-    """A run already in ``job.run_dir`` must be this very config (then it is kept or resumed)."""
+def check_existing(job: Job, failed_ok: bool = False) -> None:
+    """A run already in ``job.run_dir`` must be this very config (then it is kept or resumed);
+    one that failed earlier is refused unless ``failed_ok`` (a sweep reports it and goes on)."""
     paths = RunPaths(job.run_dir)
     if not paths.config.is_file():
         return
@@ -55,7 +57,7 @@ def check_existing(job: Job) -> None:
             "use another --out, the same settings as before, or remove it"
         )
     status = read_status(paths)
-    if status.get("status") == "failed":
+    if status.get("status") == "failed" and not failed_ok:
         reason = status.get("reason", "see its status.json")
         raise RunError(f"{job.run_dir} failed earlier ({reason}); remove it to train it again")
 
@@ -72,15 +74,24 @@ def differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> l
     return keys
 
 
-def run_jobs(jobs: list[Job], say: Callable[[str], None], workers: int = 1) -> None:
-    """Train every job that has not finished; a RunError names the first that failed."""
+def run_jobs(
+    jobs: list[Job], say: Callable[[str], None], workers: int = 1, keep_going: bool = False
+) -> list[str]:
+    """Train every job that has not finished. Without ``keep_going`` the first failure is a
+    RunError; with it, every failure (one line each, also of runs that failed earlier) is
+    returned once the others are done."""
     for job in jobs:  # refuse before training anything
-        check_existing(job)
-    todo = []
+        check_existing(job, failed_ok=keep_going)
+    todo, failures = [], []
     for index, job in enumerate(jobs):
         label = f"[{index + 1}/{len(jobs)}] {job.label}"
-        if read_status(RunPaths(job.run_dir)).get("status") == "finished":
+        status = read_status(RunPaths(job.run_dir))
+        if status.get("status") == "finished":
             say(f"{label}: finished earlier, kept ({job.run_dir})")
+        elif status.get("status") == "failed":  # only with keep_going (check_existing)
+            reason = status.get("reason", "see its status.json")
+            failures.append(f"{label} failed earlier ({reason}); remove {job.run_dir} to retry")
+            say(failures[-1])
         else:
             todo.append((label, job))
     durations: dict[str, list[float]] = {}
@@ -88,15 +99,28 @@ def run_jobs(jobs: list[Job], say: Callable[[str], None], workers: int = 1) -> N
         for i, (label, job) in enumerate(todo):
             say(f"{label}: training {job.cfg.train.env_steps:,} env steps into {job.run_dir}")
             t0 = time.perf_counter()
-            _finish(label, job, _train(job.cfg, job.run_dir, threads=0))
+            try:
+                _finish(label, job, _train(job.cfg, job.run_dir, threads=0))
+            except Exception as err:
+                if not keep_going:
+                    raise
+                failures.append(_failure(label, job, err))
+                say(failures[-1])
+                continue
             durations.setdefault(job.group, []).append(time.perf_counter() - t0)
             eta = _eta(todo[i + 1 :], durations)
             say(f"{label}: done in {durations[job.group][-1]:.0f} s; {eta}")
-        return
-    _parallel(todo, say, workers, durations)
+        return failures
+    return failures + _parallel(todo, say, workers, durations, keep_going)
 
 
-def _cpus() -> int:
+def _failure(label: str, job: Job, err: Exception) -> str:
+    if isinstance(err, RunError):
+        return str(err)
+    return f"{label} crashed ({first_line(err)}); see {job.run_dir}/status.json"
+
+
+def cpu_count() -> int:
     """CPUs this process may use (its affinity, e.g. a container's share), not the machine's."""
     try:
         return len(os.sched_getaffinity(0))
@@ -109,11 +133,13 @@ def _parallel(
     say: Callable[[str], None],
     workers: int,
     durations: dict[str, list[float]],
-) -> None:
+    keep_going: bool = False,
+) -> list[str]:
     """``todo`` in ``workers`` processes. If one fails, or this process is interrupted or sent
     SIGTERM, the others are sent SIGTERM (each checkpoints and stops, resumable) before the
     error is reported, so no worker is left training unsupervised."""
-    threads = max(1, _cpus() // workers)
+    threads = max(1, cpu_count() // workers)
+    failures: list[str] = []
     pending = list(todo)
     running: dict[Future[int], tuple[str, Job, float]] = {}
     pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
@@ -131,7 +157,14 @@ def _parallel(
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for future in done:
                 label, job, t0 = running.pop(future)
-                _finish(label, job, future.result())
+                try:
+                    _finish(label, job, future.result())
+                except Exception as err:
+                    if not keep_going:
+                        raise
+                    failures.append(_failure(label, job, err))
+                    say(failures[-1])
+                    continue
                 durations.setdefault(job.group, []).append(time.perf_counter() - t0)
                 left = pending + [(v[0], v[1]) for v in running.values()]
                 eta = _eta(left, durations, workers)
@@ -147,6 +180,7 @@ def _parallel(
     finally:
         signal.signal(signal.SIGTERM, previous)
     pool.shutdown(wait=True)
+    return failures
 
 
 def _raise_interrupt(signum: int, _frame: Any) -> None:
@@ -192,3 +226,137 @@ def _eta(
         names = ", ".join(sorted(unknown))
         text += f"{' plus' if known else ''} the {names} runs (timed after their first)"
     return text
+
+
+# ----------------------------------------------------------------------------- spreadlab sweep
+
+SWEEP_KEYS = ("algos", "seeds", "budget", "scenarios", "grid", "settings")
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A grid: algorithms x seeds x scenarios x every combination of the ``grid`` values."""
+
+    algos: tuple[str, ...]
+    seeds: tuple[int, ...]
+    budget: int | None
+    scenarios: dict[str, dict[str, Any]]
+    grid: dict[str, tuple[Any, ...]]
+    settings: dict[str, Any]
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """A SWEEP.yaml, checked: every error is a ConfigError naming the key."""
+    from spreadlab.algos import ALGOS
+    from spreadlab.compare import VARIANTS
+
+    data = load_yaml(path)
+    unknown = sorted(set(data) - set(SWEEP_KEYS))
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown sweep key (known: {', '.join(SWEEP_KEYS)})")
+    algos = data.get("algos")
+    if not isinstance(algos, list) or not algos or not all(isinstance(a, str) for a in algos):
+        raise ConfigError("algos: expected a list of algorithm names, e.g. [ippo, mappo]")
+    known = [*ALGOS, *VARIANTS]
+    for name in algos:
+        if name not in known:
+            raise ConfigError(f"algos: unknown algorithm {name!r} (known: {', '.join(known)})")
+    seeds_value = data.get("seeds", 3)
+    if isinstance(seeds_value, bool) or not isinstance(seeds_value, (int, list)):
+        raise ConfigError("seeds: expected a count or a list of seeds")
+    seeds = list(range(seeds_value)) if isinstance(seeds_value, int) else seeds_value
+    if not seeds or not all(
+        isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds
+    ):
+        raise ConfigError(
+            f"seeds: expected a count >= 1 or a list of seeds >= 0, got {seeds_value!r}"
+        )
+    budget = data.get("budget")
+    if budget is not None and (
+        isinstance(budget, bool) or not isinstance(budget, int) or budget < 1
+    ):
+        raise ConfigError(f"budget: expected env steps >= 1, got {budget!r}")
+    scenarios = data.get("scenarios") or {"default": {}}
+    if not isinstance(scenarios, dict) or not all(
+        isinstance(v, dict | None) for v in scenarios.values()
+    ):
+        raise ConfigError("scenarios: expected a mapping of names to env settings")
+    scenario_env = {}
+    for name, values in scenarios.items():
+        scenario_env[str(name)] = {
+            (k if str(k).startswith("env.") else f"env.{k}"): v for k, v in (values or {}).items()
+        }
+    grid = data.get("grid") or {}
+    if not isinstance(grid, dict) or not all(isinstance(v, list) and v for v in grid.values()):
+        raise ConfigError("grid: expected a mapping of dotted keys to non-empty lists of values")
+    settings = data.get("settings") or {}
+    if not isinstance(settings, dict):
+        raise ConfigError("settings: expected a mapping of dotted keys to values")
+    for key in (*grid, *settings):
+        if key in ("seed", "algo", "algo.name", "train.env_steps"):
+            raise ConfigError(f"{key}: set by the sweep itself (algos, seeds, budget)")
+    return SweepSpec(
+        tuple(algos),
+        tuple(seeds),
+        budget,
+        scenario_env,
+        {str(k): tuple(v) for k, v in grid.items()},
+        {str(k): v for k, v in settings.items()},
+    )
+
+
+def _count(value: Any, minimum: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+def _pair(key: str, value: Any) -> str:
+    return f"{key}={'none' if value is None else value}"
+
+
+def plan_sweep(spec: SweepSpec, out: Path) -> tuple[list[Job], list[dict[str, Any]]]:
+    """The runs of a sweep and, for each, the values of every swept dimension (``sweep.json``):
+    ``OUT/<algo>/<scenario>/<key=value,...>/s<seed>``."""
+    import itertools
+
+    from spreadlab.compare import VARIANTS
+
+    keys = list(spec.grid)
+    combos = list(itertools.product(*spec.grid.values())) if keys else [()]
+    jobs, rows = [], []
+    for algo_name in spec.algos:
+        algo, extra, _ = VARIANTS.get(algo_name, (algo_name, (), ""))
+        for scenario, env in spec.scenarios.items():
+            for combo in combos:
+                values = dict(zip(keys, combo, strict=True))
+                point = ",".join(_pair(k, v) for k, v in values.items())
+                for seed in spec.seeds:
+                    pairs = [f"algo={algo}", *extra, f"seed={seed}"]
+                    if spec.budget is not None:
+                        pairs.append(f"train.env_steps={spec.budget}")
+                    pairs += [_pair(k, v) for k, v in {**spec.settings, **env, **values}.items()]
+                    label = " ".join(x for x in (algo_name, scenario, point) if x)
+                    try:
+                        cfg = resolve({}, pairs)
+                    except ConfigError as err:
+                        raise ConfigError(f"{label}: {err}") from None
+                    root = out / algo_name / scenario
+                    run_dir = (root / point if point else root) / f"s{seed}"
+                    jobs.append(Job(f"{label} seed {seed}", label, cfg, run_dir))
+                    rows.append({"run_dir": str(run_dir.relative_to(out)), "algo": algo_name,
+                                 "scenario": scenario, **values, "seed": seed})  # fmt: skip
+    return jobs, rows
+
+
+def run_sweep(spec: SweepSpec, out: Path, workers: int, say: Callable[[str], None]) -> list[str]:
+    """Train the sweep into ``out`` (``sweep.json`` first, so a report can read any part);
+    returns the failures, one line each (the other runs went on)."""
+    import json
+
+    jobs, rows = plan_sweep(spec, out)
+    for job in jobs:
+        check_existing(job, failed_ok=True)
+    dims = ["algo", "scenario", *spec.grid]
+    out.mkdir(parents=True, exist_ok=True)
+    body = {"dimensions": dims, "runs": rows}
+    (out / "sweep.json").write_text(json.dumps(body, indent=2) + "\n")
+    return run_jobs(jobs, say, workers, keep_going=True)

@@ -33,8 +33,8 @@ def by_group(runs: list[Run]) -> dict[str, list[Run]]:
     """Runs grouped by their config apart from the seed, in first-seen order, keyed by a display
     name: ``algo (preset)``, numbered when two different configs share one."""
     by_key: dict[str, list[Run]] = defaultdict(list)
-    for run in runs:
-        by_key[run.config_key].append(run)
+    for run in runs:  # a run given a group name (compare, sweep --by) is grouped by it
+        by_key[run.config_key if run.group is None else f"group:{run.group}"].append(run)
     named: dict[str, list[Run]] = {}
     for members in by_key.values():
         name, number = members[0].name, 1

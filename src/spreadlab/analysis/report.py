@@ -53,8 +53,10 @@ def metrics_table(groups: dict[str, list[Run]]) -> tuple[list[str], list[list[st
     group: mean ± std and IQM [95% CI] over its seeds."""
     header = ["metric"]
     for name, members in groups.items():
-        seeds = sum(1 for r in members if r.final_eval)
-        header += [f"{name}: mean ± std ({seeds} seeds)", f"{name}: IQM [95% CI]"]
+        done = [r for r in members if r.final_eval]
+        # A group pooled over other settings (a sweep's --by) repeats seeds: count runs then.
+        unit = "seeds" if len({r.seed for r in done}) == len(done) else "runs"
+        header += [f"{name}: mean ± std ({len(done)} {unit})", f"{name}: IQM [95% CI]"]
     rows = []
     for key, label in TABLE_METRICS:
         row = [label]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -201,3 +201,27 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise AnalysisError(f"{path}: expected a JSON object")
     return data
+
+
+def load_sweep(root: str | Path, by: list[str] | None = None) -> list[Run]:
+    """The trained runs of a sweep folder (``spreadlab sweep``'s ``sweep.json``), each named by
+    its values of the ``by`` dimensions (default: every swept one), so seeds and every
+    dimension left out are pooled into one group."""
+    folder = Path(root)
+    index = _read_json(folder / "sweep.json")
+    dims = [str(d) for d in index.get("dimensions", [])]
+    chosen = by if by else dims
+    for key in chosen:
+        if key not in dims:
+            raise AnalysisError(f"--by {key}: not a dimension of this sweep ({', '.join(dims)})")
+    runs = []
+    for row in index.get("runs", []):
+        path = folder / str(row["run_dir"])
+        if not (path / "config.yaml").is_file():
+            continue  # not trained (yet)
+        name = ", ".join(str(row[k]) if k in ("algo", "scenario") else f"{k}={row[k]}"
+                         for k in chosen)  # fmt: skip
+        runs.append(replace(load_run(path), group=name))
+    if not runs:
+        raise AnalysisError(f"{folder}: no trained runs in this sweep yet")
+    return runs
