@@ -23,6 +23,9 @@ from spreadlab.envs.spread import BatchedEnv
 class QMIXConfig(QConfig):
     """QMIX's settings: every Q-learner's, and the mixer's sizes."""
 
+    target_tau: float = 0.001
+    """Polyak step of the target networks per gradient step: ten times slower than the other
+    Q-learners' 0.01, which let QMIX diverge within 1M env steps here (docs/algorithms.md)."""
     mixing_embed: int = 32
     """Width of the mixing network's hidden layer."""
     hypernet_hidden: int = 64
