@@ -82,9 +82,10 @@ def to_matplotlib(spec: FigureSpec) -> Any:
     for ax, panel in zip(axes, spec.panels, strict=False):
         for trace in panel.traces:
             _draw_matplotlib(ax, trace)
-        ax.set_title(panel.title, fontsize=9 if spec.cols > 1 else 11)
-        ax.set_xlabel(panel.xlabel)
-        ax.set_ylabel(panel.ylabel)
+        small = spec.cols > 1
+        ax.set_title(panel.title, fontsize=9 if small else 11)
+        ax.set_xlabel(panel.xlabel, fontsize=7 if small else None)
+        ax.set_ylabel(panel.ylabel, fontsize=8 if small else None)
         if panel.xlim:
             ax.set_xlim(*panel.xlim)
         if panel.ylim:
@@ -95,6 +96,14 @@ def to_matplotlib(spec: FigureSpec) -> Any:
             ax.legend(fontsize=8)
     for ax in axes[len(spec.panels) :]:
         ax.set_visible(False)
+    if spec.cols > 1:  # one legend for the whole figure, below it (panels share their series)
+        named: dict[str, Any] = {}
+        for ax in axes:
+            for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+                named.setdefault(label, handle)
+        if named:
+            fig.legend(list(named.values()), list(named), loc="outside lower center",
+                       ncols=min(4, len(named)), fontsize=7)  # fmt: skip
     fig.suptitle(spec.title)
     return fig
 

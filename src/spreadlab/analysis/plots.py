@@ -24,7 +24,7 @@ from spreadlab.eval.metrics import (
     compute_metrics,
 )
 
-STEPS = "env steps, millions (joint steps over all parallel envs)"
+STEPS = "env steps (millions, over all parallel envs)"
 LIMITS = (-1.6, 1.6)
 """Axis range of trajectory panels (every episode on the same scale)."""
 
@@ -65,6 +65,8 @@ def _seed_band(name: str, runs: list[Run], key: str, index: int, smooth: int = 1
     x, mean, low, high = band(curves)
     name += f" ({len(curves)} seeds)" if len(curves) > 1 else ""
     c = color(index)
+    if x.size == 1:  # one evaluation (a reference policy that does not train): a marker
+        return [Trace("scatter", x, mean, name=name, color=c)]
     return [
         Trace("band", x, low, y_high=high, color=c, name=name),
         Trace("line", x, mean, name=name, color=c, width=2.0),
