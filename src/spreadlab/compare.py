@@ -44,8 +44,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...], str]] = {
     ),
 }
 """Names beside the registry's: an algorithm with other settings."""
-DEFAULT_BUDGET = 2_000_000
-"""Env steps per learning run; why this budget: docs/algorithms.md."""
+DEFAULT_BUDGET = 3_000_000
+"""Env steps per learning run: the default comparison (5 seeds of 6 learners) takes about an hour
+on 2 cores with ``--jobs 2`` (65.7 min measured), and IPPO's success is well above 0 by then
+(0.54), where 2M left every learner below 0.13 (docs/algorithms.md)."""
 EVAL_EVERY_STEPS = 100_000
 THRESHOLDS = (0.8, 0.9)
 FINAL_METRICS = (
