@@ -233,7 +233,10 @@ def test_resume_refuses_env_defining_changes_and_keeps_the_config(reference):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["env.continuous_actions=true"], "env.continuous_actions must be false for algo ippo"),
+        (
+            ["env.continuous_actions=true"],
+            "env.continuous_actions must be false for ippo and mappo",
+        ),
         (["algo.minibatches=100000"], "algo.minibatches must be <= num_envs x rollout_steps"),
         (["env.backend=pettingzoo", "env.n_landmarks=4"], "n_landmarks must equal n_agents"),
     ],

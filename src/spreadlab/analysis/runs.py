@@ -67,8 +67,11 @@ class Run:
         settings the preset does not give)."""
         if self.group is not None:
             return self.group
+        if not self.preset:
+            return self.algo
+        known = self.preset in PRESETS
         own = PRESETS.get(self.preset, {}).get("algo", {}).get("name")
-        return f"{self.algo} ({self.preset})" if self.preset and own == self.algo else self.algo
+        return f"{self.algo} ({self.preset})" if own == self.algo or not known else self.algo
 
     @property
     def config_key(self) -> str:
