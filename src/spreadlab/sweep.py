@@ -11,6 +11,7 @@ CPU threads (wall-clock figures of such runs are then per process, not of the ma
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import signal
 import time
@@ -99,19 +100,35 @@ def run_jobs(
         for i, (label, job) in enumerate(todo):
             say(f"{label}: training {job.cfg.train.env_steps:,} env steps into {job.run_dir}")
             t0 = time.perf_counter()
-            try:
-                _finish(label, job, _train(job.cfg, job.run_dir, threads=0))
-            except Exception as err:
-                if not keep_going:
-                    raise
-                failures.append(_failure(label, job, err))
-                say(failures[-1])
+            run = functools.partial(_train, job.cfg, job.run_dir, 0)
+            if not _settle(label, job, run, keep_going, failures, say):
                 continue
             durations.setdefault(job.group, []).append(time.perf_counter() - t0)
             eta = _eta(todo[i + 1 :], durations)
             say(f"{label}: done in {durations[job.group][-1]:.0f} s; {eta}")
         return failures
     return failures + _parallel(todo, say, workers, durations, keep_going)
+
+
+def _settle(
+    label: str,
+    job: Job,
+    outcome: Callable[[], int],
+    keep_going: bool,
+    failures: list[str],
+    say: Callable[[str], None],
+) -> bool:
+    """Whether the run ``outcome()`` finished; a failure raises, or with ``keep_going`` is
+    recorded in ``failures`` (and said) instead."""
+    try:
+        _finish(label, job, outcome())
+    except Exception as err:
+        if not keep_going:
+            raise
+        failures.append(_failure(label, job, err))
+        say(failures[-1])
+        return False
+    return True
 
 
 def _failure(label: str, job: Job, err: Exception) -> str:
@@ -157,13 +174,7 @@ def _parallel(
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for future in done:
                 label, job, t0 = running.pop(future)
-                try:
-                    _finish(label, job, future.result())
-                except Exception as err:
-                    if not keep_going:
-                        raise
-                    failures.append(_failure(label, job, err))
-                    say(failures[-1])
+                if not _settle(label, job, future.result, keep_going, failures, say):
                     continue
                 durations.setdefault(job.group, []).append(time.perf_counter() - t0)
                 left = pending + [(v[0], v[1]) for v in running.values()]

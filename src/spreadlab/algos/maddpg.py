@@ -189,28 +189,17 @@ class MADDPGTrainer(ReplayTrainer):
         agents = self.agents
         return logits_policy(lambda obs: agents.actor(agents.normalize(obs)), greedy, generator)
 
-    def parameters_finite(self) -> bool:
-        return all(bool(torch.isfinite(p).all()) for p in self.agents.parameters())
-
-    def state_dict(self) -> dict[str, Any]:
+    def parts(self) -> dict[str, Any]:
         return {
-            "agents": self.agents.state_dict(),
-            "target": self.target.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            **self.base_state(),
+            "agents": self.agents,
+            "target": self.target,
+            "actor_optimizer": self.actor_optimizer,
+            "critic_optimizer": self.critic_optimizer,
         }
 
     def load_policy_state(self, state: dict[str, Any]) -> None:
         """Only what acting needs: the actors and the observation statistics."""
         load_parts(self.agents, state["agents"], ("actor.", "obs_norm."))
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.agents.load_state_dict(state["agents"])
-        self.target.load_state_dict(state["target"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.load_base_state(state)
 
 
 def make_trainer(env: BatchedEnv, cfg: MADDPGConfig, env_steps: int, seed: int) -> MADDPGTrainer:

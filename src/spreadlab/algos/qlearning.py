@@ -211,28 +211,15 @@ class QTrainer(ReplayTrainer):
 
         return act
 
-    def parameters_finite(self) -> bool:
-        params = (*self.agents.parameters(), *self.mixer.parameters())
-        return all(bool(torch.isfinite(p).all()) for p in params)
-
-    def state_dict(self) -> dict[str, Any]:
+    def parts(self) -> dict[str, Any]:
         return {
-            "agents": self.agents.state_dict(),
-            "mixer": self.mixer.state_dict(),
-            "target_agents": self.target_agents.state_dict(),
-            "target_mixer": self.target_mixer.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            **self.base_state(),
+            "agents": self.agents,
+            "mixer": self.mixer,
+            "target_agents": self.target_agents,
+            "target_mixer": self.target_mixer,
+            "optimizer": self.optimizer,
         }
 
     def load_policy_state(self, state: dict[str, Any]) -> None:
         """Only what acting needs: the agents' Q-networks and observation statistics."""
         load_parts(self.agents, state["agents"], ("q.", "obs_norm."))
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.agents.load_state_dict(state["agents"])
-        self.mixer.load_state_dict(state["mixer"])
-        self.target_agents.load_state_dict(state["target_agents"])
-        self.target_mixer.load_state_dict(state["target_mixer"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.load_base_state(state)

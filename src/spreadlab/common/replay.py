@@ -271,6 +271,25 @@ class ReplayTrainer:
         row["time/update_s"] = t2 - t1
         return row
 
+    def parts(self) -> dict[str, Any]:
+        """The networks and optimisers a checkpoint holds, by name (each has ``state_dict``)."""
+        raise NotImplementedError
+
+    def parameters_finite(self) -> bool:
+        modules = [m for m in self.parts().values() if isinstance(m, torch.nn.Module)]
+        return all(bool(torch.isfinite(p).all()) for m in modules for p in m.parameters())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            **{name: part.state_dict() for name, part in self.parts().items()},
+            **self.base_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name, part in self.parts().items():
+            part.load_state_dict(state[name])
+        self.load_base_state(state)
+
     def base_state(self) -> dict[str, Any]:
         return {
             "replay": self.replay.state_dict(),
