@@ -13,43 +13,20 @@ Prints, measured here one after the other on this machine (nothing else should r
 from __future__ import annotations
 
 import argparse
-import math
-import time
 
-from spreadlab.compare import DEFAULT_ALGOS, EVAL_EVERY_STEPS, REFERENCES
+from spreadlab.compare import DEFAULT_ALGOS, EVAL_EVERY_STEPS, REFERENCES, steps_per_iteration
 from spreadlab.config import resolve
-from spreadlab.training import build_trainer, evaluate
+from train_throughput import throughput, train_to_success  # the sibling script (same folder)
 
 LEVELS = (0.5, 0.8, 0.9)
 
 
-def throughput(algo: str, seconds: float) -> float:
-    trainer = build_trainer(resolve({}, [f"algo={algo}", "train.env_steps=1000000000"]))
-    trainer.iterate()  # compile, allocate
-    start, steps0 = time.perf_counter(), trainer.env_steps
-    while time.perf_counter() - start < seconds:
-        trainer.iterate()
-    return (trainer.env_steps - steps0) / (time.perf_counter() - start)
-
-
 def time_to_success(algo: str, budget: int) -> tuple[dict[float, tuple[float, int]], float, float]:
     """Seconds and env steps to each level, the final success and the training seconds."""
-    cfg = resolve({}, [f"algo={algo}", f"train.env_steps={budget}"])
-    trainer = build_trainer(cfg)
-    every = max(1, round(EVAL_EVERY_STEPS / max(1, trainer.steps_per_iteration)))
-    train_time, success = 0.0, math.nan
-    reached: dict[float, tuple[float, int]] = {}
-    while trainer.iteration < trainer.iterations:
-        t0 = time.perf_counter()
-        trainer.iterate()
-        train_time += time.perf_counter() - t0
-        if trainer.iteration % every and trainer.iteration != trainer.iterations:
-            continue
-        success = evaluate(trainer, cfg, 1000, greedy=True, salt=0)[1]["success"]
-        for level in LEVELS:
-            if success >= level and level not in reached:
-                reached[level] = (train_time, trainer.env_steps)
-    return reached, success, train_time
+    overrides = [f"algo={algo}", f"train.env_steps={budget}"]
+    every = max(1, round(EVAL_EVERY_STEPS / steps_per_iteration(resolve({}, overrides))))
+    reached, success, seconds, _ = train_to_success(overrides, every, 1000, LEVELS)
+    return reached, success, seconds
 
 
 def main() -> None:
@@ -63,7 +40,8 @@ def main() -> None:
     learners = [a for a in algos if a not in REFERENCES]
     print(f"training env steps/s (rollouts + updates), default settings, {args.seconds:g} s each")
     for algo in learners:
-        print(f"  {algo:<8} {throughput(algo, args.seconds):>9,.0f}", flush=True)
+        rate, _ = throughput([f"algo={algo}", "train.env_steps=1000000000"], args.seconds)
+        print(f"  {algo:<8} {rate:>9,.0f}", flush=True)
     if args.skip_success:
         return
     print(f"\ntime to greedy success (1,000 episodes), seed 0, budget {args.budget:,} env steps")

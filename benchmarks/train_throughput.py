@@ -35,7 +35,16 @@ def throughput(overrides: list[str], seconds: float) -> tuple[float, int]:
     return (trainer.env_steps - steps0) / (time.perf_counter() - start), trainer.env_steps - steps0
 
 
-def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> None:
+def train_to_success(
+    overrides: list[str],
+    eval_every: int,
+    episodes: int,
+    levels: tuple[float, ...] = (0.8, 0.9),
+    progress: bool = False,
+) -> tuple[dict[float, tuple[float, int]], float, float, int]:
+    """Train ``overrides`` to its budget, evaluating greedily every ``eval_every`` iterations:
+    ``(level -> (training seconds, env steps) when first reached, final success, training
+    seconds, env steps)``; evaluation time is not counted."""
     cfg = resolve({}, overrides)
     trainer = build_trainer(cfg)
     train_time = 0.0
@@ -49,21 +58,30 @@ def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> Non
             continue
         _, summary = evaluate(trainer, cfg, episodes, greedy=True, salt=0)
         success = summary["success"]
-        for target in (0.8, 0.9):
-            if success >= target and target not in reached:
-                reached[target] = (train_time, trainer.env_steps)
-        print(
-            f"  {trainer.env_steps:>10,} steps  {train_time:7.1f} s  greedy success {success:.3f}",
-            flush=True,
-        )
+        for level in levels:
+            if success >= level and level not in reached:
+                reached[level] = (train_time, trainer.env_steps)
+        if progress:
+            print(
+                f"  {trainer.env_steps:>10,} steps  {train_time:7.1f} s  greedy success "
+                f"{success:.3f}",
+                flush=True,
+            )
+    return reached, success, train_time, trainer.env_steps
+
+
+def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> None:
+    reached, success, train_time, steps = train_to_success(
+        overrides, eval_every, episodes, progress=True
+    )
     print(
-        f"\nfast preset, budget {trainer.env_steps:,} env steps, {train_time:.0f} s of training;"
+        f"\nfast preset, budget {steps:,} env steps, {train_time:.0f} s of training;"
         f" final greedy success {success:.3f} ({episodes} episodes)"
     )
     for target in (0.8, 0.9):
         if target in reached:
-            seconds, steps = reached[target]
-            print(f"  success >= {target}: after {seconds:.0f} s, {steps:,} env steps")
+            seconds, at = reached[target]
+            print(f"  success >= {target}: after {seconds:.0f} s, {at:,} env steps")
         else:
             print(f"  success >= {target}: not reached within the budget")
 

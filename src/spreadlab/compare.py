@@ -121,7 +121,7 @@ def plan(out: Path, algos: list[str], seeds: int, budget: int, overrides: list[s
             args = [f"algo={algo}", *extra, f"seed={seed}", f"train.env_steps={budget}"]
             cfg = resolve({}, [*args, *overrides])
             if not any(o.partition("=")[0].strip() == "train.eval_every" for o in overrides):
-                every = max(1, round(EVAL_EVERY_STEPS / _steps_per_iteration(cfg)))
+                every = max(1, round(EVAL_EVERY_STEPS / steps_per_iteration(cfg)))
                 cfg = dataclasses.replace(
                     cfg, train=dataclasses.replace(cfg.train, eval_every=every)
                 )
@@ -129,7 +129,7 @@ def plan(out: Path, algos: list[str], seeds: int, budget: int, overrides: list[s
     return jobs
 
 
-def _steps_per_iteration(cfg: RunConfig) -> int:
+def steps_per_iteration(cfg: RunConfig) -> int:
     rollout = getattr(cfg.algo, "rollout_steps", cfg.env.max_cycles)
     return int(cfg.algo.num_envs * rollout)
 
@@ -195,7 +195,7 @@ def caption(jobs: list[Job], budget: int, seeds: int, workers: int) -> str:
     cfg = jobs[0].cfg
     env = cfg.env
     landmarks = env.n_landmarks or env.n_agents
-    every = sorted({j.cfg.train.eval_every * _steps_per_iteration(j.cfg) for j in jobs
+    every = sorted({j.cfg.train.eval_every * steps_per_iteration(j.cfg) for j in jobs
                     if j.cfg.algo_name not in REFERENCES})  # fmt: skip
     cadence = f"every {every[0]:,}-{every[-1]:,} env steps" if every else "at the end"
     together = (

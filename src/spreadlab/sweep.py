@@ -22,6 +22,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from spreadlab.common.checkpoint import atomic_write
 from spreadlab.common.errors import first_line
 from spreadlab.config import ConfigError, RunConfig, load_yaml, resolve
 from spreadlab.training import EXIT_INTERRUPTED, EXIT_OK, RunError, RunPaths, read_status, train_run
@@ -76,13 +77,20 @@ def differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> l
 
 
 def run_jobs(
-    jobs: list[Job], say: Callable[[str], None], workers: int = 1, keep_going: bool = False
+    jobs: list[Job],
+    say: Callable[[str], None],
+    workers: int = 1,
+    keep_going: bool = False,
+    on_start: Callable[[], None] | None = None,
 ) -> list[str]:
     """Train every job that has not finished. Without ``keep_going`` the first failure is a
     RunError; with it, every failure (one line each, also of runs that failed earlier) is
-    returned once the others are done."""
+    returned once the others are done. ``on_start`` runs once every job has been checked and
+    before any trains (to write an index of the runs)."""
     for job in jobs:  # refuse before training anything
         check_existing(job, failed_ok=keep_going)
+    if on_start is not None:
+        on_start()
     todo, failures = [], []
     for index, job in enumerate(jobs):
         label = f"[{index + 1}/{len(jobs)}] {job.label}"
@@ -364,10 +372,10 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int, say: Callable[[str], Non
     import json
 
     jobs, rows = plan_sweep(spec, out)
-    for job in jobs:
-        check_existing(job, failed_ok=True)
-    dims = ["algo", "scenario", *spec.grid]
-    out.mkdir(parents=True, exist_ok=True)
-    body = {"dimensions": dims, "runs": rows}
-    (out / "sweep.json").write_text(json.dumps(body, indent=2) + "\n")
-    return run_jobs(jobs, say, workers, keep_going=True)
+    body = {"dimensions": ["algo", "scenario", *spec.grid], "runs": rows}
+
+    def write_index() -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(out / "sweep.json", (json.dumps(body, indent=2) + "\n").encode())
+
+    return run_jobs(jobs, say, workers, keep_going=True, on_start=write_index)
