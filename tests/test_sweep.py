@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from spreadlab.config import ConfigError
-from spreadlab.sweep import load_spec, plan_sweep
+from spreadlab.sweep import RayPool, load_spec, plan_sweep
+from spreadlab.training import RunError
 
 SPEC = """
 algos: [ippo, random]
@@ -96,25 +97,35 @@ def test_bad_specs_are_one_line_errors(tmp_path, text, message):
     assert not (tmp_path / "out").exists()
 
 
-def test_a_killed_sweep_resumes_and_a_failing_run_does_not_stop_the_others(tmp_path):
-    spec = write(tmp_path, SPEC + "  train.eval_every: 1\n")
-    out = tmp_path / "out"
-    proc = spreadlab("sweep", str(spec), "--out", str(out), "--jobs", "2", wait=False)
+def kill_mid_run(out: Path, first: Path, *args: str) -> None:
+    """Start ``spreadlab sweep *args`` and SIGKILL it, workers and all, once ``first`` (a
+    run's metrics.jsonl) has a row."""
+    proc = spreadlab("sweep", *args, "--out", str(out), wait=False)
     deadline = time.time() + 120
-    first = out / "ippo" / "full" / "env.local_ratio=0.5" / "s0" / "metrics.jsonl"
     while time.time() < deadline and not (first.exists() and first.read_text().count("\n") >= 1):
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, mid-run
     proc.wait()
-    done = spreadlab("sweep", str(spec), "--out", str(out), "--jobs", "2")
-    assert done.returncode == 0, done.stderr
+
+
+def assert_all_finished_exactly(out: Path, runs: int) -> None:
     index = json.loads((out / "sweep.json").read_text())
-    assert len(index["runs"]) == 16
+    assert len(index["runs"]) == runs
     for row in index["runs"]:
         run = out / row["run_dir"]
         assert json.loads((run / "status.json").read_text())["status"] == "finished"
         iterations = [json.loads(x)["iteration"] for x in (run / "metrics.jsonl").open()]
         assert iterations == list(range(1, len(iterations) + 1))  # none lost, none twice
+
+
+def test_a_killed_sweep_resumes_and_a_failing_run_does_not_stop_the_others(tmp_path):
+    spec = write(tmp_path, SPEC + "  train.eval_every: 1\n")
+    out = tmp_path / "out"
+    first = out / "ippo" / "full" / "env.local_ratio=0.5" / "s0" / "metrics.jsonl"
+    kill_mid_run(out, first, str(spec), "--jobs", "2")
+    done = spreadlab("sweep", str(spec), "--out", str(out), "--jobs", "2")
+    assert done.returncode == 0, done.stderr
+    assert_all_finished_exactly(out, 16)
     again = spreadlab("sweep", str(spec), "--out", str(out))
     assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 16
     # A run that fails (lr 1e30 diverges) is reported at the end; the others still finish.
@@ -136,3 +147,35 @@ def test_report_of_a_sweep_groups_by_the_chosen_dimensions(tmp_path):
     assert "full: mean ± std (4 runs)" in page and "po: mean ± std (4 runs)" in page
     wrong = spreadlab("report", str(out), "--by", "algo.lr")
     assert wrong.returncode == 2 and "not a dimension of this sweep" in wrong.stderr
+
+
+RAY_SPEC = (
+    SPEC.replace("seeds: 2", "seeds: 3").replace("grid:\n  env.local_ratio: [0.5, 0.0]\n", "")
+    + "  train.eval_every: 1\n"
+)
+
+
+def test_the_ray_backend_trains_resumes_after_a_kill_and_keeps_finished_runs(tmp_path):
+    pytest.importorskip("ray")
+    spec = write(tmp_path, RAY_SPEC)  # 2 algorithms x 3 seeds x 2 scenarios on a local Ray
+    out = tmp_path / "out"
+    kill_mid_run(out, out / "ippo" / "full" / "s0" / "metrics.jsonl", str(spec), "--backend", "ray")
+    done = spreadlab("sweep", str(spec), "--out", str(out), "--backend", "ray")
+    assert done.returncode == 0, done.stderr
+    assert "local Ray: 1 node(s)" in done.stderr
+    assert_all_finished_exactly(out, 12)
+    again = spreadlab("sweep", str(spec), "--out", str(out), "--backend", "ray")
+    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 12
+    # The same runs on the local backend are the same directories: all kept.
+    local = spreadlab("sweep", str(spec), "--out", str(out), "--backend", "local")
+    assert local.returncode == 0 and local.stderr.count("finished earlier, kept") == 12
+
+
+def test_ray_backend_errors_are_one_line(tmp_path, monkeypatch):
+    spec = str(write(tmp_path, RAY_SPEC))
+    wrong = spreadlab("sweep", spec, "--out", str(tmp_path / "o"), "--address", "x:1")
+    assert wrong.returncode == 2 and "needs --backend ray" in wrong.stderr
+    assert not (tmp_path / "o").exists()
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if the extra were not installed
+    with pytest.raises(RunError, match=r"pip install 'spreadlab\[ray\]'"):
+        RayPool(None, print)

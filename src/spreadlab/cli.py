@@ -342,10 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--jobs",
         type=_positive_int,
         default=None,
-        help="runs at once, each on its share of the CPU threads (default: one per CPU)",
+        help="runs at once, each on its share of the CPU threads (default: one per CPU, of "
+        "the Ray cluster with --backend ray)",
     )
     sweep.add_argument(
-        "--backend", choices=["local"], default="local", help="where runs train (local)"
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="where runs train: local worker processes, or Ray tasks (pip install "
+        "'spreadlab[ray]'; a local Ray is started unless --address names a cluster)",
+    )
+    sweep.add_argument(
+        "--address",
+        help="join the Ray cluster at this address (e.g. ray://head:10001 or head:6379); its "
+        "nodes need spreadlab installed and --out on a shared file system",
     )
     sweep.set_defaults(handler=_sweep)
 
@@ -468,11 +478,11 @@ def _compare(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from spreadlab.sweep import cpu_count, load_spec, run_sweep
+    from spreadlab.sweep import load_spec, run_sweep
 
     spec = load_spec(args.spec)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.spec).stem}"
-    failures = run_sweep(spec, out, args.jobs or cpu_count(), say=_say)
+    failures = run_sweep(spec, out, args.jobs, _say, args.backend, args.address)
     if failures:
         print(f"{len(failures)} run(s) failed:", file=sys.stderr)
         for line in failures:

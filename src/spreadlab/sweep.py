@@ -79,14 +79,17 @@ def differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> l
 def run_jobs(
     jobs: list[Job],
     say: Callable[[str], None],
-    workers: int = 1,
+    workers: int | None = 1,
     keep_going: bool = False,
     on_start: Callable[[], None] | None = None,
+    pool: Callable[[], Pool] | None = None,
 ) -> list[str]:
-    """Train every job that has not finished. Without ``keep_going`` the first failure is a
-    RunError; with it, every failure (one line each, also of runs that failed earlier) is
-    returned once the others are done. ``on_start`` runs once every job has been checked and
-    before any trains (to write an index of the runs)."""
+    """Train every job that has not finished, ``workers`` at once (None: one per CPU), in
+    this process and local workers, or on the ``pool`` made (once there is work) by the given
+    factory. Without ``keep_going`` the first failure is a RunError; with it, every failure
+    (one line each, also of runs that failed earlier) is returned once the others are done.
+    ``on_start`` runs once every job has been checked and before any trains (to write an index
+    of the runs)."""
     for job in jobs:  # refuse before training anything
         check_existing(job, failed_ok=keep_going)
     if on_start is not None:
@@ -104,6 +107,12 @@ def run_jobs(
         else:
             todo.append((label, job))
     durations: dict[str, list[float]] = {}
+    if pool is not None:
+        if not todo:
+            return failures
+        made = pool()
+        return failures + _parallel(todo, say, workers or made.cpus, durations, keep_going, made)
+    workers = workers or cpu_count()
     if workers <= 1 or len(todo) <= 1:
         for i, (label, job) in enumerate(todo):
             say(f"{label}: training {job.cfg.train.env_steps:,} env steps into {job.run_dir}")
@@ -159,15 +168,17 @@ def _parallel(
     workers: int,
     durations: dict[str, list[float]],
     keep_going: bool = False,
+    pool: Pool | None = None,
 ) -> list[str]:
-    """``todo`` in ``workers`` processes. If one fails, or this process is interrupted or sent
-    SIGTERM, the others are sent SIGTERM (each checkpoints and stops, resumable) before the
-    error is reported, so no worker is left training unsupervised."""
-    threads = max(1, cpu_count() // workers)
+    """``todo`` on ``pool`` (default: ``workers`` local processes), ``workers`` runs at once. If
+    one fails, or this process is interrupted or sent SIGTERM, the runs in progress are told to
+    stop (each checkpoints first, resumable) before the error is reported, so no run is left
+    training unsupervised."""
+    pool = pool if pool is not None else LocalPool(workers)
+    threads = pool.threads_per_run(workers)
     failures: list[str] = []
     pending = list(todo)
     running: dict[Future[int], tuple[str, Job, float]] = {}
-    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         while pending or running:
@@ -177,7 +188,7 @@ def _parallel(
                 log = dataclasses.replace(job.cfg.log, progress="off")
                 cfg = dataclasses.replace(job.cfg, log=log)
                 say(f"{label}: training {cfg.train.env_steps:,} env steps into {job.run_dir}")
-                future = pool.submit(_train, cfg, job.run_dir, threads)
+                future = pool.submit(cfg, job.run_dir.absolute(), threads)
                 running[future] = (label, job, time.perf_counter())
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for future in done:
@@ -191,15 +202,122 @@ def _parallel(
     except BaseException:
         if running:
             say(f"stopping {len(running)} run(s) in progress (each checkpoints first)")
-        for process in list(getattr(pool, "_processes", {}).values()):
-            if process.is_alive():
-                process.terminate()  # SIGTERM: the worker's train_run checkpoints and exits
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.stop()
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
-    pool.shutdown(wait=True)
+    pool.close()
     return failures
+
+
+class Pool:
+    """Where the runs of ``_parallel`` train: ``submit`` one, ``stop`` all (each checkpoints and
+    exits, resumable), ``close`` once all are done. ``cpus``: how many it has."""
+
+    cpus: int = 1
+
+    def threads_per_run(self, workers: int) -> int:
+        return max(1, cpu_count() // workers)
+
+    def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class LocalPool(Pool):
+    """Worker processes on this machine (spawned, so each starts clean of this one's state)."""
+
+    def __init__(self, workers: int) -> None:
+        self.cpus = cpu_count()
+        self._pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+
+    def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
+        return self._pool.submit(_train, cfg, run_dir, threads)
+
+    def stop(self) -> None:
+        for process in list(getattr(self._pool, "_processes", {}).values()):
+            if process.is_alive():
+                process.terminate()  # SIGTERM: the worker's train_run checkpoints and exits
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
+class RayPool(Pool):
+    """Ray tasks, one per run, each asking for ``threads`` CPUs: on a local Ray started here, or
+    on the cluster at ``address``. Every node must have spreadlab installed and see the output
+    folder at the same path (a shared file system), since each run writes its own directory."""
+
+    STOP_WAIT_S = 300
+
+    def __init__(self, address: str | None, say: Callable[[str], None]) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise RunError(
+                "the ray backend needs Ray: pip install 'spreadlab[ray]' (or use --backend local)"
+            ) from None
+        import logging
+
+        self._ray = ray
+        self._started = not ray.is_initialized()
+        if self._started:
+            options: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False}
+            try:
+                if address:
+                    ray.init(address=address, **options)
+                else:  # a new local instance, even if RAY_ADDRESS names a cluster
+                    ray.init(address="local", num_cpus=cpu_count(), include_dashboard=False,
+                             object_store_memory=100 * 2**20, **options)  # fmt: skip
+            except Exception as err:
+                where = f"the Ray cluster at {address}" if address else "a local Ray"
+                raise RunError(f"could not start {where}: {first_line(err)}") from None
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        cpus = [int(n.get("Resources", {}).get("CPU", 0)) for n in nodes]
+        self.cpus, self._largest = sum(cpus), max(cpus, default=0)
+        if self._largest < 1:
+            raise RunError("the Ray cluster has no CPUs to train on")
+        where = f"Ray cluster at {address}" if address else "local Ray"
+        say(f"{where}: {len(nodes)} node(s), {self.cpus} CPU(s)")
+        self._task = ray.remote(_train)
+        self._refs: dict[Future[int], Any] = {}
+
+    def threads_per_run(self, workers: int) -> int:
+        # A task must fit on one node: never ask for more CPUs than the largest has.
+        return max(1, min(self.cpus // workers, self._largest))
+
+    def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
+        ref = self._task.options(num_cpus=threads, max_retries=0).remote(cfg, run_dir, threads)
+        future: Future[int] = Future()
+
+        def settle(done: Future[int]) -> None:
+            self._refs.pop(future, None)
+            try:
+                future.set_result(done.result())
+            except Exception as err:  # a RayTaskError carries the run's own error as its cause
+                future.set_exception(getattr(err, "cause", None) or err)
+
+        self._refs[future] = ref
+        ref.future().add_done_callback(settle)
+        return future
+
+    def stop(self) -> None:
+        refs = list(self._refs.values())
+        for ref in refs:
+            self._ray.cancel(ref)  # SIGINT in the task: train_run checkpoints and returns
+        if refs:
+            self._ray.wait(refs, num_returns=len(refs), timeout=self.STOP_WAIT_S)
+        self.close()
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
 
 
 def _raise_interrupt(signum: int, _frame: Any) -> None:
@@ -366,9 +484,25 @@ def plan_sweep(spec: SweepSpec, out: Path) -> tuple[list[Job], list[dict[str, An
     return jobs, rows
 
 
-def run_sweep(spec: SweepSpec, out: Path, workers: int, say: Callable[[str], None]) -> list[str]:
-    """Train the sweep into ``out`` (``sweep.json`` first, so a report can read any part);
-    returns the failures, one line each (the other runs went on)."""
+BACKENDS = ("local", "ray")
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    workers: int | None,
+    say: Callable[[str], None],
+    backend: str = "local",
+    address: str | None = None,
+) -> list[str]:
+    """Train the sweep into ``out`` (``sweep.json`` first, so a report can read any part),
+    ``workers`` runs at once (None: one per CPU) on the ``backend``: ``local`` processes, or
+    ``ray`` tasks on a local Ray or the cluster at ``address``. Returns the failures, one line
+    each (the other runs went on)."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if address and backend != "ray":
+        raise ConfigError("--address joins a Ray cluster: it needs --backend ray")
     import json
 
     jobs, rows = plan_sweep(spec, out)
@@ -378,4 +512,5 @@ def run_sweep(spec: SweepSpec, out: Path, workers: int, say: Callable[[str], Non
         out.mkdir(parents=True, exist_ok=True)
         atomic_write(out / "sweep.json", (json.dumps(body, indent=2) + "\n").encode())
 
-    return run_jobs(jobs, say, workers, keep_going=True, on_start=write_index)
+    pool = functools.partial(RayPool, address, say) if backend == "ray" else None
+    return run_jobs(jobs, say, workers, keep_going=True, on_start=write_index, pool=pool)
