@@ -53,6 +53,14 @@ RESUME_FIXED_KEYS = (
     "env.continuous_actions",
     "env.num_landmark_neighbors",
     "env.num_agent_neighbors",
+    "env.landmark_speed",
+    "env.delivery_hold",
+    "env.delivery_reward",
+    "env.obs_noise",
+    "env.action_delay",
+    "env.accel_spread",
+    "env.max_speed",
+    "env.speed_spread",
     "env.backend",
     "env.device",
     "env.dtype",
@@ -162,8 +170,9 @@ def save_episodes(path: Path, episodes: Episodes) -> None:
         "rewards": episodes.rewards,
         "actions": episodes.actions,
     }
-    if episodes.probs is not None:
-        arrays["probs"] = episodes.probs
+    for name in ("probs", "deliveries", "delivery_steps"):
+        if getattr(episodes, name) is not None:
+            arrays[name] = getattr(episodes, name)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     atomic_write(path, buffer.getvalue())
@@ -177,6 +186,8 @@ def load_episodes(path: Path) -> Episodes:
             rewards=data["rewards"],
             actions=data["actions"],
             probs=data.get("probs"),
+            deliveries=data.get("deliveries"),
+            delivery_steps=data.get("delivery_steps"),
         )
 
 

@@ -120,3 +120,27 @@ def test_compiled_partial_observability_matches_mpe2():
     gap = compare_episode(cfg, 0, "float64", compile=True)
     assert gap.compiled, "the compiled path fell back to eager"
     assert max(gap.obs, gap.reward, gap.state) < 1e-6, gap
+
+
+@pytest.mark.parametrize(
+    ("n_agents", "accel_spread", "max_speed", "speed_spread", "continuous"),
+    [(3, 0.5, None, 0.0, False), (5, 0.0, 0.6, 0.5, False), (4, 0.8, 0.9, 0.3, True),
+     (1, 0.5, 0.5, 0.9, False)],
+)  # fmt: skip
+def test_float64_heterogeneous_agents_match_mpe2(
+    n_agents, accel_spread, max_speed, speed_spread, continuous
+):
+    # mpe2's per-agent accel and max_speed, set on its agents; top speeds of 0.3-0.9 bind often
+    # (an agent under full thrust reaches 2).
+    cfg = SpreadConfig(n_agents=n_agents, accel_spread=accel_spread, max_speed=max_speed,
+                       speed_spread=speed_spread, continuous_actions=continuous)  # fmt: skip
+    for seed in range(2):
+        gap = compare_episode(cfg, seed, "float64")
+        assert max(gap.obs, gap.reward, gap.state) < 1e-6, f"seed {seed}: {gap}"
+
+
+def test_compiled_heterogeneous_agents_match_mpe2():
+    cfg = SpreadConfig(n_agents=4, accel_spread=0.5, max_speed=0.7, speed_spread=0.4)
+    gap = compare_episode(cfg, 0, "float64", compile=True)
+    assert gap.compiled, "the compiled path fell back to eager"
+    assert max(gap.obs, gap.reward, gap.state) < 1e-6, gap

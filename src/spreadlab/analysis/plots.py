@@ -145,7 +145,7 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
             traces.append(Trace("line", path[:, 0], path[:, 1], f"agent {i}", color(i)))
             traces.append(Trace("scatter", path[:1, 0], path[:1, 1], f"agent {i}", color(i),
                                 width=0.6, legend=False))  # fmt: skip
-        marks = episodes.landmark_pos[e]
+        marks = episodes.landmark_track[e, -1]  # where they are at the end, if they move
         traces.append(Trace("scatter", marks[:, 0], marks[:, 1], "landmark", "#000000", marker="x"))
         title = f"episode {e} ({'success' if success[e] else 'fail'})"
         panels.append(Panel(traces, title, "x", "y", equal_aspect=True, xlim=LIMITS, ylim=LIMITS))

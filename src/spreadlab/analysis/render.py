@@ -27,7 +27,7 @@ def success_steps(episodes: Episodes, delta: float = DELTA) -> np.ndarray:
     """``[E, T]`` bool: whether the success condition holds after each step."""
     from spreadlab.eval.metrics import is_success
 
-    dist = landmark_distances(episodes.agent_pos, episodes.landmark_pos[:, None])  # [E, T, N, L]
+    dist = landmark_distances(episodes.agent_pos, episodes.landmark_track)  # [E, T, N, L]
     e_count, t_count = dist.shape[:2]
     return np.array(
         [[is_success(dist[e, t], delta) for t in range(t_count)] for e in range(e_count)]
@@ -80,7 +80,7 @@ def render(
 
     def draw(frame: int) -> list[Artist]:
         e, t = frames[frame]
-        for patch, xy in zip(landmarks, episodes.landmark_pos[e], strict=True):
+        for patch, xy in zip(landmarks, episodes.landmark_track[e, t], strict=True):
             patch.set_center(tuple(xy))
         start = max(0, t - TRAIL)
         for i in range(n):

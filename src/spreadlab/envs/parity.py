@@ -20,7 +20,8 @@ from mpe2 import simple_spread_v3
 from mpe2._mpe_utils.core import Landmark
 from pettingzoo.utils.env_logger import EnvLogger
 
-from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.envs.scenarios import agent_profile
+from spreadlab.envs.spread import SENSITIVITY, SpreadConfig, SpreadEnv
 
 
 def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
@@ -41,6 +42,14 @@ def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
     )
     env.reset(seed=seed)
     world = env.unwrapped.world
+    # Heterogeneous agents: mpe2's own per-agent accel and max_speed.
+    n = cfg.n_agents
+    accels = agent_profile(n, SENSITIVITY, cfg.accel_spread) if cfg.accel_spread else [None] * n
+    speeds = (
+        [None] * n if cfg.max_speed is None else agent_profile(n, cfg.max_speed, cfg.speed_spread)
+    )
+    for agent, accel, speed in zip(world.agents, accels, speeds, strict=True):
+        agent.accel, agent.max_speed = accel, speed
     extra = cfg.num_landmarks - len(world.landmarks)
     if extra < 0:
         world.landmarks = world.landmarks[: cfg.num_landmarks]

@@ -22,9 +22,11 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from torch import Tensor
 
+from spreadlab.envs.scenarios import agent_profile
 from spreadlab.envs.spread import (
     MAX_SEED,
     N_ACTIONS,
+    SENSITIVITY,
     BatchedEnv,
     SpreadConfig,
     SpreadEnv,
@@ -40,6 +42,12 @@ from spreadlab.envs.spread import (
 
 def make_reference_env(config: SpreadConfig) -> Any:
     """mpe2 ``simple_spread_v3.parallel_env`` with the paper's SuperSuit padding."""
+    unsupported = [n for n in config.scenarios if n not in ("accel_spread", "max_speed")]
+    if unsupported:
+        raise ValueError(
+            f"{unsupported[0]}: mpe2 has no such scenario, so the pettingzoo backend cannot "
+            "run it; use the torch backend (mpe2 supports accel_spread and max_speed)"
+        )
     if config.num_landmarks != config.n_agents:
         raise ValueError(
             f"n_landmarks must equal n_agents ({config.n_agents}) for the pettingzoo backend: "
@@ -58,7 +66,20 @@ def make_reference_env(config: SpreadConfig) -> Any:
         num_landmark_neighbors=config.num_landmark_neighbors,
     )
     env = ss.pad_observations_v0(env)
-    return ss.pad_action_space_v0(env)
+    env = ss.pad_action_space_v0(env)
+    # Heterogeneous agents are mpe2's own per-agent accel and max_speed.
+    agents = env.unwrapped.world.agents
+    if config.accel_spread:
+        for agent, accel in zip(
+            agents, agent_profile(len(agents), SENSITIVITY, config.accel_spread), strict=True
+        ):
+            agent.accel = accel
+    if config.max_speed is not None:
+        for agent, speed in zip(
+            agents, agent_profile(len(agents), config.max_speed, config.speed_spread), strict=True
+        ):
+            agent.max_speed = speed
+    return env
 
 
 class PettingZooSpreadEnv(BatchedEnv):

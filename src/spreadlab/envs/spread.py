@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +31,8 @@ import torch
 from torch import Tensor
 
 from spreadlab.common.errors import first_line
+from spreadlab.envs import scenarios
+from spreadlab.envs.scenarios import clamp_speed
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +74,26 @@ class SpreadConfig:
     """Partial observability: each agent sees its k nearest other agents (and their comm),
     nearest first, zero-padded, as mpe2; None: every other agent, in index order. With both set
     the observation size does not depend on N, so one policy runs at any N."""
+    # Scenarios past simple_spread (``envs/scenarios.py``); the defaults leave mpe2's task as is.
+    landmark_speed: float = 0.0
+    """Moving targets: landmarks drift at this speed (world units per second; an agent's top
+    speed is 2) on a random heading each episode, bouncing off the arena's walls. 0: fixed."""
+    delivery_hold: int | None = None
+    """Deliveries: a landmark held (an agent within 0.1) for this many steps in a row is served
+    and respawns elsewhere; None: landmarks stay for the whole episode."""
+    delivery_reward: float = 1.0
+    """Paid to every agent for each delivery (with delivery_hold)."""
+    obs_noise: float = 0.0
+    """Standard deviation of Gaussian noise on every observed position and velocity."""
+    action_delay: int = 0
+    """The action applied at step t is the one chosen at t - d (no-ops for the first d steps)."""
+    accel_spread: float = 0.0
+    """Heterogeneous agents: accelerations (mpe2's accel, 5 by default) evenly spread over
+    5 * (1 - s) .. 5 * (1 + s) from agent 0 to agent N-1; s in [0, 1)."""
+    max_speed: float | None = None
+    """A top speed for every agent (mpe2's max_speed; None: no limit, as simple_spread)."""
+    speed_spread: float = 0.0
+    """Heterogeneous agents: top speeds spread over max_speed * (1 -+ s), as accel_spread."""
 
     def __post_init__(self) -> None:
         _check_int("n_agents", self.n_agents, 1)
@@ -88,6 +111,27 @@ class SpreadConfig:
             raise ValueError(
                 f"continuous_actions must be true or false, got {self.continuous_actions!r}"
             )
+        # At most 1 unit per step, so a drifting landmark needs one reflection at most.
+        _check_number("landmark_speed", self.landmark_speed, 0.0, 1.0 / DT)
+        if self.delivery_hold is not None:
+            _check_int("delivery_hold", self.delivery_hold, 1)
+        _check_number("delivery_reward", self.delivery_reward)
+        _check_number("obs_noise", self.obs_noise, 0.0)
+        _check_int("action_delay", self.action_delay, 0)
+        _check_number("accel_spread", self.accel_spread, 0.0, 1.0, below_max=True)
+        if self.max_speed is not None and _check_number("max_speed", self.max_speed) <= 0:
+            raise ValueError(f"max_speed must be > 0, got {self.max_speed!r}")
+        _check_number("speed_spread", self.speed_spread, 0.0, 1.0, below_max=True)
+        if self.speed_spread and self.max_speed is None:
+            raise ValueError("speed_spread spreads max_speed: set max_speed too")
+
+    @property
+    def scenarios(self) -> list[str]:
+        """The scenario options set away from simple_spread (names of ``SpreadConfig`` fields)."""
+        defaults = SpreadConfig()
+        names = ("landmark_speed", "delivery_hold", "obs_noise", "action_delay", "accel_spread",
+                 "max_speed")  # fmt: skip
+        return [n for n in names if getattr(self, n) != getattr(defaults, n)]
 
     @property
     def num_landmarks(self) -> int:
@@ -140,6 +184,24 @@ def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) 
     return number
 
 
+def _check_number(
+    name: str,
+    value: Any,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    below_max: bool = False,
+) -> float:
+    """``value`` as a finite float in [minimum, maximum] (``below_max``: below it), or a
+    ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
+    if maximum is not None and (value >= maximum if below_max else value > maximum):
+        raise ValueError(f"{name} must be {'<' if below_max else '<='} {maximum}, got {value!r}")
+    return float(value)
+
+
 MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes a signed 64-bit integer
 
 
@@ -189,28 +251,34 @@ def to_envs_first(x: Tensor) -> Tensor:
     return x.permute(2, 0, 1)
 
 
-def action_force(actions: Tensor, continuous: bool, dtype: torch.dtype) -> Tensor:
+def action_force(
+    actions: Tensor, continuous: bool, dtype: torch.dtype, accel: Tensor | None = None
+) -> Tensor:
     """Control force of each agent, ``[N, 2, E]``, as ``SimpleEnv._set_action`` computes it.
 
     ``actions`` is ``[E, N]`` (discrete) or ``[E, N, 5]`` (continuous). Discrete: index into
     [no-op, -x, +x, -y, +y] times the sensitivity 5. Continuous: a vector ``a`` of 5 already
     clipped to [0, 1] gives ``(a[2] - a[1], a[4] - a[3])`` times 5 (``a[0]``, the no-op slot, is
-    ignored, as in mpe2).
+    ignored, as in mpe2). ``accel`` ``[N, 1, 1]``: each agent's own sensitivity instead of 5
+    (mpe2's ``agent.accel``).
     """
     if continuous:
         # The differences are taken in the actions' own precision, then widened, as mpe2 does
         # (``u[0] += a[2] - a[1]`` with a float32 ``a`` and a float64 ``u``).
         a = actions.permute(1, 2, 0)  # [N, 5, E]
         push = torch.stack((a[:, 2] - a[:, 1], a[:, 4] - a[:, 3]), dim=1)  # [N, 2, E]
-        return push.to(dtype) * SENSITIVITY
-    table = _direction_table(dtype, actions.device)
-    return table[actions.t()].permute(0, 2, 1)  # [N, E, 2] -> [N, 2, E]
+        return push.to(dtype) * (SENSITIVITY if accel is None else accel)
+    if accel is None:
+        table = _direction_table(dtype, actions.device, SENSITIVITY)
+        return table[actions.t()].permute(0, 2, 1)  # [N, E, 2] -> [N, 2, E]
+    unit = _direction_table(dtype, actions.device, 1.0)
+    return unit[actions.t()].permute(0, 2, 1) * accel
 
 
 @functools.lru_cache(maxsize=16)
-def _direction_table(dtype: torch.dtype, device: torch.device) -> Tensor:
+def _direction_table(dtype: torch.dtype, device: torch.device, scale: float) -> Tensor:
     """The five control forces ``[5, 2]``, built once per dtype and device (no copy per step)."""
-    return torch.tensor(ACTION_DIRECTIONS, dtype=dtype, device=device) * SENSITIVITY
+    return torch.tensor(ACTION_DIRECTIONS, dtype=dtype, device=device) * scale
 
 
 def pairwise(agent_pos: Tensor) -> tuple[Tensor, Tensor]:
@@ -264,13 +332,18 @@ def _contact_force_dense(agent_pos: Tensor) -> Tensor:
     return -(rel * magnitude.unsqueeze(2)).sum(dim=1)
 
 
-def integrate(agent_pos: Tensor, agent_vel: Tensor, force: Tensor) -> tuple[Tensor, Tensor]:
-    """``World.integrate_state`` for unit mass and no speed limit (any layout).
+def integrate(
+    agent_pos: Tensor, agent_vel: Tensor, force: Tensor, max_speed: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """``World.integrate_state`` for unit mass, envs-last ``[N, 2, E]``.
 
-    The position moves with the *old* velocity; then the velocity is damped and the force added.
+    The position moves with the *old* velocity; then the velocity is damped, the force added,
+    and (with ``max_speed`` ``[N, 1, 1]``) capped at each agent's top speed.
     """
     new_pos = agent_pos + agent_vel * DT
     new_vel = agent_vel * (1.0 - DAMPING) + force * DT
+    if max_speed is not None:
+        new_vel = clamp_speed(new_vel, max_speed)
     return new_pos, new_vel
 
 
@@ -375,14 +448,16 @@ def transition(
     force: Tensor,
     local_ratio: float,
     view: View = FULL_VIEW,
+    max_speed: Tensor | None = None,
 ) -> Transition:
     """One world step (``World.step``), then the observation and reward of the new state.
 
-    Inputs are envs-last: ``[N, 2, E]``, ``[N, 2, E]``, ``[L, 2, E]`` and the control ``force``
-    ``[N, 2, E]`` from ``action_force``.
+    Inputs are envs-last: ``[N, 2, E]``, ``[N, 2, E]``, ``[L, 2, E]`` (the landmarks where they
+    are after this step: they do not collide, so moving ones can be moved first) and the control
+    ``force`` ``[N, 2, E]`` from ``action_force``; ``max_speed`` as ``integrate``.
     """
     total_force = force + contact_force(agent_pos)
-    new_pos, new_vel = integrate(agent_pos, agent_vel, total_force)
+    new_pos, new_vel = integrate(agent_pos, agent_vel, total_force, max_speed)
     landmark_rel = _landmark_rel(new_pos, landmark_pos)
     agent_rel, agent_dist = pairwise(new_pos)
     obs = observe(new_pos, new_vel, landmark_rel, agent_rel, view)
@@ -450,7 +525,7 @@ def resolve_dtype(dtype: str | torch.dtype) -> torch.dtype:
     raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
 
 
-TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float, View], Transition]
+TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float, View, Tensor | None], Transition]
 
 
 class BatchedEnv:
@@ -559,14 +634,30 @@ class SpreadEnv(BatchedEnv):
         if compile:
             self._transition = _try_compile(transition)
             self._compiled = self._transition is not transition
-        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
-        self._pos, self._vel, self._landmarks = sample_state(
-            num_envs, self.config, self._generator, self.dtype
+        cfg = self.config
+        # Heterogeneous agents: per-agent acceleration and top speed, [N, 1, 1] (None: mpe2's).
+        self._accel = self._per_agent(SENSITIVITY, cfg.accel_spread) if cfg.accel_spread else None
+        self._max_speed = (
+            self._per_agent(cfg.max_speed, cfg.speed_spread) if cfg.max_speed is not None else None
         )
+        self._queue = (
+            scenarios.ActionQueue(cfg.action_delay, self._noop_actions())
+            if cfg.action_delay
+            else None
+        )
+        # Deliveries: steps each landmark has been held and has existed [L, E]; per-episode
+        # deliveries and the summed steps from spawn to delivery [E].
+        zeros_l = torch.zeros((cfg.num_landmarks, num_envs), dtype=torch.int64, device=self.device)
+        self._hold, self._age = zeros_l, zeros_l.clone()
+        self._deliveries = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self._delivery_steps = self._deliveries.clone()
+        self._landmark_vel: Tensor | None = None
+        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
+        self._pos, self._vel, self._landmarks = self._sample(num_envs)
         # While every env is at the same step (always, unless set_state said otherwise), the host
         # knows when episodes end and needs no device sync to find out.
         self._lockstep: int | None = 0
-        self._obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
+        self._obs = self._observe(self._pos, self._vel, self._landmarks)
 
     @property
     def compiled(self) -> bool:
@@ -580,6 +671,11 @@ class SpreadEnv(BatchedEnv):
             to_envs_first(self._pos), to_envs_first(self._vel), to_envs_first(self._landmarks)
         )
 
+    @property
+    def landmark_vel(self) -> Tensor | None:
+        """Moving landmarks' velocities ``[E, L, 2]`` (a view), or None where they stay put."""
+        return None if self._landmark_vel is None else to_envs_first(self._landmark_vel)
+
     # -- API ----------------------------------------------------------------------------------
 
     def reset(self, seed: int | None = None) -> Tensor:
@@ -587,13 +683,12 @@ class SpreadEnv(BatchedEnv):
         if seed is not None:
             self.seed = _check_int("seed", seed, 0, MAX_SEED)
             self._generator.manual_seed(self.seed)
-        self._pos, self._vel, self._landmarks = sample_state(
-            self.num_envs, self.config, self._generator, self.dtype
-        )
+        self._pos, self._vel, self._landmarks = self._sample(self.num_envs)
         self._steps.zero_()
         self._lockstep = 0
         self._episode_return.zero_()
-        self._obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
+        self._clear_scenarios(None)
+        self._obs = self._observe(self._pos, self._vel, self._landmarks)
         return self._obs
 
     def state_dict(self) -> dict[str, Any]:
@@ -609,7 +704,20 @@ class SpreadEnv(BatchedEnv):
             "lockstep": -1 if self._lockstep is None else self._lockstep,
             "generator": self._generator.get_state().cpu(),
             "seed": self.seed,
+            **{k: v.cpu().clone() for k, v in self._scenario_state().items()},
         }
+
+    def _scenario_state(self) -> dict[str, Tensor]:
+        """The state the scenarios add (only those set): what a checkpoint must also hold."""
+        out = {}
+        if self._landmark_vel is not None:
+            out["landmark_vel"] = self._landmark_vel
+        if self.config.delivery_hold is not None:
+            out.update(hold=self._hold, age=self._age, deliveries=self._deliveries,
+                       delivery_steps=self._delivery_steps)  # fmt: skip
+        if self._queue is not None:
+            out["action_queue"] = self._queue.actions
+        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` saved (same config, E and dtype), or raise ValueError."""
@@ -620,6 +728,7 @@ class SpreadEnv(BatchedEnv):
             "steps": tuple(self._steps.shape),
             "episode_return": tuple(self._episode_return.shape),
             "obs": tuple(self._obs.shape),
+            **{k: tuple(v.shape) for k, v in self._scenario_state().items()},
         }
         for key, shape in expected.items():
             value = state.get(key)
@@ -636,6 +745,16 @@ class SpreadEnv(BatchedEnv):
         self._lockstep = None if lockstep < 0 else lockstep
         self._generator.set_state(state["generator"].to(self._generator.get_state().device))
         self.seed = int(state["seed"])
+        if self._landmark_vel is not None:
+            self._landmark_vel = state["landmark_vel"].to(self.device, self.dtype).clone()
+        if self.config.delivery_hold is not None:
+            self._hold, self._age, self._deliveries, self._delivery_steps = (
+                state[k].to(self.device, torch.int64).clone()
+                for k in ("hold", "age", "deliveries", "delivery_steps")
+            )
+        if self._queue is not None:
+            queue = state["action_queue"]
+            self._queue.actions = queue.to(self.device, self._queue.actions.dtype).clone()
 
     def set_state(
         self,
@@ -643,12 +762,15 @@ class SpreadEnv(BatchedEnv):
         agent_vel: Tensor,
         landmark_pos: Tensor,
         steps: Tensor | int = 0,
+        landmark_vel: Tensor | None = None,
     ) -> Tensor:
         """Put every env into a given state (for tests and replays); returns the observations.
 
         ``steps`` is how far into its episode each env is (default 0: a fresh episode). Episode
         returns restart at zero, so with ``steps > 0`` the ``episode_return`` reported when that
-        episode ends covers only the steps since ``set_state``. The env copies the inputs.
+        episode ends covers only the steps since ``set_state``; so do the scenarios' counters
+        (deliveries, hold counts) and the action queue (no-ops). ``landmark_vel`` ``[E, L, 2]``
+        sets moving landmarks' velocities (default: they keep theirs). The env copies the inputs.
         """
         checked = check_state(
             self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps, self.dtype
@@ -660,7 +782,19 @@ class SpreadEnv(BatchedEnv):
         self._steps = steps_t
         self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
         self._episode_return.zero_()
-        self._obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
+        if landmark_vel is not None:
+            if self._landmark_vel is None:
+                raise ValueError("landmark_vel needs moving landmarks (landmark_speed > 0)")
+            shape = (self.num_envs, self.config.num_landmarks, 2)
+            if tuple(torch.as_tensor(landmark_vel).shape) != shape:
+                raise ValueError(f"landmark_vel must have shape {list(shape)}")
+            vel = torch.as_tensor(landmark_vel).to(self.device, self.dtype)
+            self._landmark_vel = to_envs_last(vel)
+        self._hold.zero_(), self._age.zero_(), self._deliveries.zero_()
+        self._delivery_steps.zero_()
+        if self._queue is not None:
+            self._queue.clear()
+        self._obs = self._observe(self._pos, self._vel, self._landmarks)
         return self._obs
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Tensor]]:
@@ -681,7 +815,18 @@ class SpreadEnv(BatchedEnv):
         ``observations()`` and ``global_state()``. Clone before changing them in place.
         """
         force = self._action_force(actions)
+        if self._landmark_vel is not None:  # moving targets move with the agents
+            self._landmarks, self._landmark_vel = scenarios.drift(
+                self._landmarks, self._landmark_vel, DT
+            )
         out = self._run_transition(self._pos, self._vel, self._landmarks, force)
+        landmarks = self._landmarks  # where the reward saw them (before any respawn)
+        reward, obs = out.reward, out.obs
+        if self.config.delivery_hold is not None:
+            reward, obs = self._deliver(out)
+        if self.config.obs_noise:
+            obs = self._noisy(obs)
+        out = out._replace(reward=reward, obs=obs)
         self._steps += 1
         self._episode_return += out.reward
         if self._lockstep is not None:
@@ -695,11 +840,14 @@ class SpreadEnv(BatchedEnv):
         info = {
             "final_obs": out.obs,
             "final_agent_pos": to_envs_first(out.agent_pos),
-            "final_landmark_pos": to_envs_first(self._landmarks),
+            "final_landmark_pos": to_envs_first(landmarks),
             "episode_return": self._episode_return.clone(),
             "episode_length": self._steps.clone(),
             "collisions": out.collisions,
         }
+        if self.config.delivery_hold is not None:
+            info["deliveries"] = self._deliveries.clone()
+            info["delivery_steps"] = self._delivery_steps.clone()
         self._pos, self._vel, self._obs = out.agent_pos, out.agent_vel, out.obs
         if everyone:
             self._auto_reset(truncated, everyone=True)
@@ -713,28 +861,103 @@ class SpreadEnv(BatchedEnv):
     def _run_transition(
         self, agent_pos: Tensor, agent_vel: Tensor, landmark_pos: Tensor, force: Tensor
     ) -> Transition:
-        local_ratio = float(self.config.local_ratio)
-        view = self.config.view
+        args = (agent_pos, agent_vel, landmark_pos, force, float(self.config.local_ratio),
+                self.config.view, self._max_speed)  # fmt: skip
         if not self._compiled:
-            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio, view)
+            return self._transition(*args)
         try:
-            return self._transition(agent_pos, agent_vel, landmark_pos, force, local_ratio, view)
+            return self._transition(*args)
         except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
             raise  # not the compiler's fault: eager would fail the same way
         except Exception as err:  # the compiler failed (no C++ toolchain, ...): run eagerly
             log.warning("torch.compile failed (%s); running the env eagerly", first_line(err))
             self._transition = transition
             self._compiled = False
-            return transition(agent_pos, agent_vel, landmark_pos, force, local_ratio, view)
+            return transition(*args)
+
+    # -- scenarios (envs/scenarios.py) ----------------------------------------------------------
+
+    def _per_agent(self, base: float, spread: float) -> Tensor:
+        values = scenarios.agent_profile(self.config.n_agents, base, spread)
+        return torch.tensor(values, dtype=self.dtype, device=self.device).view(-1, 1, 1)
+
+    def _noop_actions(self) -> Tensor:
+        """No-op actions for every env and agent: index 0, or a zero vector (continuous)."""
+        e, n = self.num_envs, self.config.n_agents
+        if self.config.continuous_actions:
+            return torch.zeros((e, n, N_ACTIONS), dtype=self.dtype, device=self.device)
+        return torch.zeros((e, n), dtype=torch.int64, device=self.device)
+
+    def _sample(self, num_envs: int) -> tuple[Tensor, Tensor, Tensor]:
+        """A fresh state (``sample_state``), and moving landmarks' velocities after it (the
+        generator draws no more than mpe2's reset unless landmarks move)."""
+        pos, vel, landmarks = sample_state(num_envs, self.config, self._generator, self.dtype)
+        speed = self.config.landmark_speed
+        if speed:
+            self._fresh_landmark_vel = scenarios.sample_landmark_velocity(
+                self.config.num_landmarks, num_envs, speed, self._generator, self.dtype
+            )
+            if self._landmark_vel is None:
+                self._landmark_vel = self._fresh_landmark_vel
+        return pos, vel, landmarks
+
+    def _observe(self, pos: Tensor, vel: Tensor, landmarks: Tensor) -> Tensor:
+        obs = observe_state(pos, vel, landmarks, self.config.view)
+        return self._noisy(obs) if self.config.obs_noise else obs
+
+    def _noisy(self, obs: Tensor) -> Tensor:
+        observed = 4 + 2 * (self.config.observed_landmarks + self.config.observed_agents)
+        return scenarios.add_noise(obs, self.config.obs_noise, observed, self._generator)
+
+    def _deliver(self, out: Transition) -> tuple[Tensor, Tensor]:
+        """Serve the landmarks held long enough (``scenarios.serve``): count and pay the
+        deliveries, respawn those landmarks, and observe the world with them moved."""
+        hold = self.config.delivery_hold
+        assert hold is not None
+        dist = _norm(_landmark_rel(out.agent_pos, self._landmarks))  # [N, L, E]
+        self._age += 1
+        self._hold, served = scenarios.serve(dist, self._hold, hold)
+        count = served.sum(dim=0)  # [E]
+        self._deliveries += count
+        self._delivery_steps += (self._age * served).sum(dim=0)
+        self._age.masked_fill_(served, 0)
+        # A fixed-size draw each step, so the generator's stream does not depend on who served.
+        u = torch.rand(self._landmarks.shape, generator=self._generator, dtype=self.dtype,
+                       device=self.device)  # fmt: skip
+        self._landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, self._landmarks)
+        reward = out.reward + (count * self.config.delivery_reward).to(self.dtype).unsqueeze(1)
+        obs = observe_state(out.agent_pos, out.agent_vel, self._landmarks, self.config.view)
+        return reward, obs
+
+    def _clear_scenarios(self, done: Tensor | None) -> None:
+        """Scenario state of new episodes (every env, or where ``done`` [E])."""
+        if self._landmark_vel is not None:
+            fresh = self._fresh_landmark_vel
+            where = None if done is None else done.view(1, 1, -1)
+            self._landmark_vel = (
+                fresh if where is None else torch.where(where, fresh, self._landmark_vel)
+            )
+        if self.config.delivery_hold is not None:
+            if done is None:
+                self._hold.zero_(), self._age.zero_(), self._deliveries.zero_()
+                self._delivery_steps.zero_()
+            else:
+                self._hold.masked_fill_(done.view(1, -1), 0)
+                self._age.masked_fill_(done.view(1, -1), 0)
+                self._deliveries.masked_fill_(done, 0)
+                self._delivery_steps.masked_fill_(done, 0)
+        if self._queue is not None:
+            self._queue.clear(done)
 
     def _auto_reset(self, done: Tensor, everyone: bool) -> None:
         """Start new episodes where ``done`` [E] (``everyone``: all of them). The generator
         advances by one full draw either way, so what it yields next does not depend on which
         envs finished."""
-        pos, vel, landmarks = sample_state(self.num_envs, self.config, self._generator, self.dtype)
+        pos, vel, landmarks = self._sample(self.num_envs)
         if everyone:
             self._pos, self._vel, self._landmarks = pos, vel, landmarks
-            self._obs = observe_state(pos, vel, landmarks, self.config.view)
+            self._clear_scenarios(None)
+            self._obs = self._observe(pos, vel, landmarks)
             self._steps.zero_()
             self._episode_return.zero_()
             return
@@ -742,7 +965,8 @@ class SpreadEnv(BatchedEnv):
         self._pos = torch.where(mask, pos, self._pos)
         self._vel = torch.where(mask, vel, self._vel)
         self._landmarks = torch.where(mask, landmarks, self._landmarks)
-        fresh_obs = observe_state(self._pos, self._vel, self._landmarks, self.config.view)
+        self._clear_scenarios(done)
+        fresh_obs = self._observe(self._pos, self._vel, self._landmarks)
         self._obs = torch.where(done.view(-1, 1, 1), fresh_obs, self._obs)
         self._steps.masked_fill_(done, 0)
         self._episode_return.masked_fill_(done.view(-1, 1), 0.0)
@@ -751,7 +975,9 @@ class SpreadEnv(BatchedEnv):
         checked = check_actions(
             actions, self.config, self.num_envs, self.device, check_values=self.check_actions
         )
-        return action_force(checked, self.config.continuous_actions, self.dtype)
+        if self._queue is not None:
+            checked = self._queue.push(checked)
+        return action_force(checked, self.config.continuous_actions, self.dtype, self._accel)
 
 
 def check_state(

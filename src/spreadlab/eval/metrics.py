@@ -36,17 +36,26 @@ class Episodes:
     """E recorded episodes of T steps with N agents and L landmarks."""
 
     agent_pos: np.ndarray  # [E, T, N, 2] after each step
-    landmark_pos: np.ndarray  # [E, L, 2] (fixed within an episode)
+    landmark_pos: np.ndarray  # [E, L, 2] fixed within an episode, or [E, T, L, 2] after each step
     rewards: np.ndarray  # [E, T, N] per-agent rewards, as the env paid them
     actions: np.ndarray  # [E, T, N] int (discrete) — or [E, T, N, 5] float (continuous)
     probs: np.ndarray | None = None  # [E, T, N, 5] action probabilities of a discrete policy
+    deliveries: np.ndarray | None = None  # [E] landmarks served (delivery scenario)
+    delivery_steps: np.ndarray | None = None  # [E] summed steps from spawn to delivery
 
     def __post_init__(self) -> None:
         if self.agent_pos.ndim != 4 or self.agent_pos.shape[-1] != 2:
             raise ValueError(f"agent_pos must be [E, T, N, 2], got {self.agent_pos.shape}")
         e, t, n, _ = self.agent_pos.shape
-        if self.landmark_pos.ndim != 3 or self.landmark_pos.shape[0] != e:
-            raise ValueError(f"landmark_pos must be [{e}, L, 2], got {self.landmark_pos.shape}")
+        lm = self.landmark_pos
+        if not ((lm.ndim == 3 and lm.shape[0] == e) or (lm.ndim == 4 and lm.shape[:2] == (e, t))):
+            raise ValueError(
+                f"landmark_pos must be [{e}, L, 2] or [{e}, {t}, L, 2], got {lm.shape}"
+            )
+        for name in ("deliveries", "delivery_steps"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (e,):
+                raise ValueError(f"{name} must be [{e}], got {value.shape}")
         if self.rewards.shape != (e, t, n):
             raise ValueError(f"rewards must be [{e}, {t}, {n}], got {self.rewards.shape}")
         if self.actions.shape[:3] != (e, t, n):
@@ -64,7 +73,15 @@ class Episodes:
 
     @property
     def n_landmarks(self) -> int:
-        return int(self.landmark_pos.shape[1])
+        return int(self.landmark_pos.shape[-2])
+
+    @property
+    def landmark_track(self) -> np.ndarray:
+        """Landmark positions after each step, ``[E, T, L, 2]`` (a broadcast view if fixed)."""
+        if self.landmark_pos.ndim == 4:
+            return self.landmark_pos
+        e, t = self.agent_pos.shape[:2]
+        return np.broadcast_to(self.landmark_pos[:, None], (e, t, *self.landmark_pos.shape[1:]))
 
     def first(self, count: int) -> Episodes:
         """The first ``count`` episodes (views, no copy)."""
@@ -74,6 +91,8 @@ class Episodes:
             rewards=self.rewards[:count],
             actions=self.actions[:count],
             probs=None if self.probs is None else self.probs[:count],
+            deliveries=None if self.deliveries is None else self.deliveries[:count],
+            delivery_steps=None if self.delivery_steps is None else self.delivery_steps[:count],
         )
 
 
@@ -95,6 +114,8 @@ class EpisodeMetrics:
     visitation: np.ndarray  # [bins, bins] counts of agent positions, x then y
     entropy: np.ndarray | None = None  # nats, mean over the episode's steps and agents
     top1_prob: np.ndarray | None = None
+    deliveries: np.ndarray | None = None  # landmarks served per episode (delivery scenario)
+    delivery_steps: np.ndarray | None = None  # their summed steps from spawn to delivery
     delta: float = DELTA
 
     def summary(self) -> dict[str, float]:
@@ -118,6 +139,13 @@ class EpisodeMetrics:
         if self.entropy is not None and self.top1_prob is not None:
             out["entropy"] = _mean(self.entropy)
             out["top1_prob"] = _mean(self.top1_prob)
+        if self.deliveries is not None and self.delivery_steps is not None:
+            out["deliveries"] = _mean(self.deliveries)
+            total = float(self.deliveries.sum())
+            # Pooled over every delivery of every episode (NaN if none happened).
+            out["time_per_delivery"] = (
+                float(self.delivery_steps.sum()) / total if total else math.nan
+            )
         failed = self.failure[self.failure != ""]
         for name in FAILURE_CLASSES:
             out[f"failure/{name}"] = float(np.mean(failed == name)) if failed.size else 0.0
@@ -184,7 +212,7 @@ def compute_metrics(
     if not delta > 0:
         raise ValueError(f"delta must be > 0, got {delta}")
     e_count, t_count, n, _ = episodes.agent_pos.shape
-    dist = landmark_distances(episodes.agent_pos, episodes.landmark_pos[:, None])  # [E, T, N, L]
+    dist = landmark_distances(episodes.agent_pos, episodes.landmark_track)  # [E, T, N, L]
     success = np.zeros(e_count, dtype=bool)
     success_any = np.zeros(e_count, dtype=bool)
     coverage = np.zeros(e_count)
@@ -241,6 +269,8 @@ def compute_metrics(
         visitation=visitation,
         entropy=entropy,
         top1_prob=top1,
+        deliveries=episodes.deliveries,
+        delivery_steps=episodes.delivery_steps,
         delta=delta,
     )
 

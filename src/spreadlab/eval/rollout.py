@@ -33,7 +33,9 @@ def rollout_episodes(
     """Play ``episodes`` whole episodes (``max_cycles`` steps each) in one batched env."""
     env = SpreadEnv(env_cfg, num_envs=episodes, device=device, seed=seed + EVAL_SEED_OFFSET)
     obs = env.reset()
-    landmarks = env.state.landmark_pos.cpu().numpy().copy()
+    moving = bool(env_cfg.landmark_speed) or env_cfg.delivery_hold is not None
+    fixed = env.state.landmark_pos.cpu().numpy().copy()
+    landmarks: list[np.ndarray] = []
     pos, rewards, actions, probs = [], [], [], []
     for _ in range(env_cfg.max_cycles):
         act, p = policy(obs)
@@ -43,10 +45,15 @@ def rollout_episodes(
         actions.append(act.cpu().numpy())
         if p is not None:
             probs.append(p.cpu().numpy())
+        if moving:  # where the landmarks were when the step's reward was paid
+            landmarks.append(info["final_landmark_pos"].cpu().numpy().copy())
+    delivered = env_cfg.delivery_hold is not None
     return Episodes(
         agent_pos=np.stack(pos, axis=1),
-        landmark_pos=landmarks,
+        landmark_pos=np.stack(landmarks, axis=1) if moving else fixed,
         rewards=np.stack(rewards, axis=1),
         actions=np.stack(actions, axis=1),
         probs=np.stack(probs, axis=1) if probs else None,
+        deliveries=info["deliveries"].cpu().numpy() if delivered else None,
+        delivery_steps=info["delivery_steps"].cpu().numpy() if delivered else None,
     )
