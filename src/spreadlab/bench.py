@@ -98,11 +98,13 @@ def bench_spread_env(
     compile: bool,
     device: torch.device,
     seed: int = 0,
+    config: SpreadConfig | None = None,
 ) -> Measurement:
-    """``SpreadEnv``, float32, with action checks on (as a user gets it by default)."""
+    """``SpreadEnv``, float32, with action checks on (as a user gets it by default); the task
+    is simple_spread with ``n_agents``, or ``config`` (its own N) where given."""
     t0 = time.perf_counter()
     env = SpreadEnv(
-        SpreadConfig(n_agents=n_agents),
+        config if config is not None else SpreadConfig(n_agents=n_agents),
         num_envs=num_envs,
         device=device,
         seed=seed,

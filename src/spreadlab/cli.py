@@ -419,7 +419,16 @@ def _report(args: argparse.Namespace) -> int:
     if sweep:
         by = [k.strip() for k in args.by.split(",") if k.strip()] if args.by else None
         runs = load_sweep(args.run_dirs[0], by)
-    path = build_report(args.run_dirs, out, title=args.title, say=_say, runs=runs)
+    extra = []
+    scaling = Path(args.run_dirs[0]) / "scaling.json"
+    if len(args.run_dirs) == 1 and scaling.is_file():  # benchmarks/scaling.py's figures
+        from spreadlab.analysis.plots import scaling as scaling_figures
+
+        try:
+            extra = scaling_figures(json.loads(scaling.read_text()))
+        except (ValueError, KeyError, TypeError) as err:
+            raise UsageError(f"{scaling}: not a scaling benchmark's output ({err})") from None
+    path = build_report(args.run_dirs, out, title=args.title, say=_say, runs=runs, extra=extra)
     print(path)
     return 0
 

@@ -194,3 +194,45 @@ def test_transfer_figure_reads_the_evaluations_at_other_n(run_dirs):
     # Mean over the two seeds: N = 3 from final_greedy.json (0.25, 0.75), then 0.5 and 0.2.
     assert line.y.tolist() == pytest.approx([0.5, 0.5, 0.2])
     assert "transfer" in [s.name for s in plots.all_figures(runs)]
+
+
+SCALING = {
+    "machine": {"cpus": 2},
+    "env": [
+        {"variant": "full view", "n_agents": n, "num_envs": 1024, "us_per_step": us}
+        for n, us in ((3, 0.5), (10, 2.0), (30, 18.0))
+    ]
+    + [{"variant": "3 nearest", "n_agents": 10, "num_envs": 1024, "us_per_step": 3.0}],
+    "env_growth": {"full view, E=1024": 2.0},
+    "training": [
+        {
+            "algo": algo,
+            "n_agents": n,
+            "env_steps": 1000,
+            "steps_per_s": 100.0 / n,
+            "success": s,
+            "coverage": 0.5,
+        }
+        for algo, n, s in (("mappo", 6, 0.1), ("ippo", 6, 0.3), ("ippo", 3, 0.6))
+    ],
+    "training_neighbors": 3,
+    "workers": [
+        {"workers": 1, "runs": 4, "env_steps": 10, "wall_s": 40.0},
+        {"workers": 2, "runs": 4, "env_steps": 10, "wall_s": 25.0},
+    ],
+}
+
+
+def test_scaling_figures_draw_what_the_benchmark_measured():
+    env, training, workers = plots.scaling(SCALING)
+    full = env.panels[0].traces[0]
+    assert env.panels[0].log and full.name == "full view, E = 1,024"
+    assert full.x.tolist() == [3.0, 10.0, 30.0] and full.y.tolist() == [0.5, 2.0, 18.0]
+    assert "full view, E=1024: N^2.00" in env.caption
+    success = training.panels[1].traces
+    assert success[0].name == "ippo" and success[0].x.tolist() == [3.0, 6.0]  # sorted by N
+    assert success[0].y.tolist() == [0.6, 0.3] and success[2].y.tolist() == [0.1]
+    assert workers.panels[0].traces[0].y.tolist() == [40.0, 25.0]
+    assert "1: 40.0 s, 2: 25.0 s" in workers.caption
+    # Parts the file lacks draw nothing (a run with --skip-train, say).
+    assert [s.name for s in plots.scaling({"env": SCALING["env"]})] == ["scaling_env"]

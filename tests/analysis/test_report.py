@@ -84,3 +84,29 @@ def test_report_command_rejects_bad_input(tmp_path, capsys):
     assert "not a run directory" in capsys.readouterr().err
     assert main(["report", str(tmp_path), "-o", str(tmp_path / "r.pdf")]) == 2
     assert "--output must end in .html" in capsys.readouterr().err
+
+
+def test_a_folder_with_a_scaling_benchmark_gets_its_figures(run_dirs, tmp_path):
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    folder = tmp_path / "scaling"
+    shutil.copytree(run_dirs[0], folder / "ippo" / "n3" / "s0")
+    rows = [{"run_dir": "ippo/n3/s0", "algo": "ippo", "scenario": "n3", "seed": 0}]
+    (folder / "sweep.json").write_text(
+        json.dumps({"dimensions": ["algo", "scenario"], "runs": rows})
+    )
+    env = [{"variant": "full view", "n_agents": n, "num_envs": 64, "us_per_step": float(n)}
+           for n in (3, 10)]  # fmt: skip
+    (folder / "scaling.json").write_text(json.dumps({"env": env}))
+    cmd = [sys.executable, "-m", "spreadlab.cli", "report", str(folder)]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    page = (folder / "report.html").read_text()
+    assert 'id="scaling_env"' in page and (folder / "figures" / "scaling_env.png").is_file()
+    (folder / "scaling.json").write_text('{"env": [{"variant": 1}]}')
+    bad = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "not a scaling benchmark's output" in bad.stderr
+    assert bad.stderr.count("\n") == 1

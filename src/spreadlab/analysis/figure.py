@@ -54,6 +54,8 @@ class Panel:
     equal_aspect: bool = False
     xlim: tuple[float, float] | None = None
     ylim: tuple[float, float] | None = None
+    log: bool = False
+    """Both axes logarithmic (for costs growing as a power of N)."""
 
 
 @dataclass
@@ -92,6 +94,8 @@ def to_matplotlib(spec: FigureSpec) -> Any:
             ax.set_ylim(*panel.ylim)
         if panel.equal_aspect:
             ax.set_aspect("equal")
+        if panel.log:
+            ax.set_xscale("log"), ax.set_yscale("log")
         if any(t.name and t.legend for t in panel.traces) and spec.cols == 1:
             ax.legend(fontsize=8)
     for ax in axes[len(spec.panels) :]:
@@ -102,8 +106,10 @@ def to_matplotlib(spec: FigureSpec) -> Any:
             for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
                 named.setdefault(label, handle)
         if named:
+            # As many columns as fit the width (about 14 characters per inch at this size).
+            fit = int(width * 14 // (max(map(len, named)) + 4))
             fig.legend(list(named.values()), list(named), loc="outside lower center",
-                       ncols=min(4, len(named)), fontsize=7)  # fmt: skip
+                       ncols=max(1, min(4, len(named), fit)), fontsize=7)  # fmt: skip
     fig.suptitle(spec.title)
     return fig
 
@@ -151,6 +157,9 @@ def to_plotly(spec: FigureSpec) -> Any:
             fig.update_xaxes(range=list(panel.xlim), row=row, col=col)
         if panel.ylim:
             fig.update_yaxes(range=list(panel.ylim), row=row, col=col)
+        if panel.log:
+            fig.update_xaxes(type="log", row=row, col=col)
+            fig.update_yaxes(type="log", row=row, col=col)
         if panel.equal_aspect:
             axis = "x" if index == 0 else f"x{index + 1}"
             fig.update_yaxes(scaleanchor=axis, scaleratio=1, row=row, col=col)

@@ -10,6 +10,7 @@ Distances are in the env's world units (agents and landmarks start in [-1, 1]^2)
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 
@@ -226,6 +227,82 @@ def transfer(runs: list[Run]) -> FigureSpec:
         "(partial observability keeps the observation size fixed); mean over seeds."
     )
     return FigureSpec("transfer", "Zero-shot transfer across N", panels, cols=2, caption=caption)
+
+
+def scaling(data: dict[str, Any]) -> list[FigureSpec]:
+    """The figures of ``benchmarks/scaling.py``'s ``scaling.json``: env cost against N and E,
+    training throughput and final success against N, and a sweep on 1 vs 2 workers (each
+    figure only where the file holds its part)."""
+    specs = []
+    env = data.get("env") or []
+    if env:
+        traces: list[Trace] = []
+        series = sorted(
+            {(r["variant"], r["num_envs"]) for r in env}, key=lambda v: (v[0] != "full view", v)
+        )
+        for i, (variant, e) in enumerate(series):
+            rows = sorted((r for r in env if (r["variant"], r["num_envs"]) == (variant, e)),
+                          key=lambda r: r["n_agents"])  # fmt: skip
+            ns = np.array([r["n_agents"] for r in rows], dtype=float)
+            us = np.array([r["us_per_step"] for r in rows])
+            name = f"{variant}, E = {e:,}"
+            traces.append(Trace("line", ns, us, name, color(i), width=2.0))
+            traces.append(Trace("scatter", ns, us, name, color(i), legend=False))
+        growth = data.get("env_growth") or {}
+        slopes = "; ".join(f"{k}: N^{v:.2f}" for k, v in growth.items())
+        caption = (
+            "Microseconds per joint step (one env, every agent acting once) of random-action "
+            "SpreadEnv on this machine, log-log, at N agents and E batched envs; lower is better. "
+            f"Least-squares growth over N >= 10: {slopes or 'n/a'}."
+        )
+        panel = Panel(traces, "time per joint step", "agents N (log)", "µs per joint step (log)",
+                      log=True)  # fmt: skip
+        specs.append(FigureSpec("scaling_env", "Env step cost against N", [panel], caption=caption))
+    train = data.get("training") or []
+    if train:
+        panels = []
+        for key, label in (
+            ("steps_per_s", "training env steps/s"),
+            ("success", "success (final step)"),
+            ("coverage", "coverage"),
+        ):
+            traces = []
+            for i, algo in enumerate(sorted({r["algo"] for r in train})):
+                rows = sorted((r for r in train if r["algo"] == algo), key=lambda r: r["n_agents"])
+                ns = np.array([r["n_agents"] for r in rows], dtype=float)
+                ys = np.array([r[key] for r in rows], dtype=float)
+                traces.append(Trace("line", ns, ys, algo, color(i), width=2.0))
+                traces.append(Trace("scatter", ns, ys, algo, color(i), legend=False))
+            ylim = None if key == "steps_per_s" else (0.0, 1.0)
+            panels.append(Panel(traces, label, "agents N", label, ylim=ylim))
+        k = data.get("training_neighbors", "k")
+        budget = max(r["env_steps"] for r in train)
+        caption = (
+            f"Fast-preset IPPO and MAPPO seeing the {k} nearest landmarks and agents, one seed "
+            f"per N, {budget:,} env steps each, trained one at a time on this machine; "
+            "throughput is env steps per second of training (rollouts and updates); success and "
+            "coverage: greedy final evaluation, 1,000 episodes."
+        )
+        specs.append(
+            FigureSpec("scaling_training", "Training against N", panels, cols=3, caption=caption)
+        )
+    workers = data.get("workers") or []
+    if workers:
+        xs = np.array([r["workers"] for r in workers], dtype=float)
+        ys = np.array([r["wall_s"] for r in workers])
+        panel = Panel([Trace("bar", xs, ys, "wall-clock", color(0))], "sweep wall-clock",
+                      "workers", "seconds")  # fmt: skip
+        first = workers[0]
+        caption = (
+            f"The same sweep ({first['runs']} IPPO runs of {first['env_steps']:,} env steps, "
+            "from scratch each time) on 1 and on 2 local workers; "
+            + ", ".join(f"{r['workers']}: {r['wall_s']:.1f} s" for r in workers)
+            + f" (machine: {data.get('machine', {}).get('cpus', '?')} CPUs)."
+        )
+        specs.append(
+            FigureSpec("scaling_workers", "Sweep wall-clock by workers", [panel], caption=caption)
+        )
+    return specs
 
 
 def failure_classes(runs: list[Run]) -> FigureSpec:

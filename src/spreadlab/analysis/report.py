@@ -146,15 +146,17 @@ def build_report(
     intro_html: str = "",
     say: Callable[[str], None] | None = None,
     runs: list[Run] | None = None,
+    extra: Sequence[FigureSpec] = (),
 ) -> Path:
     """Write ``out`` (the page), ``plotly.min.js`` and ``figures/`` beside it; returns ``out``.
 
     ``intro_html`` (trusted markup from our own code, e.g. reproduce's claims table) goes first.
     ``runs``: the runs already loaded (with their group names), instead of ``run_dirs``.
+    ``extra``: figures of something other than the runs (e.g. a scaling benchmark's), drawn first.
     """
     runs = runs if runs is not None else load_runs(list(run_dirs))
     groups = plots.by_group(runs)
-    specs = plots.all_figures(runs)
+    specs = [*extra, *plots.all_figures(runs)]
     out.parent.mkdir(parents=True, exist_ok=True)
     figures_dir = out.parent / "figures"
     figures = []

@@ -1,0 +1,194 @@
+"""Scaling, in one run: what more agents cost, and what the policies do with them.
+
+    python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
+        [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
+        [--skip-train] [--skip-workers]
+    spreadlab report runs/scaling        # the figures below, and the transfer figure
+
+Measures here, one part after the other (so no part slows another):
+
+1. env cost: random-action joint steps/s of SpreadEnv (compiled, and eager at the middle E) at
+   every N x E, plus the k-nearest view (``--neighbors``) and all scenarios on at once at that
+   E, and the growth exponent of the time per joint step in N (a least-squares slope over
+   N >= 10 on log-log axes; the pairwise contact force alone would make it 2);
+2. training: IPPO and MAPPO (fast preset, ``algo.agent_ids=false`` so one shared network runs at
+   any N) with the k nearest landmarks and agents in view, one run per N (seed 0, ``--budget``
+   env steps each, trained one at a time): env steps/s of training and the final greedy success
+   and coverage on 1,000 episodes. The runs are an ordinary sweep in ``OUT`` (resumable: a rerun
+   keeps finished runs);
+3. zero-shot transfer: each of those policies evaluated greedily at every other trained N
+   (``eval/greedy_1000_env.n_agents=K.json`` in its run, the report's transfer figure);
+4. a sweep's wall-clock on 1 and on 2 workers: the same 4 short IPPO runs, from scratch each time.
+
+``OUT/scaling.json`` holds every figure; ``spreadlab report OUT`` draws them with the runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from spreadlab.bench import bench_spread_env
+from spreadlab.envs.spread import SpreadConfig
+from spreadlab.sweep import SweepSpec, cpu_count, run_sweep
+
+ALGOS = ("ippo", "mappo")
+EVAL_EPISODES = 1000
+WORKER_RUNS, WORKER_BUDGET = 4, 150_000
+
+
+def say(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+def env_cost(agents: list[int], envs: list[int], seconds: float, k: int) -> list[dict]:
+    cpu = torch.device("cpu")
+    middle = envs[len(envs) // 2]
+    rows = []
+
+    def measure(label: str, n: int, e: int, compile: bool, cfg: SpreadConfig) -> None:
+        m = bench_spread_env(n, e, seconds, compile=compile, device=cpu, config=cfg)
+        rate = m.steps_per_s
+        compiled = "compiled" in m.system
+        rows.append({"variant": label, "n_agents": n, "num_envs": e, "steps_per_s": rate,
+                     "us_per_step": 1e6 / rate, "compiled": compiled})  # fmt: skip
+        say(f"env {label:<22} N={n:<4} E={e:<6} {m.steps_per_s:>12,.0f} joint steps/s")
+
+    for n in agents:
+        for e in envs:
+            measure("full view", n, e, True, SpreadConfig(n_agents=n))
+        measure("full view, eager", n, middle, False, SpreadConfig(n_agents=n))
+        po = SpreadConfig(n_agents=n, num_landmark_neighbors=k, num_agent_neighbors=k)
+        measure(f"{k} nearest", n, middle, True, po)
+        every = SpreadConfig(n_agents=n, landmark_speed=0.5, delivery_hold=5, obs_noise=0.05,
+                             action_delay=2, accel_spread=0.3, max_speed=1.5)  # fmt: skip
+        measure("all scenarios", n, middle, True, every)
+    return rows
+
+
+def growth(rows: list[dict], variant: str, num_envs: int) -> float | None:
+    """Slope of log(time per joint step) against log(N), over N >= 10."""
+    points = [
+        (r["n_agents"], r["us_per_step"])
+        for r in rows
+        if r["variant"] == variant and r["num_envs"] == num_envs and r["n_agents"] >= 10
+    ]
+    if len(points) < 2:
+        return None
+    n, t = np.log([p[0] for p in points]), np.log([p[1] for p in points])
+    return float(np.polyfit(n, t, 1)[0])
+
+
+def training(out: Path, agents: list[int], budget: int, k: int) -> list[dict]:
+    scenarios = {
+        f"n{n}": {"env.n_agents": n, "env.num_landmark_neighbors": k, "env.num_agent_neighbors": k}
+        for n in agents
+    }
+    settings = {"algo.agent_ids": False, "train.final_eval_episodes": EVAL_EPISODES,
+                "train.eval_every": 10**6}  # fmt: skip
+    spec = SweepSpec(ALGOS, (0,), budget, scenarios, {}, settings)
+    failures = run_sweep(spec, out, 1, say)
+    if failures:
+        raise SystemExit("training runs failed:\n" + "\n".join(failures))
+    from spreadlab.analysis.runs import load_runs
+    from spreadlab.training import evaluate_run
+
+    rows = []
+    for algo in ALGOS:
+        for n in agents:
+            run_dir = out / algo / f"n{n}" / "s0"
+            (run,) = load_runs([run_dir])
+            final = run.final_eval
+            rows.append({"algo": algo, "n_agents": n, "run_dir": str(run_dir.relative_to(out)),
+                         "env_steps": run.env_steps, "train_s": run.wall_clock_s,
+                         "steps_per_s": run.env_steps / run.wall_clock_s,
+                         "success": final["success"], "coverage": final["coverage"]})  # fmt: skip
+            say(f"{algo} N={n}: {rows[-1]['steps_per_s']:,.0f} env steps/s, success "
+                f"{final['success']:.3f}, coverage {final['coverage']:.3f}")  # fmt: skip
+            for other in agents:
+                name = f"greedy_{EVAL_EPISODES}_env.n_agents={other}.json"
+                if other != n and not (run_dir / "eval" / name).is_file():
+                    summary = evaluate_run(run_dir, EVAL_EPISODES, True, [f"env.n_agents={other}"])
+                    say(f"  at N={other}: success {summary['success']:.3f}, coverage "
+                        f"{summary['coverage']:.3f}")  # fmt: skip
+    return rows
+
+
+def workers(out: Path) -> list[dict]:
+    spec = SweepSpec(("ippo",), tuple(range(WORKER_RUNS)), WORKER_BUDGET, {"default": {}}, {},
+                     {"train.final_eval_episodes": 200, "train.eval_every": 10**6})  # fmt: skip
+    rows = []
+    for count in (1, 2):
+        folder = out / "workers" / str(count)
+        shutil.rmtree(folder, ignore_errors=True)  # timed from scratch every time
+        start = time.perf_counter()
+        failures = run_sweep(spec, folder, count, lambda _: None)
+        wall = time.perf_counter() - start
+        if failures:
+            raise SystemExit("worker runs failed:\n" + "\n".join(failures))
+        rows.append({"workers": count, "runs": WORKER_RUNS, "env_steps": WORKER_BUDGET,
+                     "wall_s": wall})  # fmt: skip
+        say(f"sweep of {WORKER_RUNS} runs x {WORKER_BUDGET:,} steps on {count} worker(s): "
+            f"{wall:.1f} s")  # fmt: skip
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ints = lambda text: [int(x) for x in text.split(",")]  # noqa: E731
+    parser.add_argument("--out", default="runs/scaling")
+    parser.add_argument("--agents", type=ints, default=[3, 10, 30, 100])
+    parser.add_argument("--envs", type=ints, default=[256, 1024, 4096])
+    parser.add_argument("--train-agents", type=ints, default=[3, 6, 12])
+    parser.add_argument("--budget", type=int, default=1_000_000)
+    parser.add_argument("--neighbors", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=1.0)
+    parser.add_argument("--skip-train", action="store_true")
+    parser.add_argument("--skip-workers", action="store_true")
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "scaling.json"
+    data = json.loads(path.read_text()) if path.is_file() else {}
+    data["machine"] = {"cpus": cpu_count(), "torch_threads": torch.get_num_threads(),
+                       "torch": torch.__version__}  # fmt: skip
+
+    def save() -> None:
+        path.write_text(json.dumps(data, indent=2) + "\n")
+
+    rows = env_cost(args.agents, args.envs, args.seconds, args.neighbors)
+    data["env"] = rows
+    data["env_growth"] = {
+        f"{variant}, E={e}": growth(rows, variant, e)
+        for variant in (
+            "full view",
+            "full view, eager",
+            f"{args.neighbors} nearest",
+            "all scenarios",
+        )
+        for e in args.envs
+        if growth(rows, variant, e) is not None
+    }
+    for name, slope in data["env_growth"].items():
+        say(f"time per joint step grows as N^{slope:.2f} ({name}, N >= 10)")
+    save()
+    if not args.skip_train:
+        data["training"] = training(out, args.train_agents, args.budget, args.neighbors)
+        data["training_neighbors"] = args.neighbors
+        save()
+    if not args.skip_workers:
+        data["workers"] = workers(out)
+        save()
+    say(f"wrote {path}; 'spreadlab report {out}' draws it")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
