@@ -297,6 +297,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "centralized_critic": True,
             "critic_heads": False,
             "normalize_obs": False,
+            "sort_entities": False,
             "lr": 1e-3,
             "anneal_lr": False,
             "epochs": 4,

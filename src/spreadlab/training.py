@@ -74,6 +74,7 @@ RESUME_FIXED_KEYS = (
     "algo.centralized_critic",
     "algo.critic_heads",
     "algo.normalize_obs",
+    "algo.sort_entities",
     "algo.value_norm",
     "algo.normalize_rewards",
     "algo.buffer_episodes",

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from spreadlab.common.nets import GroupedLinear, GroupedMLP
+from spreadlab.common.nets import EntityOrder, GroupedLinear, GroupedMLP, entity_order
+from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
 
 def test_agent_ids_are_a_one_hot_input():
@@ -44,3 +45,33 @@ def test_independent_groups_do_not_share_weights():
     changed = net(x)
     torch.testing.assert_close(changed[:, [0, 2]], out[:, [0, 2]])
     assert not torch.allclose(changed[:, 1], out[:, 1])
+
+
+@pytest.mark.parametrize(("n_agents", "n_landmarks"), [(3, None), (5, 7), (4, 1)])
+def test_entity_order_is_mpe2s_nearest_first_order_of_the_same_observation(n_agents, n_landmarks):
+    full = SpreadConfig(n_agents=n_agents, n_landmarks=n_landmarks)
+    # mpe2's k-nearest view with k = every landmark and every other agent: sorted by the env.
+    everything = SpreadConfig(n_agents=n_agents, n_landmarks=n_landmarks,
+                              num_landmark_neighbors=full.num_landmarks,
+                              num_agent_neighbors=n_agents - 1)  # fmt: skip
+    env = SpreadEnv(full, num_envs=64, seed=1, dtype="float64")
+    sorted_env = SpreadEnv(everything, num_envs=64, dtype="float64")
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        obs, *_ = env.step(torch.randint(0, 5, (64, n_agents), generator=g))
+        expected = sorted_env.set_state(*env.state)
+        assert torch.equal(EntityOrder(full)(obs), expected)
+    # A view the env already sorts is left alone; with nothing to sort there is no order at all.
+    assert entity_order(everything, True) is None and entity_order(full, False) is None
+
+
+def test_entity_order_moves_whole_slots():
+    cfg = SpreadConfig(n_agents=3)  # D = 4 + 2*3 + 2*2 + 2*2 = 18
+    obs = torch.zeros(1, 1, 18)
+    obs[0, 0, :4] = torch.tensor([9.0, 8.0, 7.0, 6.0])
+    obs[0, 0, 4:10] = torch.tensor([3.0, 0.0, 0.0, 1.0, -2.0, 0.0])  # distances 3, 1, 2
+    obs[0, 0, 10:14] = torch.tensor([0.0, -5.0, 0.5, 0.5])  # distances 5, 0.71
+    out = EntityOrder(cfg)(obs)[0, 0]
+    assert out[:4].tolist() == [9.0, 8.0, 7.0, 6.0]
+    assert out[4:10].tolist() == [0.0, 1.0, -2.0, 0.0, 3.0, 0.0]
+    assert out[10:14].tolist() == [0.5, 0.5, 0.0, -5.0] and out[14:].abs().sum() == 0

@@ -20,7 +20,14 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm, ValueNorm, load_parts
+from spreadlab.common.nets import (
+    GroupedMLP,
+    ObservationInput,
+    RunningNorm,
+    ValueNorm,
+    entity_order,
+    load_parts,
+)
 from spreadlab.common.returns import discounted_returns, episode_rows, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -54,6 +61,10 @@ class IPPOConfig:
     critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
+    sort_entities: bool = False
+    """Networks see the landmarks and the other agents nearest first instead of in index order
+    (the same observation, reordered: mpe2's k-nearest order with k = all; common/nets.py
+    EntityOrder). No effect where partial observability already sorts."""
     value_norm: bool = False
     """Critics learn standardised returns (running statistics of the targets; MAPPO's value
     normalization); values are de-standardised for the advantages."""
@@ -103,7 +114,7 @@ class IPPOConfig:
             raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
 
 
-class IPPOAgent(nn.Module):
+class IPPOAgent(ObservationInput, nn.Module):
     """Actors and critics for N agents (shared or independent weights)."""
 
     def __init__(self, env_cfg: SpreadConfig, cfg: IPPOConfig) -> None:
@@ -126,12 +137,8 @@ class IPPOAgent(nn.Module):
                 groups, critic_in, 1, cfg.hidden, cfg.layers, cfg.activation, agent_ids=ids
             )
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
+        self.order = entity_order(env_cfg, cfg.sort_entities)
         self.value_norm = ValueNorm() if cfg.value_norm else None
-
-    def normalize(self, obs: Tensor) -> Tensor:
-        """Networks run in float32 whatever the env computes in (float64 envs included)."""
-        obs = obs.to(torch.float32)
-        return obs if self.obs_norm is None else self.obs_norm(obs)
 
     def logits(self, obs_n: Tensor) -> Tensor:
         """Action logits ``[B, N, 5]`` from normalised observations ``[B, N, D]``."""
@@ -238,8 +245,7 @@ def collect(
         else:
             returns = discounted_returns(rewards, next_values, terminal, ended, cfg.gamma)
             advantages = returns - values
-    if agent.obs_norm is not None:
-        agent.obs_norm.update(final)
+    agent.update_obs_norm(final)
     empty = rewards.new_zeros(0, env.n_agents)
     episode_returns = torch.cat(done_returns) if done_returns else empty
     return Rollout(

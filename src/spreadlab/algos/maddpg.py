@@ -29,7 +29,13 @@ from torch.nn.functional import one_hot
 from spreadlab.algos.ippo import logits_policy, sample
 from spreadlab.algos.qlearning import polyak
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
+from spreadlab.common.nets import (
+    GroupedMLP,
+    ObservationInput,
+    RunningNorm,
+    entity_order,
+    load_parts,
+)
 from spreadlab.common.replay import ReplayConfig, ReplayTrainer, nstep_targets
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -56,7 +62,7 @@ class MADDPGConfig(ReplayConfig):
         check.positive(self, ("actor_lr", "critic_lr", "temperature"))
 
 
-class MADDPGAgents(nn.Module):
+class MADDPGAgents(ObservationInput, nn.Module):
     """Actors ``[B, N, D] -> [B, N, A]`` logits and critics ``[B, N, S + N A] -> [B, N]``."""
 
     def __init__(self, env_cfg: SpreadConfig, cfg: MADDPGConfig) -> None:
@@ -68,11 +74,8 @@ class MADDPGAgents(nn.Module):
         critic_in = env_cfg.state_dim + n * N_ACTIONS
         self.critic = GroupedMLP(groups, critic_in, 1, cfg.hidden, cfg.layers, "relu", 1.0, ids)
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
+        self.order = entity_order(env_cfg, cfg.sort_entities)
         self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
-
-    def normalize(self, obs: Tensor) -> Tensor:
-        obs = obs.to(torch.float32)
-        return obs if self.obs_norm is None else self.obs_norm(obs)
 
     def scale_rewards(self, rewards: Tensor) -> Tensor:
         if self.reward_norm is None:

@@ -29,7 +29,13 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import GroupedMLP, RunningNorm, load_parts
+from spreadlab.common.nets import (
+    GroupedMLP,
+    ObservationInput,
+    RunningNorm,
+    entity_order,
+    load_parts,
+)
 from spreadlab.common.replay import EpisodeReplay, ReplayConfig, ReplayTrainer, nstep_targets
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
@@ -65,7 +71,7 @@ class Mixer(nn.Module):
     """Trained on the team reward (sum over agents); False: each agent on its own."""
 
 
-class QAgents(nn.Module):
+class QAgents(ObservationInput, nn.Module):
     """The agents' Q-networks (shared or per agent) and the observation normaliser."""
 
     def __init__(self, env_cfg: SpreadConfig, cfg: QConfig) -> None:
@@ -76,11 +82,8 @@ class QAgents(nn.Module):
             groups, env_cfg.obs_dim, N_ACTIONS, cfg.hidden, cfg.layers, "relu", 1.0, agent_ids=ids
         )
         self.obs_norm = RunningNorm(env_cfg.obs_dim) if cfg.normalize_obs else None
+        self.order = entity_order(env_cfg, cfg.sort_entities)
         self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
-
-    def normalize(self, obs: Tensor) -> Tensor:
-        obs = obs.to(torch.float32)
-        return obs if self.obs_norm is None else self.obs_norm(obs)
 
     def scale_rewards(self, rewards: Tensor) -> Tensor:
         if self.reward_norm is None:

@@ -34,6 +34,8 @@ TABLE_METRICS = (
     ("inter_agent_distance", "inter-agent distance"),
     ("entropy", "policy entropy (nats)"),
     ("time_to_success", "time to success (steps)"),
+    ("deliveries", "deliveries per episode"),
+    ("time_per_delivery", "steps from spawn to delivery"),
 )
 """Rows of the metrics table: DESIGN.md names and how the page calls them."""
 

@@ -14,6 +14,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from spreadlab.envs.spread import SpreadConfig
+
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
@@ -130,6 +132,68 @@ class RunningNorm(nn.Module):
         mean = self.mean.to(x.dtype)
         std = torch.sqrt(self.var.to(x.dtype) + self.eps)
         return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+class EntityOrder:
+    """Reorders an observation's entity slots nearest first: the landmarks' relative positions by
+    their distance, and the other agents' likewise (``sort_entities``).
+
+    simple_spread lists landmarks and other agents in index order, so "the landmark in slot 0"
+    is a different landmark for every agent and every episode; sorted, slot 0 is always the
+    nearest. It is the same information (a permutation of the entries), the order mpe2's
+    k-nearest view uses with k = all (checked against ``SpreadEnv`` with that view). Slots an
+    env view already sorts (partial observability) are left as they are; the comm slots of
+    simple_spread's silent agents are always zero and stay where they are.
+    """
+
+    def __init__(self, env_cfg: SpreadConfig) -> None:
+        self.landmarks = env_cfg.num_landmarks if env_cfg.num_landmark_neighbors is None else 0
+        self.others = env_cfg.n_agents - 1 if env_cfg.num_agent_neighbors is None else 0
+        self.other_start = 4 + 2 * env_cfg.observed_landmarks
+
+    @property
+    def active(self) -> bool:
+        return self.landmarks > 1 or self.others > 1
+
+    def __call__(self, obs: Tensor) -> Tensor:
+        """``[..., D] -> [..., D]``, the same entries reordered."""
+        if not self.active:
+            return obs
+        out = obs.clone()
+        for start, count in ((4, self.landmarks), (self.other_start, self.others)):
+            if count > 1:
+                stop = start + 2 * count
+                xy = obs[..., start:stop].unflatten(-1, (count, 2))
+                order = (xy * xy).sum(-1).argsort(dim=-1, stable=True)  # [..., count]
+                out[..., start:stop] = xy.gather(-2, order.unsqueeze(-1).expand_as(xy)).flatten(-2)
+        return out
+
+
+class ObservationInput:
+    """What every algorithm's networks do to an observation first (a mixin for the module that
+    holds them, with ``obs_norm`` and ``order`` attributes): float32 (whatever the env computes
+    in), entities nearest first (``order``), running normalisation (``obs_norm``)."""
+
+    obs_norm: RunningNorm | None
+    order: EntityOrder | None
+
+    def prepare(self, obs: Tensor) -> Tensor:
+        obs = obs.to(torch.float32)
+        return obs if self.order is None else self.order(obs)
+
+    def normalize(self, obs: Tensor) -> Tensor:
+        obs = self.prepare(obs)
+        return obs if self.obs_norm is None else self.obs_norm(obs)
+
+    def update_obs_norm(self, obs: Tensor) -> None:
+        """Merge raw observations ``[..., D]`` into the normalisation statistics (if any)."""
+        if self.obs_norm is not None:
+            self.obs_norm.update(self.prepare(obs))
+
+
+def entity_order(env_cfg: SpreadConfig, enabled: bool) -> EntityOrder | None:
+    order = EntityOrder(env_cfg) if enabled else None
+    return order if order is not None and order.active else None
 
 
 class ValueNorm(nn.Module):

@@ -41,6 +41,9 @@ class ReplayConfig:
     another N (zero-shot transfer, with partial observability)."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
+    sort_entities: bool = False
+    """Networks see the landmarks and the other agents nearest first instead of in index order
+    (as IPPO's option of the same name)."""
     normalize_rewards: bool = True
     """Train on rewards standardised by their running mean and std (what EPyMARL's
     ``standardise_rewards`` does). Shifting every reward by a constant leaves the optimal policy
@@ -230,8 +233,7 @@ class ReplayTrainer:
         episodes = torch.stack(obs_l, 1)  # [E, T+1, N, D]
         rewards = torch.stack(rew_l, 1)
         self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
-        if self.agents.obs_norm is not None:  # targets are computed on the online statistics
-            self.agents.obs_norm.update(episodes[:, 1:])
+        self.agents.update_obs_norm(episodes[:, 1:])  # targets use the online statistics
         if self.agents.reward_norm is not None:
             self.agents.reward_norm.update(rewards.reshape(-1, 1))
         return rewards.sum(1)
