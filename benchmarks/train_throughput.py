@@ -103,6 +103,7 @@ def main() -> None:
         ("paper preset, pettingzoo backend", ["preset=paper"]),
         ("paper preset, torch backend", ["preset=paper", "env.backend=torch", "env.compile=false"]),
         ("fast preset (torch, compiled)", ["preset=fast"]),
+        ("fast preset, entities in index order", ["algo.sort_entities=false"]),
         (
             "fast preset with 2,048 envs, 4 epochs, critic heads, lr 2e-3",
             ["algo.num_envs=2048", "algo.epochs=4", "algo.critic_heads=true", "algo.lr=2e-3"],

@@ -39,7 +39,9 @@ def test_vdn_sums_and_iql_keeps_agents_apart():
 
 def test_td_target_is_the_double_q_nstep_target_by_hand():
     env_cfg = SpreadConfig(n_agents=2)
-    cfg = QConfig(n_step=2, gamma=0.5, normalize_obs=False, normalize_rewards=False)
+    cfg = QConfig(
+        n_step=2, gamma=0.5, normalize_obs=False, normalize_rewards=False, sort_entities=False
+    )  # the networks by hand below read raw observations
     torch.manual_seed(0)
     online, target = QAgents(env_cfg, cfg), QAgents(env_cfg, cfg)
     replay = EpisodeReplay(

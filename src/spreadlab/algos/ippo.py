@@ -61,10 +61,11 @@ class IPPOConfig:
     critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
-    sort_entities: bool = False
+    sort_entities: bool = True
     """Networks see the landmarks and the other agents nearest first instead of in index order
     (the same observation, reordered: mpe2's k-nearest order with k = all; common/nets.py
-    EntityOrder). No effect where partial observability already sorts."""
+    EntityOrder). No effect where partial observability already sorts. False: index order, as
+    the env lists them (the paper preset)."""
     value_norm: bool = False
     """Critics learn standardised returns (running statistics of the targets; MAPPO's value
     normalization); values are de-standardised for the advantages."""

@@ -41,9 +41,9 @@ class ReplayConfig:
     another N (zero-shot transfer, with partial observability)."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
-    sort_entities: bool = False
+    sort_entities: bool = True
     """Networks see the landmarks and the other agents nearest first instead of in index order
-    (as IPPO's option of the same name)."""
+    (as IPPO's option of the same name); False: index order."""
     normalize_rewards: bool = True
     """Train on rewards standardised by their running mean and std (what EPyMARL's
     ``standardise_rewards`` does). Shifting every reward by a constant leaves the optimal policy
