@@ -83,3 +83,21 @@ def test_yaml_problems_are_one_line_errors(tmp_path):
     good.write_text("env:\n  n_agents: 4\nalgo:\n  lr: 0.0005\n")
     cfg = build(Section, load_yaml(good))
     assert cfg.env.n_agents == 4 and cfg.algo.lr == 0.0005
+
+
+def test_a_run_saved_before_sort_entities_keeps_index_order(tmp_path):
+    import yaml
+
+    from spreadlab.config import load_saved, resolve
+
+    for algo in ("ippo", "qmix", "random"):
+        data = resolve({}, [f"algo={algo}"]).to_dict()
+        data["algo"].pop("sort_entities", None)  # as config.yaml was written before the key
+        path = tmp_path / f"{algo}.yaml"
+        path.write_text(yaml.safe_dump(data))
+        saved = resolve(load_saved(path), [])
+        assert getattr(saved.algo, "sort_entities", False) is False
+    assert resolve({}, []).algo.sort_entities is True  # a new run gets the new default
+    fresh = tmp_path / "fresh.yaml"
+    fresh.write_text(yaml.safe_dump(resolve({}, []).to_dict()))
+    assert resolve(load_saved(fresh), []).algo.sort_entities is True

@@ -119,15 +119,16 @@ def assert_all_finished_exactly(out: Path, runs: int) -> None:
 
 
 def test_a_killed_sweep_resumes_and_a_failing_run_does_not_stop_the_others(tmp_path):
-    spec = write(tmp_path, SPEC + "  train.eval_every: 1\n")
+    # 2 algorithms x 3 seeds x 2 scenarios x 2 grid values on the local pool.
+    spec = write(tmp_path, SPEC.replace("seeds: 2", "seeds: 3") + "  train.eval_every: 1\n")
     out = tmp_path / "out"
     first = out / "ippo" / "full" / "env.local_ratio=0.5" / "s0" / "metrics.jsonl"
     kill_mid_run(out, first, str(spec), "--jobs", "2")
     done = spreadlab("sweep", str(spec), "--out", str(out), "--jobs", "2")
     assert done.returncode == 0, done.stderr
-    assert_all_finished_exactly(out, 16)
+    assert_all_finished_exactly(out, 24)
     again = spreadlab("sweep", str(spec), "--out", str(out))
-    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 16
+    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 24
     # A run that fails (lr 1e30 diverges) is reported at the end; the others still finish.
     failed = spreadlab("sweep", str(write(tmp_path, FAILING)), "--out", str(tmp_path / "bad"))
     assert failed.returncode == 1, failed.stderr

@@ -104,7 +104,7 @@ def _keys_help() -> str:
 def _train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from spreadlab.config import load_yaml, resolve
+    from spreadlab.config import load_saved, load_yaml, resolve
     from spreadlab.training import RunPaths, architecture_changes, read_status, train_run
 
     if args.resume:
@@ -113,8 +113,8 @@ def _train(args: argparse.Namespace) -> int:
         paths = RunPaths(Path(args.resume))
         if not paths.config.is_file():
             raise UsageError(f"{args.resume}: not a run directory (no config.yaml)")
-        saved = resolve(load_yaml(paths.config), [])
-        cfg = resolve(load_yaml(paths.config), args.overrides)
+        saved = resolve(load_saved(paths.config), [])
+        cfg = resolve(load_saved(paths.config), args.overrides)
         changed = architecture_changes(saved, cfg)
         if changed:
             raise UsageError(
@@ -426,7 +426,7 @@ def _report(args: argparse.Namespace) -> int:
 
         try:
             extra = scaling_figures(json.loads(scaling.read_text()))
-        except (ValueError, KeyError, TypeError) as err:
+        except (ValueError, KeyError, TypeError, AttributeError) as err:
             raise UsageError(f"{scaling}: not a scaling benchmark's output ({err})") from None
     path = build_report(args.run_dirs, out, title=args.title, say=_say, runs=runs, extra=extra)
     print(path)

@@ -356,6 +356,26 @@ def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
     )
 
 
+LEGACY_ALGO_DEFAULTS = {"sort_entities": False}
+"""Keys whose default changed after runs were saved without them: a saved ``config.yaml``
+without the key was trained with this value (index-order observations before sort_entities)."""
+
+
+def load_saved(path: str | Path) -> dict[str, Any]:
+    """A run's own ``config.yaml``, with ``LEGACY_ALGO_DEFAULTS`` filled in where it predates a
+    key (so a run resumes and evaluates exactly as it was trained)."""
+    from spreadlab.algos import ALGOS
+
+    data = _normalise_algo(load_yaml(path))
+    algo = data.get("algo")
+    if isinstance(algo, Mapping):
+        known = ALGOS.get(str(algo.get("name")))
+        fields = {f.name for f in dataclasses.fields(known.config)} if known else set()
+        missing = {k: v for k, v in LEGACY_ALGO_DEFAULTS.items() if k in fields and k not in algo}
+        data = {**data, "algo": {**algo, **missing}}
+    return data
+
+
 def _normalise_algo(values: dict[str, Any]) -> dict[str, Any]:
     """``algo: ippo`` (a name) is short for ``algo: {name: ippo}``."""
     algo = values.get("algo")

@@ -24,7 +24,7 @@ from typing import Any
 
 from spreadlab.common.checkpoint import atomic_write
 from spreadlab.common.errors import first_line
-from spreadlab.config import ConfigError, RunConfig, load_yaml, resolve
+from spreadlab.config import ConfigError, RunConfig, load_saved, load_yaml, resolve
 from spreadlab.training import EXIT_INTERRUPTED, EXIT_OK, RunError, RunPaths, read_status, train_run
 
 
@@ -47,7 +47,7 @@ def check_existing(job: Job, failed_ok: bool = False) -> None:
     if not paths.config.is_file():
         return
     try:
-        saved = resolve(load_yaml(paths.config), [])
+        saved = resolve(load_saved(paths.config), [])
     except ConfigError as err:
         raise RunError(f"{job.run_dir} holds a run this version cannot read ({err})") from None
     old, new = saved.to_dict(), job.cfg.to_dict()
@@ -179,7 +179,10 @@ def _parallel(
     failures: list[str] = []
     pending = list(todo)
     running: dict[Future[int], tuple[str, Job, float]] = {}
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    except ValueError:  # not the main thread: SIGTERM stays as it was
+        previous = None
     try:
         while pending or running:
             while pending and len(running) < workers:
@@ -205,7 +208,8 @@ def _parallel(
         pool.stop()
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     pool.close()
     return failures
 
@@ -282,7 +286,9 @@ class RayPool(Pool):
         cpus = [int(n.get("Resources", {}).get("CPU", 0)) for n in nodes]
         self.cpus, self._largest = sum(cpus), max(cpus, default=0)
         if self._largest < 1:
+            self.close()
             raise RunError("the Ray cluster has no CPUs to train on")
+        self._say = say
         where = f"Ray cluster at {address}" if address else "local Ray"
         say(f"{where}: {len(nodes)} node(s), {self.cpus} CPU(s)")
         self._task = ray.remote(_train)
@@ -309,11 +315,16 @@ class RayPool(Pool):
 
     def stop(self) -> None:
         refs = list(self._refs.values())
-        for ref in refs:
-            self._ray.cancel(ref)  # SIGINT in the task: train_run checkpoints and returns
-        if refs:
-            self._ray.wait(refs, num_returns=len(refs), timeout=self.STOP_WAIT_S)
-        self.close()
+        try:
+            for ref in refs:
+                self._ray.cancel(ref)  # SIGINT in the task: train_run checkpoints and returns
+            if refs:
+                _, late = self._ray.wait(refs, num_returns=len(refs), timeout=self.STOP_WAIT_S)
+                if late:
+                    self._say(f"{len(late)} run(s) did not stop within {self.STOP_WAIT_S} s; "
+                              "they resume from their last checkpoint")  # fmt: skip
+        finally:
+            self.close()
 
     def close(self) -> None:
         if self._started:

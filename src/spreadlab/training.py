@@ -422,7 +422,7 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[An
     env: the trainer is built for it and only the policy's weights are loaded (the critics may
     not fit another N); a policy whose inputs do not fit is a RunError saying why.
     """
-    from spreadlab.config import load_yaml, resolve
+    from spreadlab.config import load_saved, resolve
 
     paths = RunPaths(run_dir)
     if not paths.config.is_file():
@@ -431,7 +431,7 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[An
     for pair in overrides:
         if not pair.partition("=")[0].strip().startswith("env."):
             raise RunError(f"{pair}: eval takes env.* settings only (e.g. env.n_agents=10)")
-    saved = load_yaml(paths.config)
+    saved = load_saved(paths.config)
     cfg = resolve(saved, [])
     target = resolve(saved, overrides) if overrides else cfg
     found = latest_valid(paths.checkpoints)

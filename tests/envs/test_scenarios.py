@@ -224,3 +224,25 @@ def test_evaluation_scores_moving_landmarks_where_they_are_and_counts_deliveries
     pinned[:, -1] = episodes.agent_pos[:, -1]
     moved = type(episodes)(episodes.agent_pos, pinned, episodes.rewards, episodes.actions)
     assert compute_metrics(moved).success.all()
+
+
+def test_set_state_checks_moving_landmarks_before_changing_anything():
+    env = env_with(landmark_speed=1.0)
+    before = env.state_dict()
+    inside = torch.zeros(1, 3, 2, dtype=torch.float64)
+    for landmarks, velocity, message in (
+        (inside, torch.full((1, 3, 2), 8.0), "at most 10 long"),  # 11.3 units/s
+        (inside, torch.full((1, 2, 2), 1.0), "must have shape"),
+        (inside, torch.full((1, 3, 2), math.nan), "must be finite"),
+        (torch.full((1, 3, 2), 1.5), None, "inside"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            env.set_state(FAR, torch.zeros(1, 3, 2), landmarks, landmark_vel=velocity)
+        after = env.state_dict()
+        assert all(torch.equal(before[k], after[k]) for k in ("agent_pos", "landmark_vel"))
+    with pytest.raises(ValueError, match="needs moving landmarks"):
+        env_with().set_state(FAR, torch.zeros(1, 3, 2), inside, landmark_vel=inside)
+    velocity = torch.ones(1, 3, 2, dtype=torch.float64)
+    env.set_state(FAR, torch.zeros(1, 3, 2), inside, landmark_vel=velocity)
+    velocity += 1.0  # the env took a copy
+    assert env.landmark_vel.max().item() == 1.0

@@ -290,7 +290,7 @@ def scaling(data: dict[str, Any]) -> list[FigureSpec]:
     if workers:
         xs = np.array([r["workers"] for r in workers], dtype=float)
         ys = np.array([r["wall_s"] for r in workers])
-        panel = Panel([Trace("bar", xs, ys, "wall-clock", color(0))], "sweep wall-clock",
+        panel = Panel([Trace("bar", xs, ys, "wall-clock", color(0), width=0.6)], "sweep wall-clock",
                       "workers", "seconds")  # fmt: skip
         first = workers[0]
         caption = (

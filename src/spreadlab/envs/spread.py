@@ -753,8 +753,8 @@ class SpreadEnv(BatchedEnv):
                 for k in ("hold", "age", "deliveries", "delivery_steps")
             )
         if self._queue is not None:
-            queue = state["action_queue"]
-            self._queue.actions = queue.to(self.device, self._queue.actions.dtype).clone()
+            # In the dtype it was saved in: the actions' own (push keeps their precision).
+            self._queue.actions = state["action_queue"].to(self.device).clone()
 
     def set_state(
         self,
@@ -775,6 +775,7 @@ class SpreadEnv(BatchedEnv):
         checked = check_state(
             self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps, self.dtype
         )
+        velocity = self._check_landmark_vel(landmark_vel, checked[2])  # before anything changes
         # check_state copied the inputs, so the env never shares storage with the caller.
         tensors = [to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]]
         steps_t = checked[3].to(self.device)
@@ -782,20 +783,34 @@ class SpreadEnv(BatchedEnv):
         self._steps = steps_t
         self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
         self._episode_return.zero_()
-        if landmark_vel is not None:
-            if self._landmark_vel is None:
-                raise ValueError("landmark_vel needs moving landmarks (landmark_speed > 0)")
-            shape = (self.num_envs, self.config.num_landmarks, 2)
-            if tuple(torch.as_tensor(landmark_vel).shape) != shape:
-                raise ValueError(f"landmark_vel must have shape {list(shape)}")
-            vel = torch.as_tensor(landmark_vel).to(self.device, self.dtype)
-            self._landmark_vel = to_envs_last(vel)
+        if velocity is not None:
+            self._landmark_vel = to_envs_last(velocity.to(self.device, self.dtype))
         self._hold.zero_(), self._age.zero_(), self._deliveries.zero_()
         self._delivery_steps.zero_()
         if self._queue is not None:
             self._queue.clear()
         self._obs = self._observe(self._pos, self._vel, self._landmarks)
         return self._obs
+
+    def _check_landmark_vel(self, landmark_vel: Tensor | None, landmarks: Tensor) -> Tensor | None:
+        """``set_state``'s landmark velocities as a float64 CPU copy (None: keep the env's), and
+        the positions of moving landmarks checked: ``drift`` reflects once per step at most, so
+        a landmark must start inside the arena and move at most 1 unit per step."""
+        if self._landmark_vel is None:
+            if landmark_vel is not None:
+                raise ValueError("landmark_vel needs moving landmarks (landmark_speed > 0)")
+            return None
+        if landmarks.abs().max() > scenarios.ARENA:
+            raise ValueError("moving landmarks must lie inside [-1, 1]^2")
+        if landmark_vel is None:
+            return None
+        shape = (self.num_envs, self.config.num_landmarks, 2)
+        vel = torch.as_tensor(landmark_vel).detach().to("cpu", torch.float64, copy=True)
+        if tuple(vel.shape) != shape:
+            raise ValueError(f"landmark_vel must have shape {list(shape)}, got {list(vel.shape)}")
+        if not bool(torch.isfinite(vel).all()) or float(vel.norm(dim=-1).max()) * DT > 1.0:
+            raise ValueError(f"landmark_vel must be finite and at most {1.0 / DT:g} long")
+        return vel
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Tensor]]:
         """Advance every env by one step.
@@ -925,7 +940,7 @@ class SpreadEnv(BatchedEnv):
         u = torch.rand(self._landmarks.shape, generator=self._generator, dtype=self.dtype,
                        device=self.device)  # fmt: skip
         self._landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, self._landmarks)
-        reward = out.reward + (count * self.config.delivery_reward).to(self.dtype).unsqueeze(1)
+        reward = out.reward + (count.to(self.dtype) * self.config.delivery_reward).unsqueeze(1)
         obs = observe_state(out.agent_pos, out.agent_vel, self._landmarks, self.config.view)
         return reward, obs
 
