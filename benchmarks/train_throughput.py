@@ -74,8 +74,9 @@ def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> Non
     reached, success, train_time, steps = train_to_success(
         overrides, eval_every, episodes, progress=True
     )
+    preset = overrides[0].removeprefix("preset=")
     print(
-        f"\nfast preset, budget {steps:,} env steps, {train_time:.0f} s of training;"
+        f"\n{preset} preset, budget {steps:,} env steps, {train_time:.0f} s of training;"
         f" final greedy success {success:.3f} ({episodes} episodes)"
     )
     for target in (0.8, 0.9):
@@ -98,12 +99,17 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=20, help="iterations between checks")
     parser.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
     parser.add_argument("--skip-success", action="store_true", help="throughput rows only")
+    parser.add_argument("--preset", default="fast", help="preset of the time-to-success run (fast)")
     args = parser.parse_args()
     rows = [
         ("paper preset, pettingzoo backend", ["preset=paper"]),
         ("paper preset, torch backend", ["preset=paper", "env.backend=torch", "env.compile=false"]),
         ("fast preset (torch, compiled)", ["preset=fast"]),
         ("fast preset, entities in index order", ["algo.sort_entities=false"]),
+        (
+            "wide preset (4,096 envs, 1 epoch x 4 minibatches, critic heads, lr 2e-3)",
+            ["preset=wide"],
+        ),
         (
             "fast preset with 2,048 envs, 4 epochs, critic heads, lr 2e-3",
             ["algo.num_envs=2048", "algo.epochs=4", "algo.critic_heads=true", "algo.lr=2e-3"],
@@ -119,9 +125,9 @@ def main() -> None:
         rate, steps = throughput(overrides, args.seconds)
         print(f"| {name} | {rate:,.0f} | {rate / JAXMARL:.2f} | {steps:,} |", flush=True)
     if not args.skip_success:
-        print("\ntime to success, fast preset:")
+        print(f"\ntime to success, {args.preset} preset:")
         extra = [f"train.env_steps={args.success_budget}"] if args.success_budget else []
-        time_to_success(["preset=fast", *extra], args.eval_every, args.episodes)
+        time_to_success([f"preset={args.preset}", *extra], args.eval_every, args.episodes)
 
 
 if __name__ == "__main__":

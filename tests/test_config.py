@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from spreadlab.algos.ippo import IPPOConfig
-from spreadlab.config import ConfigError, build, load_yaml, merge, parse_overrides
+from spreadlab.config import ConfigError, build, load_yaml, merge, parse_overrides, resolve
 from spreadlab.envs.spread import SpreadConfig
 
 
@@ -88,7 +88,7 @@ def test_yaml_problems_are_one_line_errors(tmp_path):
 def test_a_run_saved_before_sort_entities_keeps_index_order(tmp_path):
     import yaml
 
-    from spreadlab.config import load_saved, resolve
+    from spreadlab.config import load_saved
 
     for algo in ("ippo", "qmix", "random"):
         data = resolve({}, [f"algo={algo}"]).to_dict()
@@ -101,3 +101,10 @@ def test_a_run_saved_before_sort_entities_keeps_index_order(tmp_path):
     fresh = tmp_path / "fresh.yaml"
     fresh.write_text(yaml.safe_dump(resolve({}, []).to_dict()))
     assert resolve(load_saved(fresh), []).algo.sort_entities is True
+
+
+def test_the_wide_preset_trades_gradient_steps_for_envs():
+    cfg = resolve({}, ["preset=wide"])
+    assert (cfg.algo.num_envs, cfg.algo.epochs, cfg.algo.minibatches) == (4096, 1, 4)
+    assert cfg.algo.critic_heads and cfg.train.env_steps == 60_000_000
+    assert resolve({}, ["preset=wide", "algo.num_envs=8"]).algo.num_envs == 8  # overrides win

@@ -283,6 +283,19 @@ class RunConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
     "fast": {"algo": {"name": "ippo"}},
+    # The fast IPPO for throughput: 4,096 envs and one pass of 4 minibatches over each rollout
+    # (about 6x the fast preset's env steps/s here, and 30x the samples to the same success).
+    "wide": {
+        "algo": {
+            "name": "ippo",
+            "num_envs": 4096,
+            "epochs": 1,
+            "minibatches": 4,
+            "critic_heads": True,
+            "lr": 2e-3,
+        },
+        "train": {"env_steps": 60_000_000},
+    },
     # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
     # documented in docs/training.md.
     "paper": {
