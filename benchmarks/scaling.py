@@ -166,7 +166,7 @@ def main() -> int:
     rows = env_cost(args.agents, args.envs, args.seconds, args.neighbors)
     data["env"] = rows
     data["env_growth"] = {
-        f"{variant}, E={e}": growth(rows, variant, e)
+        f"{variant}, E={e}": slope
         for variant in (
             "full view",
             "full view, eager",
@@ -174,7 +174,7 @@ def main() -> int:
             "all scenarios",
         )
         for e in args.envs
-        if growth(rows, variant, e) is not None
+        if (slope := growth(rows, variant, e)) is not None
     }
     for name, slope in data["env_growth"].items():
         say(f"time per joint step grows as N^{slope:.2f} ({name}, N >= 10)")

@@ -103,8 +103,10 @@ def bench_spread_env(
     """``SpreadEnv``, float32, with action checks on (as a user gets it by default); the task
     is simple_spread with ``n_agents``, or ``config`` (its own N) where given."""
     t0 = time.perf_counter()
+    config = config if config is not None else SpreadConfig(n_agents=n_agents)
+    n_agents = config.n_agents  # the actions follow the env's own N
     env = SpreadEnv(
-        config if config is not None else SpreadConfig(n_agents=n_agents),
+        config,
         num_envs=num_envs,
         device=device,
         seed=seed,

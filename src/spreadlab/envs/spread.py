@@ -239,6 +239,7 @@ class Transition(NamedTuple):
     obs: Tensor  # [E, N, D] (public layout, contiguous)
     reward: Tensor  # [E, N]
     collisions: Tensor  # [E] agent pairs in contact after the step
+    landmark_dist: Tensor  # [N, L, E] agent-landmark distances after the step (the reward's)
 
 
 def to_envs_last(x: Tensor) -> Tensor:
@@ -461,8 +462,9 @@ def transition(
     landmark_rel = _landmark_rel(new_pos, landmark_pos)
     agent_rel, agent_dist = pairwise(new_pos)
     obs = observe(new_pos, new_vel, landmark_rel, agent_rel, view)
-    per_agent, collisions = reward(_norm(landmark_rel), agent_dist, local_ratio)
-    return Transition(new_pos, new_vel, obs, per_agent, collisions)
+    landmark_dist = _norm(landmark_rel)
+    per_agent, collisions = reward(landmark_dist, agent_dist, local_ratio)
+    return Transition(new_pos, new_vel, obs, per_agent, collisions, landmark_dist)
 
 
 def observe_state(
@@ -785,10 +787,7 @@ class SpreadEnv(BatchedEnv):
         self._episode_return.zero_()
         if velocity is not None:
             self._landmark_vel = to_envs_last(velocity.to(self.device, self.dtype))
-        self._hold.zero_(), self._age.zero_(), self._deliveries.zero_()
-        self._delivery_steps.zero_()
-        if self._queue is not None:
-            self._queue.clear()
+        self._clear_scenarios(None, velocities=False)
         self._obs = self._observe(self._pos, self._vel, self._landmarks)
         return self._obs
 
@@ -929,9 +928,8 @@ class SpreadEnv(BatchedEnv):
         deliveries, respawn those landmarks, and observe the world with them moved."""
         hold = self.config.delivery_hold
         assert hold is not None
-        dist = _norm(_landmark_rel(out.agent_pos, self._landmarks))  # [N, L, E]
         self._age += 1
-        self._hold, served = scenarios.serve(dist, self._hold, hold)
+        self._hold, served = scenarios.serve(out.landmark_dist, self._hold, hold)
         count = served.sum(dim=0)  # [E]
         self._deliveries += count
         self._delivery_steps += (self._age * served).sum(dim=0)
@@ -944,9 +942,10 @@ class SpreadEnv(BatchedEnv):
         obs = observe_state(out.agent_pos, out.agent_vel, self._landmarks, self.config.view)
         return reward, obs
 
-    def _clear_scenarios(self, done: Tensor | None) -> None:
-        """Scenario state of new episodes (every env, or where ``done`` [E])."""
-        if self._landmark_vel is not None:
+    def _clear_scenarios(self, done: Tensor | None, velocities: bool = True) -> None:
+        """Scenario state of new episodes (every env, or where ``done`` [E]); ``velocities``
+        False keeps the moving landmarks' velocities (``set_state``)."""
+        if self._landmark_vel is not None and velocities:
             fresh = self._fresh_landmark_vel
             where = None if done is None else done.view(1, 1, -1)
             self._landmark_vel = (
