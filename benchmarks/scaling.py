@@ -37,7 +37,8 @@ import torch
 
 from spreadlab.bench import bench_spread_env
 from spreadlab.envs.spread import SpreadConfig
-from spreadlab.sweep import SweepSpec, cpu_count, run_sweep
+from spreadlab.jobs import cpu_count
+from spreadlab.sweep import SweepSpec, run_sweep
 
 ALGOS = ("ippo", "mappo")
 EVAL_EPISODES = 1000

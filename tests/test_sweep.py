@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from spreadlab.config import ConfigError
-from spreadlab.sweep import RayPool, load_spec, plan_sweep
+from spreadlab.jobs import RayPool
+from spreadlab.sweep import load_spec, plan_sweep
 from spreadlab.training import RunError
 
 SPEC = """

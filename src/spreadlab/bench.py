@@ -40,7 +40,7 @@ class Measurement:
     ratio_to_mpe2: float | None = None
 
 
-def time_steps(step: Callable[[int], None], num_envs: int, seconds: float) -> float:
+def time_steps(step: Callable[[int], object], num_envs: int, seconds: float) -> float:
     """Joint steps per second of ``step(i)`` (one call = ``num_envs`` joint steps).
 
     Calls ``step`` until ``seconds`` have passed (at least 3 calls) and divides.

@@ -104,9 +104,12 @@ def _keys_help() -> str:
 def _train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from spreadlab.config import load_saved, load_yaml, resolve
-    from spreadlab.training import RunPaths, architecture_changes, read_status, train_run
+    from spreadlab.config import load_saved, load_yaml, resolve, resume_changes
+    from spreadlab.rundir import RunPaths, read_status
+    from spreadlab.training import train_run
 
+    if args.restart and not args.resume:
+        raise UsageError("--restart goes with --resume RUN_DIR")
     if args.resume:
         if args.config or args.run_dir:
             raise UsageError("--resume takes the run's own config; drop --config and --run-dir")
@@ -115,7 +118,7 @@ def _train(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.resume}: not a run directory (no config.yaml)")
         saved = resolve(load_saved(paths.config), [])
         cfg = resolve(load_saved(paths.config), args.overrides)
-        changed = architecture_changes(saved, cfg)
+        changed = resume_changes(saved, cfg)
         if changed:
             raise UsageError(
                 f"cannot resume with changed keys {', '.join(changed)}: they define "
@@ -125,7 +128,9 @@ def _train(args: argparse.Namespace) -> int:
         if status == "finished" and cfg == saved:
             print(f"spreadlab: {args.resume} has finished; nothing to resume", file=sys.stderr)
             return 0
-        return train_run(cfg, paths.root, resume=True, write_config=cfg != saved)
+        return train_run(
+            cfg, paths.root, resume=True, write_config=cfg != saved, restart=args.restart
+        )
     cfg = resolve(load_yaml(args.config) if args.config else {}, args.overrides)
     run_dir = (
         Path(args.run_dir)
@@ -145,7 +150,7 @@ def _eval(args: argparse.Namespace) -> int:
         Path(args.run_dir), args.episodes, greedy=not args.sampled, env_overrides=args.overrides
     )
     if args.json:
-        from spreadlab.training import to_json
+        from spreadlab.rundir import to_json
 
         print(to_json(summary))
         return 0
@@ -193,6 +198,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume",
         metavar="RUN_DIR",
         help="continue a run from its last valid checkpoint (exactly)",
+    )
+    train.add_argument(
+        "--restart",
+        action="store_true",
+        help="with --resume, when the run has no usable checkpoint: train it again from the "
+        "start (its old metrics rows are kept in metrics.jsonl.before-restart-<time>)",
     )
     train.set_defaults(handler=_train)
 
@@ -470,7 +481,7 @@ def _compare(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from spreadlab.compare import compare, parse_algos, summary_lines
-    from spreadlab.training import to_json
+    from spreadlab.rundir import to_json
 
     algos = parse_algos(args.algos)
     result, page = compare(

@@ -23,27 +23,17 @@ from typing import Any
 
 import numpy as np
 
-from spreadlab.algos import ALGOS
+from spreadlab.algos import ALGOS, VARIANTS
 from spreadlab.analysis.aggregate import Stats, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
-from spreadlab.common.checkpoint import atomic_write
 from spreadlab.config import ConfigError, RunConfig, resolve
-from spreadlab.sweep import Job, run_jobs
-from spreadlab.training import to_json
+from spreadlab.jobs import Job, run_jobs
+from spreadlab.rundir import write_json
 
 REFERENCES = ("scripted", "random")
 """Algorithms that train nothing (no budget, no learning curve)."""
 DEFAULT_ALGOS = ("ippo", "mappo", "qmix", "vdn", "iql", "maddpg", "scripted", "random")
-VARIANTS: dict[str, tuple[str, tuple[str, ...], str]] = {
-    "ippo-ns": ("ippo", ("algo.share_parameters=false",), "IPPO, one network per agent"),
-    "ippo-local": (
-        "ippo",
-        ("algo.centralized_critic=false",),
-        "IPPO, each critic on its own observation (de Witt et al. 2020)",
-    ),
-}
-"""Names beside the registry's: an algorithm with other settings."""
 DEFAULT_BUDGET = 3_000_000
 """Env steps per learning run: the default comparison (5 seeds of 6 learners) takes about an hour
 on 2 cores with ``--jobs 2`` (65.7 min measured), and IPPO's success is well above 0 by then
@@ -263,7 +253,7 @@ def compare(
         )
     stats = table(groups)
     result = as_json(stats)
-    atomic_write(out / "compare.json", (to_json(result, indent=2) + "\n").encode())
+    write_json(out / "compare.json", result)
     counts = {name: len(runs) for name, runs in groups.items()}
     text = caption(jobs, budget, seeds, workers)
     intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats))

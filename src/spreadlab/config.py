@@ -10,18 +10,20 @@ the YAML file, then command-line overrides (later wins).
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import itertools
 import math
 import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import yaml
 
 from spreadlab.common import validation as check
-from spreadlab.envs.spread import SpreadConfig, resolve_device
+from spreadlab.envs.spread import MAX_SEED, SpreadConfig, resolve_device
+from spreadlab.roles import Role, flatten, roles
 
 T = TypeVar("T")
 
@@ -72,6 +74,8 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         text = Path(path).read_text()
     except OSError as err:
         raise ConfigError(f"{path}: cannot read ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (expected YAML)") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
@@ -140,30 +144,24 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
             return False
         raise ConfigError(f"{path}: must be true or false, got {value!r}")
     if kind is int:
-        if isinstance(value, bool):
+        number = _exact_int(value)
+        if number is None:
             raise ConfigError(f"{path}: must be an integer, got {value!r}")
-        if isinstance(value, int):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        if isinstance(value, str):
-            try:
-                number = float(value.replace("_", ""))
-            except ValueError:
-                number = math.nan
-            if math.isfinite(number) and number.is_integer():
-                return int(number)
-        raise ConfigError(f"{path}: must be an integer, got {value!r}")
+        if not -(2**63) <= number <= INT64_MAX:
+            raise ConfigError(
+                f"{path}: must be at most {INT64_MAX:,} (a 64-bit integer), got {value}"
+            )
+        return number
     if kind is float:
         if isinstance(value, bool):
             raise ConfigError(f"{path}: must be a number, got {value!r}")
         try:
-            number = float(value)
+            real = float(value)
         except (TypeError, ValueError):
             raise ConfigError(f"{path}: must be a number, got {value!r}") from None
-        if not math.isfinite(number):
+        if not math.isfinite(real):
             raise ConfigError(f"{path}: must be a finite number, got {value!r}")
-        return number
+        return real
     if kind is str:
         if isinstance(value, (dict, list)):
             raise ConfigError(f"{path}: must be a string, got {value!r}")
@@ -171,9 +169,34 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
     raise ConfigError(f"{path}: unsupported config type {kind!r}")
 
 
-def to_dict(config: Any) -> dict[str, Any]:
-    """A plain nested dict of a config (what ``config.yaml`` holds)."""
-    return dataclasses.asdict(config)
+INT64_MAX = 2**63 - 1
+"""The largest integer setting: counters and seeds are 64-bit in torch and in checkpoints."""
+
+
+def _exact_int(value: Any) -> int | None:
+    """An integer from YAML or a command-line string, exactly (``10_000_000``, ``1e6`` and
+    ``2.0`` are integers; ``1.5`` and ``true`` are not), or None. Digits are parsed as
+    integers, never through a float, so a large value is never rounded."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return int(value) if value.is_integer() else None
+    if not isinstance(value, str):
+        return None
+    text = value.strip().replace("_", "")
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        exact = decimal.Decimal(text)
+    except decimal.InvalidOperation:
+        return None
+    if not exact.is_finite() or exact != exact.to_integral_value():
+        return None
+    return int(exact)
 
 
 def _join(path: str, name: str) -> str:
@@ -189,6 +212,15 @@ def _join(path: str, name: str) -> str:
 @dataclasses.dataclass(frozen=True)
 class EnvSettings(SpreadConfig):
     """The task (every ``SpreadConfig`` field) and where it runs."""
+
+    ROLES: ClassVar[dict[str, Role]] = {
+        **dict.fromkeys((f.name for f in dataclasses.fields(SpreadConfig)), Role.FIXED),
+        "backend": Role.FIXED,
+        "device": Role.PLACEMENT,  # env state and generators differ per device type
+        "dtype": Role.FIXED,
+        "compile": Role.LOGGING,  # the same numbers, compiled or not
+    }
+    """Every task key defines the env a run trained on: none may change on resume."""
 
     backend: str = "torch"
     """torch (the batched SpreadEnv) or pettingzoo (mpe2 + SuperSuit, the paper's pipeline)."""
@@ -214,6 +246,11 @@ class EnvSettings(SpreadConfig):
 @dataclasses.dataclass(frozen=True)
 class TrainSettings:
     """Budget, evaluation and checkpoint cadence (the same keys for every algorithm)."""
+
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        ("checkpoint_every", "keep_checkpoints"), Role.LOGGING
+    )
+    """How often a run is made safe does not change what it learns."""
 
     env_steps: int = 10_000_000
     """Total joint env steps over all parallel envs (one joint step: every agent acts once)."""
@@ -244,6 +281,8 @@ class TrainSettings:
 class LogSettings:
     """What a run reports while it runs."""
 
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(("progress", "tensorboard"), Role.LOGGING)
+
     progress: str = "auto"
     """auto (a live bar on a terminal, plain lines otherwise), bar, lines or off."""
     tensorboard: bool = False
@@ -259,6 +298,8 @@ class LogSettings:
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
     """Everything a run needs: ``config.yaml`` in a run directory is this, resolved."""
+
+    ROLES: ClassVar[dict[str, Role]] = {"algo_name": Role.FIXED, "seed": Role.PLACEMENT}
 
     algo_name: str
     algo: Any
@@ -278,6 +319,51 @@ class RunConfig:
             "train": dataclasses.asdict(self.train),
             "log": dataclasses.asdict(self.log),
         }
+
+    def key_roles(self) -> dict[str, Role]:
+        """Every dotted key of ``to_dict`` and its ``Role`` (``spreadlab.roles``)."""
+        algo = {f"algo.{k}": role for k, role in roles(type(self.algo)).items()}
+        return {**section_roles(), **algo}
+
+
+def resume_changes(old: RunConfig, new: RunConfig) -> list[str]:
+    """The keys fixed on resume (``Role.fixed_on_resume``) whose values differ: a run may not
+    continue with them changed."""
+    before, after = flatten(old.to_dict()), flatten(new.to_dict())
+    keys = {**old.key_roles(), **new.key_roles()}
+    return [k for k, role in keys.items() if role.fixed_on_resume and before.get(k) != after.get(k)]
+
+
+def same_run_changes(old: RunConfig, new: RunConfig) -> list[str]:
+    """The keys, ``Role.LOGGING`` aside, whose values differ: a sweep keeps an existing run
+    directory only when this is empty (how a run reports does not change what it is)."""
+    before, after = flatten(old.to_dict()), flatten(new.to_dict())
+    keys = {**old.key_roles(), **new.key_roles()}
+    return [k for k, role in keys.items() if role is not Role.LOGGING
+            and before.get(k) != after.get(k)]  # fmt: skip
+
+
+def experiment_settings(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A saved ``config.yaml`` (a plain mapping), flat, without the keys that do not define the
+    experiment (``Role.defines_experiment``): runs with equal settings are seeds of one
+    experiment, wherever and however they ran. Needs no algorithm: algorithm keys all define
+    the experiment (a test holds every registered config to that)."""
+    known = section_roles()
+    return {
+        key: value
+        for key, value in flatten(dict(config)).items()
+        if known.get(key, Role.EXPERIMENT).defines_experiment
+    }
+
+
+def section_roles() -> dict[str, Role]:
+    """The roles of every key outside ``algo`` (and of ``algo.name``), by dotted key, in the
+    order a reader looks for them: top level, env, train, log."""
+    top = roles(RunConfig)
+    out = {"algo.name": top["algo_name"], "preset": top["preset"], "seed": top["seed"]}
+    for section, cls in (("env", EnvSettings), ("train", TrainSettings), ("log", LogSettings)):
+        out.update({f"{section}.{k}": role for k, role in roles(cls).items()})
+    return out
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -356,8 +442,8 @@ def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
     if name not in ALGOS:
         raise ConfigError(f"algo: unknown algorithm {name!r} (known: {', '.join(ALGOS)})")
     seed = coerce(int, merged.get("seed", 0), "seed")
-    if not 0 <= seed <= 2**63 - 1:
-        raise ConfigError(f"seed: must be in 0..2**63-1, got {seed}")
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"seed: must be in 0..{MAX_SEED}, got {seed}")
     return RunConfig(
         algo_name=name,
         algo=build(ALGOS[name].config, algo_values, "algo"),

@@ -76,9 +76,13 @@ class Progress:
             self.stream.flush()
 
     def message(self, text: str) -> None:
-        """A line of its own (after the bar, if one is showing)."""
-        if self.mode == "off":
-            return
+        """A line of its own (after the bar, if one is showing); none with mode ``off``."""
+        if self.mode != "off":
+            self.notice(text)
+
+    def notice(self, text: str) -> None:
+        """A line of its own whatever the mode: what a user must hear of even with progress
+        off (a checkpoint skipped, rows that could not be kept, why a run stopped)."""
         self.close()
         self.stream.write(f"spreadlab: {text}\n")
         self.stream.flush()

@@ -25,13 +25,12 @@ from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
-from spreadlab.common.checkpoint import atomic_write
 from spreadlab.config import RunConfig, resolve
 from spreadlab.envs.spread import SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
-from spreadlab.sweep import Job, run_jobs
-from spreadlab.training import to_json
+from spreadlab.jobs import Job, run_jobs
+from spreadlab.rundir import write_json
 
 PRESETS = ("paper", "fast")
 FAST_ENV_STEPS = 5_000_000
@@ -183,7 +182,7 @@ def reproduce(
     intro = claims_html(rows, {p: seeds for p in PRESETS}, budgets)
     claims = {row[0]: {"paper": row[1], "paper_preset": row[2], "fast_preset": row[3],
                        "random": row[4]} for row in rows}  # fmt: skip
-    atomic_write(out / "claims.json", (to_json(claims, indent=2) + "\n").encode())
+    write_json(out / "claims.json", claims)
     page = build_report(
         [run_dir(out, c) for c in configs],
         out / "report.html",

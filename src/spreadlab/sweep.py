@@ -1,382 +1,25 @@
-"""Many runs into one folder: train what is missing, keep what finished, resume what stopped.
+"""``spreadlab sweep``: a grid of algorithms x seeds x scenarios x settings, from one YAML.
 
-``reproduce`` and ``compare`` are plans of runs (a ``Job`` each: a resolved config and its run
-directory) handed to ``run_jobs``. Before anything trains, every run directory that already holds a
-run must hold this very config (``log.*`` aside), so a folder of other runs is never mixed in or
-overwritten; a rerun of the same command skips the finished runs and resumes interrupted ones.
-With ``jobs > 1`` the runs train in that many worker processes at once, each on its share of the
-CPU threads (wall-clock figures of such runs are then per process, not of the machine alone).
+The spec (``SWEEP.yaml``, ``docs/sweeps.md``) becomes a plan of runs ``OUT/<algo>/<scenario>/
+<key=value,...>/s<seed>`` and an index ``OUT/sweep.json`` of every run's swept values, which
+``spreadlab report OUT --by KEY`` reads; ``spreadlab.jobs`` trains the plan (local processes or
+Ray), keeping finished runs and resuming stopped ones.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import os
-import signal
-import time
+import itertools
+import json
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from spreadlab.common.checkpoint import atomic_write
-from spreadlab.common.errors import first_line
-from spreadlab.config import ConfigError, RunConfig, load_saved, load_yaml, resolve
-from spreadlab.training import EXIT_INTERRUPTED, EXIT_OK, RunError, RunPaths, read_status, train_run
-
-
-@dataclass(frozen=True)
-class Job:
-    """One run of a plan."""
-
-    label: str
-    """How progress lines name it (``qmix seed 2``)."""
-    group: str
-    """Runs of one group take about as long (the ETA averages within a group)."""
-    cfg: RunConfig
-    run_dir: Path
-
-
-def check_existing(job: Job, failed_ok: bool = False) -> None:
-    """A run already in ``job.run_dir`` must be this very config (then it is kept or resumed);
-    one that failed earlier is refused unless ``failed_ok`` (a sweep reports it and goes on)."""
-    paths = RunPaths(job.run_dir)
-    if not paths.config.is_file():
-        return
-    try:
-        saved = resolve(load_saved(paths.config), [])
-    except ConfigError as err:
-        raise RunError(f"{job.run_dir} holds a run this version cannot read ({err})") from None
-    old, new = saved.to_dict(), job.cfg.to_dict()
-    old.pop("log", None), new.pop("log", None)  # how a run reports does not change what it is
-    changed = differences(old, new)
-    if changed:
-        raise RunError(
-            f"{job.run_dir} holds a run with other settings ({', '.join(changed)}); "
-            "use another --out, the same settings as before, or remove it"
-        )
-    status = read_status(paths)
-    if status.get("status") == "failed" and not failed_ok:
-        reason = status.get("reason", "see its status.json")
-        raise RunError(f"{job.run_dir} failed earlier ({reason}); remove it to train it again")
-
-
-def differences(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two nested dicts."""
-    keys = []
-    for key in sorted(set(old) | set(new)):
-        a, b = old.get(key), new.get(key)
-        if isinstance(a, dict) and isinstance(b, dict):
-            keys += differences(a, b, f"{prefix}{key}.")
-        elif a != b:
-            keys.append(f"{prefix}{key}")
-    return keys
-
-
-def run_jobs(
-    jobs: list[Job],
-    say: Callable[[str], None],
-    workers: int | None = 1,
-    keep_going: bool = False,
-    on_start: Callable[[], None] | None = None,
-    pool: Callable[[], Pool] | None = None,
-) -> list[str]:
-    """Train every job that has not finished, ``workers`` at once (None: one per CPU), in
-    this process and local workers, or on the ``pool`` made (once there is work) by the given
-    factory. Without ``keep_going`` the first failure is a RunError; with it, every failure
-    (one line each, also of runs that failed earlier) is returned once the others are done.
-    ``on_start`` runs once every job has been checked and before any trains (to write an index
-    of the runs)."""
-    for job in jobs:  # refuse before training anything
-        check_existing(job, failed_ok=keep_going)
-    if on_start is not None:
-        on_start()
-    todo, failures = [], []
-    for index, job in enumerate(jobs):
-        label = f"[{index + 1}/{len(jobs)}] {job.label}"
-        status = read_status(RunPaths(job.run_dir))
-        if status.get("status") == "finished":
-            say(f"{label}: finished earlier, kept ({job.run_dir})")
-        elif status.get("status") == "failed":  # only with keep_going (check_existing)
-            reason = status.get("reason", "see its status.json")
-            failures.append(f"{label} failed earlier ({reason}); remove {job.run_dir} to retry")
-            say(failures[-1])
-        else:
-            todo.append((label, job))
-    durations: dict[str, list[float]] = {}
-    if pool is not None:
-        if not todo:
-            return failures
-        made = pool()
-        return failures + _parallel(todo, say, workers or made.cpus, durations, keep_going, made)
-    workers = workers or cpu_count()
-    if workers <= 1 or len(todo) <= 1:
-        for i, (label, job) in enumerate(todo):
-            say(f"{label}: training {job.cfg.train.env_steps:,} env steps into {job.run_dir}")
-            t0 = time.perf_counter()
-            run = functools.partial(_train, job.cfg, job.run_dir, 0)
-            if not _settle(label, job, run, keep_going, failures, say):
-                continue
-            durations.setdefault(job.group, []).append(time.perf_counter() - t0)
-            eta = _eta(todo[i + 1 :], durations)
-            say(f"{label}: done in {durations[job.group][-1]:.0f} s; {eta}")
-        return failures
-    return failures + _parallel(todo, say, workers, durations, keep_going)
-
-
-def _settle(
-    label: str,
-    job: Job,
-    outcome: Callable[[], int],
-    keep_going: bool,
-    failures: list[str],
-    say: Callable[[str], None],
-) -> bool:
-    """Whether the run ``outcome()`` finished; a failure raises, or with ``keep_going`` is
-    recorded in ``failures`` (and said) instead."""
-    try:
-        _finish(label, job, outcome())
-    except Exception as err:
-        if not keep_going:
-            raise
-        failures.append(_failure(label, job, err))
-        say(failures[-1])
-        return False
-    return True
-
-
-def _failure(label: str, job: Job, err: Exception) -> str:
-    if isinstance(err, RunError):
-        return str(err)
-    return f"{label} crashed ({first_line(err)}); see {job.run_dir}/status.json"
-
-
-def cpu_count() -> int:
-    """CPUs this process may use (its affinity, e.g. a container's share), not the machine's."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def _parallel(
-    todo: list[tuple[str, Job]],
-    say: Callable[[str], None],
-    workers: int,
-    durations: dict[str, list[float]],
-    keep_going: bool = False,
-    pool: Pool | None = None,
-) -> list[str]:
-    """``todo`` on ``pool`` (default: ``workers`` local processes), ``workers`` runs at once. If
-    one fails, or this process is interrupted or sent SIGTERM, the runs in progress are told to
-    stop (each checkpoints first, resumable) before the error is reported, so no run is left
-    training unsupervised."""
-    pool = pool if pool is not None else LocalPool(workers)
-    threads = pool.threads_per_run(workers)
-    failures: list[str] = []
-    pending = list(todo)
-    running: dict[Future[int], tuple[str, Job, float]] = {}
-    try:
-        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-    except ValueError:  # not the main thread: SIGTERM stays as it was
-        previous = None
-    try:
-        while pending or running:
-            while pending and len(running) < workers:
-                label, job = pending.pop(0)
-                # Workers print nothing: their bars would interleave; this process reports.
-                log = dataclasses.replace(job.cfg.log, progress="off")
-                cfg = dataclasses.replace(job.cfg, log=log)
-                say(f"{label}: training {cfg.train.env_steps:,} env steps into {job.run_dir}")
-                future = pool.submit(cfg, job.run_dir.absolute(), threads)
-                running[future] = (label, job, time.perf_counter())
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for future in done:
-                label, job, t0 = running.pop(future)
-                if not _settle(label, job, future.result, keep_going, failures, say):
-                    continue
-                durations.setdefault(job.group, []).append(time.perf_counter() - t0)
-                left = pending + [(v[0], v[1]) for v in running.values()]
-                eta = _eta(left, durations, workers)
-                say(f"{label}: done in {durations[job.group][-1]:.0f} s; {eta}")
-    except BaseException:
-        if running:
-            say(f"stopping {len(running)} run(s) in progress (each checkpoints first)")
-        pool.stop()
-        raise
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-    pool.close()
-    return failures
-
-
-class Pool:
-    """Where the runs of ``_parallel`` train: ``submit`` one, ``stop`` all (each checkpoints and
-    exits, resumable), ``close`` once all are done. ``cpus``: how many it has."""
-
-    cpus: int = 1
-
-    def threads_per_run(self, workers: int) -> int:
-        return max(1, cpu_count() // workers)
-
-    def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
-        raise NotImplementedError
-
-    def stop(self) -> None:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-
-class LocalPool(Pool):
-    """Worker processes on this machine (spawned, so each starts clean of this one's state)."""
-
-    def __init__(self, workers: int) -> None:
-        self.cpus = cpu_count()
-        self._pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
-
-    def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
-        return self._pool.submit(_train, cfg, run_dir, threads)
-
-    def stop(self) -> None:
-        for process in list(getattr(self._pool, "_processes", {}).values()):
-            if process.is_alive():
-                process.terminate()  # SIGTERM: the worker's train_run checkpoints and exits
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True)
-
-
-class RayPool(Pool):
-    """Ray tasks, one per run, each asking for ``threads`` CPUs: on a local Ray started here, or
-    on the cluster at ``address``. Every node must have spreadlab installed and see the output
-    folder at the same path (a shared file system), since each run writes its own directory."""
-
-    STOP_WAIT_S = 300
-
-    def __init__(self, address: str | None, say: Callable[[str], None]) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise RunError(
-                "the ray backend needs Ray: pip install 'spreadlab[ray]' (or use --backend local)"
-            ) from None
-        import logging
-
-        self._ray = ray
-        self._started = not ray.is_initialized()
-        if self._started:
-            options: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False}
-            try:
-                if address:
-                    ray.init(address=address, **options)
-                else:  # a new local instance, even if RAY_ADDRESS names a cluster
-                    ray.init(address="local", num_cpus=cpu_count(), include_dashboard=False,
-                             object_store_memory=100 * 2**20, **options)  # fmt: skip
-            except Exception as err:
-                where = f"the Ray cluster at {address}" if address else "a local Ray"
-                raise RunError(f"could not start {where}: {first_line(err)}") from None
-        nodes = [n for n in ray.nodes() if n.get("Alive")]
-        cpus = [int(n.get("Resources", {}).get("CPU", 0)) for n in nodes]
-        self.cpus, self._largest = sum(cpus), max(cpus, default=0)
-        if self._largest < 1:
-            self.close()
-            raise RunError("the Ray cluster has no CPUs to train on")
-        self._say = say
-        where = f"Ray cluster at {address}" if address else "local Ray"
-        say(f"{where}: {len(nodes)} node(s), {self.cpus} CPU(s)")
-        self._task = ray.remote(_train)
-        self._refs: dict[Future[int], Any] = {}
-
-    def threads_per_run(self, workers: int) -> int:
-        # A task must fit on one node: never ask for more CPUs than the largest has.
-        return max(1, min(self.cpus // workers, self._largest))
-
-    def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
-        ref = self._task.options(num_cpus=threads, max_retries=0).remote(cfg, run_dir, threads)
-        future: Future[int] = Future()
-
-        def settle(done: Future[int]) -> None:
-            self._refs.pop(future, None)
-            try:
-                future.set_result(done.result())
-            except Exception as err:  # a RayTaskError carries the run's own error as its cause
-                future.set_exception(getattr(err, "cause", None) or err)
-
-        self._refs[future] = ref
-        ref.future().add_done_callback(settle)
-        return future
-
-    def stop(self) -> None:
-        refs = list(self._refs.values())
-        try:
-            for ref in refs:
-                self._ray.cancel(ref)  # SIGINT in the task: train_run checkpoints and returns
-            if refs:
-                _, late = self._ray.wait(refs, num_returns=len(refs), timeout=self.STOP_WAIT_S)
-                if late:
-                    self._say(f"{len(late)} run(s) did not stop within {self.STOP_WAIT_S} s; "
-                              "they resume from their last checkpoint")  # fmt: skip
-        finally:
-            self.close()
-
-    def close(self) -> None:
-        if self._started:
-            self._ray.shutdown()
-
-
-def _raise_interrupt(signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-def _train(cfg: RunConfig, run_dir: Path, threads: int) -> int:
-    """One run (in this process, or in a worker with ``threads`` CPU threads)."""
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
-    return train_run(cfg, run_dir, resume=RunPaths(run_dir).config.is_file())
-
-
-def _finish(label: str, job: Job, code: int) -> None:
-    if code == EXIT_INTERRUPTED:
-        raise RunError(f"{label} was interrupted; run the same command again to resume it")
-    if code != EXIT_OK:
-        reason = read_status(RunPaths(job.run_dir)).get("reason", "see its status.json")
-        raise RunError(f"{label} failed ({reason}); remove {job.run_dir} to train it again")
-
-
-def _eta(
-    remaining: list[tuple[str, Job]], durations: dict[str, list[float]], workers: int = 1
-) -> str:
-    """Time left, from the mean duration of the finished runs of each group (a rough figure:
-    runs in progress count whole, and ``workers`` runs go at once)."""
-    if not remaining:
-        return "all runs done"
-    known, longest, unknown = 0.0, 0.0, set()
-    for _, job in remaining:
-        done = durations.get(job.group)
-        if done:
-            known += sum(done) / len(done)
-            longest = max(longest, sum(done) / len(done))
-        else:
-            unknown.add(job.group)
-    known = max(known / workers, longest)
-    minutes = f"about {known / 60:.0f} min" if known >= 60 else "under a minute"
-    text = f"{minutes} left" if known else "time left:"
-    if unknown:
-        names = ", ".join(sorted(unknown))
-        text += f"{' plus' if known else ''} the {names} runs (timed after their first)"
-    return text
-
-
-# ----------------------------------------------------------------------------- spreadlab sweep
+from spreadlab.algos import ALGOS, VARIANTS
+from spreadlab.common.files import atomic_write
+from spreadlab.config import ConfigError, load_yaml, resolve
+from spreadlab.jobs import Job, RayPool, run_jobs
 
 SWEEP_KEYS = ("algos", "seeds", "budget", "scenarios", "grid", "settings")
 
@@ -395,9 +38,6 @@ class SweepSpec:
 
 def load_spec(path: str | Path) -> SweepSpec:
     """A SWEEP.yaml, checked: every error is a ConfigError naming the key."""
-    from spreadlab.algos import ALGOS
-    from spreadlab.compare import VARIANTS
-
     data = load_yaml(path)
     unknown = sorted(set(data) - set(SWEEP_KEYS))
     if unknown:
@@ -453,10 +93,6 @@ def load_spec(path: str | Path) -> SweepSpec:
     )
 
 
-def _count(value: Any, minimum: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
-
-
 def _pair(key: str, value: Any) -> str:
     return f"{key}={'none' if value is None else value}"
 
@@ -464,10 +100,6 @@ def _pair(key: str, value: Any) -> str:
 def plan_sweep(spec: SweepSpec, out: Path) -> tuple[list[Job], list[dict[str, Any]]]:
     """The runs of a sweep and, for each, the values of every swept dimension (``sweep.json``):
     ``OUT/<algo>/<scenario>/<key=value,...>/s<seed>``."""
-    import itertools
-
-    from spreadlab.compare import VARIANTS
-
     keys = list(spec.grid)
     combos = list(itertools.product(*spec.grid.values())) if keys else [()]
     jobs, rows = [], []
@@ -514,8 +146,6 @@ def run_sweep(
         raise ConfigError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
     if address and backend != "ray":
         raise ConfigError("--address joins a Ray cluster: it needs --backend ray")
-    import json
-
     jobs, rows = plan_sweep(spec, out)
     body = {"dimensions": ["algo", "scenario", *spec.grid], "runs": rows}
 

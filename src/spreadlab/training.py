@@ -1,36 +1,36 @@
 """The training driver: one loop for every registered algorithm, writing a run directory.
 
-Run directory (DESIGN.md): ``config.yaml`` (the resolved config), ``metrics.jsonl`` (one row per
-iteration, keys ``iteration`` and ``train/``, ``loss/``, ``eval/``, ``time/``), ``checkpoints/``
-(atomic, verified; ``spreadlab.common.checkpoint``), ``eval/`` (the final evaluation's episodes
-and metrics), ``status.json`` (running | finished | failed with reason | interrupted).
+Run directory (``docs/run-directory.md``; read and written through ``spreadlab.rundir``):
+``config.yaml`` (the resolved config), ``metrics.jsonl`` (one row per iteration, keys
+``iteration`` and ``train/``, ``loss/``, ``eval/``, ``time/``), ``checkpoints/`` (atomic,
+verified; ``spreadlab.common.checkpoint``), ``eval/`` (the final evaluation's episodes and
+metrics), ``status.json`` (running | finished | failed with reason | interrupted).
 
 Exact resume: a checkpoint is taken after an iteration's row is on disk and holds the trainer, the
 env, every generator and the iteration count. Resuming drops the rows written after that
 checkpoint and replays from it, so a run killed at any moment and resumed writes the same rows
-(``time/`` keys aside) as one never interrupted.
+(``time/`` keys aside) as one never interrupted. Nothing already written is lost: one process at a
+time holds a run directory (``rundir.RunLock``), a resume that finds no usable checkpoint refuses
+to start over unless told to (and then keeps the old rows beside the new), and a resume whose
+newest checkpoint is ahead of the whole rows goes back to one the rows cover.
 """
 
 from __future__ import annotations
 
-import io
-import json
 import math
-import os
 import signal
 import time
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
 import torch
-import yaml
 
-from spreadlab.algos import ALGOS
+from spreadlab.algos import ALGOS, Trainer
 from spreadlab.common.checkpoint import (
     CheckpointError,
-    atomic_write,
     latest_valid,
+    list_checkpoints,
+    load_checkpoint,
     rng_states,
     save_checkpoint,
     set_rng_states,
@@ -38,114 +38,35 @@ from spreadlab.common.checkpoint import (
 from spreadlab.common.errors import first_line
 from spreadlab.config import RunConfig
 from spreadlab.envs import make_env
+from spreadlab.envs.spread import MAX_SEED
 from spreadlab.eval.metrics import Episodes, compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.progress import Progress
+from spreadlab.rundir import (
+    RunDirError,
+    RunLock,
+    RunPaths,
+    append_row,
+    keep_copy,
+    read_rows,
+    read_status,
+    save_episodes,
+    to_json,
+    write_config,
+    write_json,
+    write_rows,
+    write_status,
+)
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
-RESUME_FIXED_KEYS = (
-    "algo_name",
-    "seed",
-    "env.n_agents",
-    "env.n_landmarks",
-    "env.local_ratio",
-    "env.max_cycles",
-    "env.continuous_actions",
-    "env.num_landmark_neighbors",
-    "env.num_agent_neighbors",
-    "env.landmark_speed",
-    "env.delivery_hold",
-    "env.delivery_reward",
-    "env.obs_noise",
-    "env.action_delay",
-    "env.accel_spread",
-    "env.max_speed",
-    "env.speed_spread",
-    "env.backend",
-    "env.device",
-    "env.dtype",
-    "algo.num_envs",
-    "algo.rollout_steps",
-    "algo.hidden",
-    "algo.layers",
-    "algo.activation",
-    "algo.share_parameters",
-    "algo.agent_ids",
-    "algo.centralized_critic",
-    "algo.critic_heads",
-    "algo.normalize_obs",
-    "algo.sort_entities",
-    "algo.value_norm",
-    "algo.normalize_rewards",
-    "algo.buffer_episodes",
-    "algo.mixing_embed",
-    "algo.hypernet_hidden",
-    "algo.horizon",
-    "algo.collision_weight",
-)
-"""Keys a resumed run must keep: they define the env, the networks (or a reference policy), the
-step count or the evaluation episodes. Others (a larger ``train.env_steps``, ``log.*``, learning
-rates) may change."""
 
 
-class RunError(ValueError):
+class RunError(RunDirError):
     """A run that cannot start or resume as asked (reported as one line, exit status 2)."""
 
 
-class RunPaths:
-    """The files of a run directory (DESIGN.md, "Run directory")."""
-
-    def __init__(self, root: Path) -> None:
-        self.root = root
-        self.config = root / "config.yaml"
-        self.metrics = root / "metrics.jsonl"
-        self.status = root / "status.json"
-        self.checkpoints = root / "checkpoints"
-        self.eval = root / "eval"
-
-
-def to_json(value: Any, indent: int | None = None) -> str:
-    """Strict JSON: non-finite floats (a metric with no data, e.g. time_to_success) become null."""
-    return json.dumps(_finite_or_none(value), indent=indent, allow_nan=False)
-
-
-def _finite_or_none(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_none(v) for v in value]
-    return value
-
-
-def write_status(paths: RunPaths, state: str, **extra: Any) -> None:
-    body = {"status": state, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra}
-    atomic_write(paths.status, (to_json(body, indent=2) + "\n").encode())
-
-
-def read_status(paths: RunPaths) -> dict[str, Any]:
-    try:
-        return dict(json.loads(paths.status.read_text()))
-    except (OSError, ValueError):
-        return {}
-
-
-def architecture_changes(old: RunConfig, new: RunConfig) -> list[str]:
-    """The ``RESUME_FIXED_KEYS`` that differ between two configs."""
-
-    def get(cfg: RunConfig, key: str) -> Any:
-        node: Any = cfg
-        for part in key.split("."):
-            # An algo.* key belongs to some algorithms only; any other must exist.
-            node = getattr(node, part, None) if key.startswith("algo.") else getattr(node, part)
-        return node
-
-    return [k for k in RESUME_FIXED_KEYS if get(old, k) != get(new, k)]
-
-
 def evaluate(
-    trainer: Any, cfg: RunConfig, episodes: int, greedy: bool, salt: int
+    trainer: Trainer, cfg: RunConfig, episodes: int, greedy: bool, salt: int
 ) -> tuple[Episodes, dict[str, float]]:
     """Score the trainer's current policy on fresh, seeded episodes (same every time for a seed).
 
@@ -155,41 +76,13 @@ def evaluate(
     generator = None
     if not greedy:
         device = torch.device(cfg.env.device)
-        generator = torch.Generator(device=device).manual_seed((cfg.seed * 7919 + salt) % 2**63)
+        seed = (cfg.seed * 7919 + salt) % (MAX_SEED + 1)
+        generator = torch.Generator(device=device).manual_seed(seed)
     policy = trainer.policy(greedy=greedy, generator=generator)
     recorded = rollout_episodes(
         policy, cfg.env.task(), episodes, seed=cfg.seed, device=cfg.env.device
     )
     return recorded, compute_metrics(recorded).summary()
-
-
-def save_episodes(path: Path, episodes: Episodes) -> None:
-    """Evaluation episodes as one compressed archive (positions, actions, rewards, probs)."""
-    arrays = {
-        "agent_pos": episodes.agent_pos,
-        "landmark_pos": episodes.landmark_pos,
-        "rewards": episodes.rewards,
-        "actions": episodes.actions,
-    }
-    for name in ("probs", "deliveries", "delivery_steps"):
-        if getattr(episodes, name) is not None:
-            arrays[name] = getattr(episodes, name)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    atomic_write(path, buffer.getvalue())
-
-
-def load_episodes(path: Path) -> Episodes:
-    with np.load(path) as data:
-        return Episodes(
-            agent_pos=data["agent_pos"],
-            landmark_pos=data["landmark_pos"],
-            rewards=data["rewards"],
-            actions=data["actions"],
-            probs=data.get("probs"),
-            deliveries=data.get("deliveries"),
-            delivery_steps=data.get("delivery_steps"),
-        )
 
 
 class _Stop:
@@ -212,21 +105,6 @@ class _Stop:
         self.signal = signum
 
 
-def _metrics_rows(path: Path) -> list[dict[str, Any]]:
-    rows = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except ValueError:
-                break  # a torn last line (killed mid-write): everything after it is gone too
-    return rows
-
-
-def _rewrite_metrics(path: Path, rows: list[dict[str, Any]]) -> None:
-    atomic_write(path, "".join(to_json(r) + "\n" for r in rows).encode())
-
-
 def _non_finite_loss(row: dict[str, float]) -> str | None:
     for key, value in row.items():
         if key.startswith("loss/") and isinstance(value, float) and not math.isfinite(value):
@@ -240,54 +118,135 @@ def train_run(
     resume: bool = False,
     stream: TextIO | None = None,
     write_config: bool = False,
+    restart: bool = False,
 ) -> int:
     """Train ``cfg`` into ``run_dir`` (or continue it with ``resume``); returns the exit status.
 
     Everything that can reject the request (the directory, the config, the trainer, the
-    checkpoint) is checked before anything is written. ``write_config`` (with ``resume``) replaces
-    config.yaml by ``cfg`` once the checkpoint has loaded, for overrides such as a larger budget.
+    checkpoint, another process training there) is checked before anything is written.
+    ``write_config`` (with ``resume``) replaces config.yaml by ``cfg`` once the checkpoint has
+    loaded, for overrides such as a larger budget. ``restart`` (with ``resume``) trains a run
+    that has no usable checkpoint again from the start, keeping its old rows in
+    ``metrics.jsonl.before-restart-<time>``.
     """
     paths = RunPaths(run_dir)
     if paths.root.exists() and not paths.root.is_dir():
         raise RunError(f"{run_dir} exists and is not a directory")
-    if not resume and paths.root.exists() and any(paths.root.iterdir()):
-        raise RunError(
-            f"{run_dir} already holds a run; use --resume {run_dir} or another --run-dir"
-        )
+    if not resume:
+        _check_empty(paths)
     writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
     trainer = build_trainer(cfg)
     say = Progress(
         cfg.log.progress, total=trainer.iterations * trainer.steps_per_iteration, stream=stream
     )
-    rows: list[dict[str, Any]] = []
-    if resume:
-        found = latest_valid(paths.checkpoints)
-        if found is None:
-            say.message("no valid checkpoint: starting from the beginning")
-        else:
-            path, payload, refused = found
-            for reason in refused:
-                say.message(f"skipping {reason}")
-            try:
-                trainer.load_state_dict(payload["trainer"])
-                set_rng_states(payload["rng"])
-            except (KeyError, ValueError, RuntimeError) as err:
-                raise RunError(
-                    f"{path.name} does not fit this config ({first_line(err)})"
-                ) from None
-            say.message(f"resuming from {path.name} (iteration {trainer.iteration})")
-        rows = [
-            r for r in _metrics_rows(paths.metrics) if r.get("iteration", 0) <= trainer.iteration
-        ]
+    with RunLock(paths):
+        if not resume:
+            _check_empty(paths)  # again, now that no other process can start here
+        rows = _resume(paths, trainer, say, restart) if resume else []
+        try:
+            if not resume or write_config:
+                _write_config(paths, cfg)
+            write_rows(paths.metrics, rows)
+        except OSError as err:
+            raise RunError(f"{run_dir}: cannot write ({err.strerror or err})") from None
+        if not resume:
+            say.message(f"run directory {run_dir}")
+        return _train(cfg, paths, trainer, say, writer_class)
+
+
+def _write_config(paths: RunPaths, cfg: RunConfig) -> None:
+    write_config(paths, cfg.to_dict())
+
+
+def _check_empty(paths: RunPaths) -> None:
+    """A new run needs a new or empty directory (a lock file left by a run that never wrote
+    anything aside)."""
+    if not paths.root.is_dir():
+        return
+    others = [p for p in paths.root.iterdir() if p != paths.lock]
+    if paths.is_run():
+        raise RunError(
+            f"{paths.root} already holds a run; use --resume {paths.root} or another --run-dir"
+        )
+    if others:
+        raise RunError(
+            f"{paths.root} holds other files (it is not a run directory); "
+            "use another --run-dir or an empty directory"
+        )
+
+
+def _resume(
+    paths: RunPaths, trainer: Trainer, say: Progress, restart: bool
+) -> list[dict[str, Any]]:
+    """Load the newest checkpoint the whole metrics rows cover into ``trainer`` and return the
+    rows up to it; refuse (RunError) where that would lose what is on disk."""
+    for stale in paths.remove_stale_temp_files():
+        say.notice(f"removed {stale.relative_to(paths.root)}, left by a writer that died")
+    read = read_rows(paths.metrics)
+    whole = _contiguous(read.rows)
+    if read.torn or len(whole) < len(read.rows):
+        where = "last row torn" if read.torn else f"rows after iteration {len(whole)} out of order"
+        say.notice(f"{paths.metrics.name}: {where}; keeping the {len(whole)} whole rows")
+    files = list_checkpoints(paths.checkpoints)
+    chosen: tuple[Path, dict[str, Any]] | None = None
+    refused = []
+    for path in reversed(files):
+        try:
+            payload = load_checkpoint(path)
+        except CheckpointError as err:
+            refused.append(str(err))
+            say.notice(f"skipping {err}")
+            continue
+        if chosen is None:
+            chosen = (path, payload)
+        if int(payload.get("iteration", -1)) <= len(whole):
+            chosen = (path, payload)
+            break
+    if chosen is None:
+        if files and not restart:
+            raise RunError(
+                f"{paths.root}: no usable checkpoint ({'; '.join(refused)}); its "
+                f"{len(read.rows)} metrics rows are kept. To train it again from the start: "
+                f"spreadlab train --resume {paths.root} --restart"
+            )
+        if restart:
+            kept = keep_copy(paths.metrics, "before-restart")
+            if kept is not None:
+                say.notice(f"restarting from iteration 0; the old rows are in {kept.name}")
+        else:  # killed before its first checkpoint: the same rows will be written again
+            say.notice("no checkpoint yet: starting from the beginning")
+        return []
+    path, payload = chosen
     try:
-        paths.root.mkdir(parents=True, exist_ok=True)
-        if not resume or write_config:
-            atomic_write(paths.config, yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
-        _rewrite_metrics(paths.metrics, rows)
-    except OSError as err:
-        raise RunError(f"{run_dir}: cannot write ({err.strerror or err})") from None
-    if not resume:
-        say.message(f"run directory {run_dir}")
+        trainer.load_state_dict(payload["trainer"])
+        set_rng_states(payload["rng"])
+    except (KeyError, ValueError, RuntimeError) as err:
+        raise RunError(f"{path.name} does not fit this config ({first_line(err)})") from None
+    if trainer.iteration > len(whole):
+        say.notice(
+            f"{paths.metrics.name} lacks the rows of iterations {len(whole) + 1}.."
+            f"{trainer.iteration} and no checkpoint before them verifies; they stay missing"
+        )
+    elif files and path != files[-1] and not refused:
+        say.notice(f"{path.name} is the newest checkpoint the whole rows cover")
+    say.notice(f"resuming from {path.name} (iteration {trainer.iteration})")
+    return whole[: trainer.iteration]
+
+
+def _contiguous(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of iterations 1, 2, ... up to the first gap or repeat."""
+    out: list[dict[str, Any]] = []
+    for row in rows:
+        if row.get("iteration") != len(out) + 1:
+            break
+        out.append(row)
+    return out
+
+
+def _train(
+    cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress, writer_class: Any
+) -> int:
+    """The loop and the final evaluation, with ``status.json`` kept true however it ends."""
     # purge_step hides events a killed run logged after its checkpoint (steps >= purge_step), as
     # its rows are dropped; the checkpoint's own row, at env_steps, stays.
     board = (
@@ -306,7 +265,7 @@ def train_run(
     except BaseException as err:
         state = "interrupted" if isinstance(err, KeyboardInterrupt) else "failed"
         if read_status(paths).get("status") == "running":
-            write_status(paths, state, reason=first_line(err), iteration=trainer.iteration)
+            _set_status(paths, say, state, reason=first_line(err), iteration=trainer.iteration)
         raise
     finally:
         say.close()
@@ -314,8 +273,25 @@ def train_run(
             board.close()
 
 
+def _set_status(paths: RunPaths, say: Progress, state: str, **extra: Any) -> None:
+    """``write_status``, and where even that fails (the disk is full) the same status written
+    over the old file in place, which needs no new blocks; said either way."""
+    try:
+        write_status(paths, state, **extra)
+        return
+    except OSError:
+        pass
+    try:
+        body = to_json({"status": state, "reason": str(extra.get("reason", ""))}) + "\n"
+        with open(paths.status, "r+b") as handle:
+            handle.write(body.encode())
+            handle.truncate()
+    except OSError as err:
+        say.notice(f"could not mark {paths.root} {state} ({err.strerror or err})")
+
+
 def _loop(
-    cfg: RunConfig, paths: RunPaths, trainer: Any, say: Progress, board: Any, stop: _Stop
+    cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress, board: Any, stop: _Stop
 ) -> int | None:
     """Iterate to the budget; an exit status if the run stops early, else None."""
     start = time.perf_counter()
@@ -327,8 +303,8 @@ def _loop(
             bad = _non_finite_loss(row)
             if bad is not None or not trainer.parameters_finite():
                 reason = f"non-finite {bad or 'parameters'} at iteration {trainer.iteration}"
-                write_status(paths, "failed", reason=reason, iteration=trainer.iteration)
-                say.message(f"failed: {reason}")
+                _set_status(paths, say, "failed", reason=reason, iteration=trainer.iteration)
+                say.notice(f"failed: {reason}")
                 return EXIT_FAILED
             i = trainer.iteration
             last = i == trainer.iterations
@@ -346,9 +322,7 @@ def _loop(
                 "time/elapsed_s": elapsed,
                 "time/env_steps_per_s": (trainer.env_steps - start_steps) / max(elapsed, 1e-9),
             }
-            log.write(to_json(row) + "\n")
-            log.flush()
-            os.fsync(log.fileno())
+            append_row(log, row)
             if board is not None:
                 for key, value in row.items():
                     if key != "iteration" and isinstance(value, float) and math.isfinite(value):
@@ -358,22 +332,23 @@ def _loop(
                 try:
                     _checkpoint(paths, trainer, cfg)
                 except CheckpointError as err:
-                    say.message(f"failed: {err}")
+                    _set_status(paths, say, "failed", reason=str(err), iteration=i)
+                    say.notice(f"failed: {err}")
                     return EXIT_FAILED
             say.update(trainer.env_steps, row, last_eval)
             if stop.signal is not None and not last:
                 name = signal.Signals(stop.signal).name
-                write_status(paths, "interrupted", iteration=i, reason=f"signal {name}")
-                say.message(f"interrupted at iteration {i}; continue with --resume {paths.root}")
+                _set_status(paths, say, "interrupted", iteration=i, reason=f"signal {name}")
+                say.notice(f"interrupted at iteration {i}; continue with --resume {paths.root}")
                 return EXIT_INTERRUPTED
     return None
 
 
-def _final_evaluation(cfg: RunConfig, paths: RunPaths, trainer: Any, say: Progress) -> None:
+def _final_evaluation(cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress) -> None:
     episodes, final = evaluate(trainer, cfg, cfg.train.final_eval_episodes, True, 0)
     paths.eval.mkdir(exist_ok=True)
     save_episodes(paths.eval / "final_greedy.npz", episodes)
-    atomic_write(paths.eval / "final_greedy.json", (to_json(final, indent=2) + "\n").encode())
+    write_json(paths.eval / "final_greedy.json", final)
     write_status(
         paths,
         "finished",
@@ -400,7 +375,7 @@ def _tensorboard_writer() -> Any:
     return SummaryWriter
 
 
-def build_trainer(cfg: RunConfig) -> Any:
+def build_trainer(cfg: RunConfig) -> Trainer:
     """The env and the algorithm's trainer for a resolved config (fresh, not yet trained)."""
     env_options = {"compile": cfg.env.compile, "check_actions": False}
     env = make_env(
@@ -415,7 +390,7 @@ def build_trainer(cfg: RunConfig) -> Any:
     return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 
 
-def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Any, RunConfig]:
+def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Trainer, RunConfig]:
     """The trainer of a run directory at its latest valid checkpoint, and the run's config.
 
     ``env_overrides`` (``env.*`` only, e.g. ``env.n_agents=10``) evaluate the policy on another
@@ -475,11 +450,13 @@ def evaluate_run(
     name = f"{'greedy' if greedy else 'sampled'}_{episodes}"
     name += "".join(f"_{pair.replace(' ', '')}" for pair in sorted(env_overrides or []))
     save_episodes(paths.eval / f"{name}.npz", recorded)
-    atomic_write(paths.eval / f"{name}.json", (to_json(summary, indent=2) + "\n").encode())
+    write_json(paths.eval / f"{name}.json", summary)
     return summary
 
 
-def _checkpoint(paths: RunPaths, trainer: Any, cfg: RunConfig) -> None:
+def _checkpoint(paths: RunPaths, trainer: Trainer, cfg: RunConfig) -> None:
+    """Save the trainer, every generator and the iteration; a CheckpointError if the run
+    cannot be made safe (a non-finite tensor, a full disk, permissions)."""
     try:
         save_checkpoint(
             paths.checkpoints,
@@ -487,11 +464,5 @@ def _checkpoint(paths: RunPaths, trainer: Any, cfg: RunConfig) -> None:
             {"trainer": trainer.state_dict(), "rng": rng_states(), "iteration": trainer.iteration},
             keep=cfg.train.keep_checkpoints,
         )
-    except CheckpointError as err:
-        write_status(paths, "failed", reason=str(err), iteration=trainer.iteration)
-        raise
-    except OSError as err:  # disk full, permissions: the run cannot be made safe
-        write_status(
-            paths, "failed", reason=f"checkpoint write: {err}", iteration=trainer.iteration
-        )
+    except OSError as err:
         raise CheckpointError(f"checkpoint write failed: {err}") from None

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from spreadlab.eval.metrics import Episodes
-from spreadlab.training import save_episodes
+from spreadlab.rundir import save_episodes
 
 N, T, E = 3, 5, 4
 

@@ -55,4 +55,16 @@ ALGOS: dict[str, Algo] = {
     ),
 }
 
-__all__ = ["ALGOS", "Algo"]
+VARIANTS: dict[str, tuple[str, tuple[str, ...], str]] = {
+    "ippo-ns": ("ippo", ("algo.share_parameters=false",), "IPPO, one network per agent"),
+    "ippo-local": (
+        "ippo",
+        ("algo.centralized_critic=false",),
+        "IPPO, each critic on its own observation (de Witt et al. 2020)",
+    ),
+}
+"""Names beside the registry's: an algorithm with other settings."""
+
+Trainer = Any
+
+__all__ = ["ALGOS", "VARIANTS", "Algo", "Trainer"]

@@ -14,7 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -31,11 +31,31 @@ from spreadlab.common.nets import (
 from spreadlab.common.returns import discounted_returns, episode_rows, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
+from spreadlab.roles import Role
 
 
 @dataclass(frozen=True)
 class IPPOConfig:
     """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset)."""
+
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        (
+            "num_envs",
+            "rollout_steps",
+            "hidden",
+            "layers",
+            "activation",
+            "share_parameters",
+            "agent_ids",
+            "centralized_critic",
+            "critic_heads",
+            "normalize_obs",
+            "sort_entities",
+            "value_norm",
+        ),
+        Role.FIXED,
+    )
+    """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
 
     num_envs: int = 256
     """Parallel envs per rollout."""

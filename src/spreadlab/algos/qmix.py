@@ -10,6 +10,7 @@ network V(s)), as in the paper (section 4.1). The training loop is ``spreadlab.a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -17,11 +18,17 @@ from torch import Tensor, nn
 from spreadlab.algos.qlearning import Mixer, QConfig, QTrainer
 from spreadlab.common import validation as check
 from spreadlab.envs.spread import BatchedEnv
+from spreadlab.roles import Role
 
 
 @dataclass(frozen=True)
 class QMIXConfig(QConfig):
     """QMIX's settings: every Q-learner's, and the mixer's sizes."""
+
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        ("mixing_embed", "hypernet_hidden"), Role.FIXED
+    )
+    """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
 
     target_tau: float = 0.001
     """Polyak step of the target networks per gradient step: ten times slower than the other

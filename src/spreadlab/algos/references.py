@@ -16,7 +16,7 @@ velocity it cannot see and assumes zero; it re-plans every step.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -34,11 +34,15 @@ from spreadlab.envs.spread import (
     BatchedEnv,
 )
 from spreadlab.eval.rollout import Policy
+from spreadlab.roles import Role
 
 
 @dataclass(frozen=True)
 class RandomConfig:
     """The uniform random policy (no settings that matter; ``num_envs`` is unused)."""
+
+    ROLES: ClassVar[dict[str, Role]] = {"num_envs": Role.FIXED}
+    """Keys a resumed run must keep (the env a checkpoint holds)."""
 
     num_envs: int = 1
     """Unused: references step no training env (kept so every algorithm has the key)."""
@@ -50,6 +54,11 @@ class RandomConfig:
 @dataclass(frozen=True)
 class ScriptedConfig:
     """The assignment-and-lookahead oracle."""
+
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        ("num_envs", "horizon", "collision_weight"), Role.FIXED
+    )
+    """Keys a resumed run must keep (the env a checkpoint holds, and the policy itself)."""
 
     num_envs: int = 1
     """Unused: references step no training env (kept so every algorithm has the key)."""

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from spreadlab.common.checkpoint import atomic_write
+from spreadlab.common.files import atomic_write
 
 PALETTE = (
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",

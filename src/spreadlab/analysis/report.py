@@ -21,7 +21,7 @@ from spreadlab.analysis import plots
 from spreadlab.analysis.aggregate import summarize
 from spreadlab.analysis.figure import FigureSpec, save, to_plotly, write_plotly_bundle
 from spreadlab.analysis.runs import Run, load_runs
-from spreadlab.common.checkpoint import atomic_write
+from spreadlab.common.files import atomic_write
 
 TABLE_METRICS = (
     ("success", "success (final step)"),

@@ -1,4 +1,7 @@
-"""A run directory, read back: its config, its metrics rows, its status and its saved episodes."""
+"""A run directory, read back: its config, its metrics rows, its status and its saved episodes.
+
+Reads through ``spreadlab.rundir`` only, so analysis needs neither torch nor any algorithm.
+"""
 
 from __future__ import annotations
 
@@ -10,29 +13,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from spreadlab.config import PRESETS
+from spreadlab.config import PRESETS, experiment_settings
 from spreadlab.eval.metrics import Episodes
-from spreadlab.training import RunPaths, load_episodes
-
-STEP_KEY = "train/env_steps"
-"""The x axis of every training curve: joint env steps over all parallel envs."""
-NOT_EXPERIMENT = {
-    "seed": None,
-    "log": None,
-    "env": ("device", "compile"),
-    "train": ("checkpoint_every", "keep_checkpoints"),
-}
-"""Config keys that do not change what is learned (section: None = all of it): runs differing
-only in these are seeds of one experiment, wherever they ran."""
-
+from spreadlab.rundir import (
+    STEP_KEY,
+    RunDirError,
+    RunPaths,
+    load_episodes,
+    read_config,
+    read_json,
+    read_rows,
+)
 
 TRANSFER_FILE = re.compile(r"greedy_(\d+)_env\.n_agents=(\d+)\.json")
 
 
-class AnalysisError(ValueError):
-    """A run directory that cannot be analysed (reported as one line, exit status 2)."""
+AnalysisError = RunDirError
+"""A run directory that cannot be analysed (reported as one line, exit status 2)."""
 
 
 @dataclass(frozen=True)
@@ -75,17 +73,10 @@ class Run:
 
     @property
     def config_key(self) -> str:
-        """The config without ``NOT_EXPERIMENT``: runs with equal keys are seeds of one
-        experiment (the same on CPU and CUDA, with or without progress bars)."""
-        rest: dict[str, Any] = {}
-        for section, value in self.config.items():
-            if section in NOT_EXPERIMENT and NOT_EXPERIMENT[section] is None:
-                continue
-            if isinstance(value, dict):
-                drop = NOT_EXPERIMENT.get(section) or ()
-                value = {k: v for k, v in value.items() if k not in drop}
-            rest[section] = value
-        return json.dumps(rest, sort_keys=True, default=str)
+        """The settings that define the experiment (``config.experiment_settings``): runs with
+        equal keys are seeds of one experiment (the same on CPU and CUDA, with or without
+        progress bars)."""
+        return json.dumps(experiment_settings(self.config), sort_keys=True, default=str)
 
     @property
     def label(self) -> str:
@@ -113,7 +104,7 @@ class Run:
         path = RunPaths(self.root).eval / "final_greedy.json"
         if not path.is_file():
             return {}
-        return {k: (np.nan if v is None else float(v)) for k, v in _read_json(path).items()}
+        return {k: (np.nan if v is None else float(v)) for k, v in read_json(path).items()}
 
     def transfer_evals(self) -> dict[int, dict[str, float]]:
         """Greedy evaluations at other agent counts (``spreadlab eval RUN env.n_agents=K``, files
@@ -128,7 +119,7 @@ class Run:
                 continue
             episodes, n = int(match.group(1)), int(match.group(2))
             if n not in found or episodes > found[n][0]:
-                values = _read_json(path)
+                values = read_json(path)
                 found[n] = (episodes, {k: np.nan if v is None else float(v)
                                        for k, v in values.items()})  # fmt: skip
         return {n: found[n][1] for n in sorted(found)}
@@ -158,36 +149,16 @@ class Run:
 def load_run(path: str | Path) -> Run:
     """Read a run directory, or an AnalysisError naming what is missing or broken."""
     paths = RunPaths(Path(path))
-    if not paths.config.is_file():
+    if not paths.is_run():
         raise AnalysisError(f"{path}: not a run directory (no config.yaml)")
-    try:
-        config = yaml.safe_load(paths.config.read_text()) or {}
-    except yaml.YAMLError:
-        raise AnalysisError(f"{paths.config}: not valid YAML") from None
-    if not isinstance(config, dict):
-        raise AnalysisError(f"{paths.config}: expected a mapping at the top level")
+    config = read_config(paths)
     for section in ("algo", "env", "train"):
         if section in config and not isinstance(config[section], dict | str):
             raise AnalysisError(f"{paths.config}: {section} must be a mapping")
     if not isinstance(config.get("seed", 0), int):
         raise AnalysisError(f"{paths.config}: seed must be an integer")
-    rows = []
-    if paths.metrics.is_file():
-        lines = paths.metrics.read_text().splitlines()
-        for number, line in enumerate(lines, start=1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except ValueError:
-                if number == len(lines):  # a run killed mid-write: the trainer drops it too
-                    break
-                raise AnalysisError(f"{paths.metrics}: line {number} is not JSON") from None
-            if not isinstance(row, dict):
-                raise AnalysisError(f"{paths.metrics}: line {number} is not a JSON object")
-            rows.append(row)
-    status = _read_json(paths.status) if paths.status.is_file() else {}
-    return Run(paths.root, config, rows, status)
+    status = read_json(paths.status) if paths.status.is_file() else {}
+    return Run(paths.root, config, read_rows(paths.metrics).rows, status)
 
 
 def load_runs(paths: list[str | Path]) -> list[Run]:
@@ -196,22 +167,12 @@ def load_runs(paths: list[str | Path]) -> list[Run]:
     return [load_run(p) for p in paths]
 
 
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text())
-    except ValueError:
-        raise AnalysisError(f"{path}: not valid JSON") from None
-    if not isinstance(data, dict):
-        raise AnalysisError(f"{path}: expected a JSON object")
-    return data
-
-
 def load_sweep(root: str | Path, by: list[str] | None = None) -> list[Run]:
     """The trained runs of a sweep folder (``spreadlab sweep``'s ``sweep.json``), each named by
     its values of the ``by`` dimensions (default: every swept one), so seeds and every
     dimension left out are pooled into one group."""
     folder = Path(root)
-    index = _read_json(folder / "sweep.json")
+    index = read_json(folder / "sweep.json")
     dims = [str(d) for d in index.get("dimensions", [])]
     chosen = by if by else dims
     for key in chosen:

@@ -13,18 +13,35 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
 
 from spreadlab.common import validation as check
 from spreadlab.common.returns import episode_rows
+from spreadlab.roles import Role
 
 
 @dataclass(frozen=True)
 class ReplayConfig:
     """Settings every off-policy learner here shares (IQL, VDN, QMIX, MADDPG)."""
+
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        (
+            "num_envs",
+            "hidden",
+            "layers",
+            "share_parameters",
+            "agent_ids",
+            "normalize_obs",
+            "sort_entities",
+            "normalize_rewards",
+            "buffer_episodes",
+        ),
+        Role.FIXED,
+    )
+    """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
 
     num_envs: int = 64
     """Envs per iteration; each plays one whole episode per iteration."""

@@ -1,0 +1,283 @@
+"""A run directory on disk: its paths, status, config, metrics rows and saved episodes.
+
+Training writes through this module and analysis reads through it, without torch or any
+algorithm (``import spreadlab.rundir`` loads numpy and yaml only), so a report can be rebuilt
+from folders copied off another machine. The format is documented in ``docs/run-directory.md``.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import io
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import yaml
+
+from spreadlab.common.files import atomic_write, stale_temp_files
+from spreadlab.eval.metrics import Episodes
+
+STEP_KEY = "train/env_steps"
+"""The x axis of every training curve: joint env steps over all parallel envs."""
+STATUSES = ("running", "finished", "failed", "interrupted")
+
+
+class RunDirError(ValueError):
+    """A run directory that cannot be read or used as asked (one line, exit status 2)."""
+
+
+class RunPaths:
+    """The files of a run directory."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.config = self.root / "config.yaml"
+        self.metrics = self.root / "metrics.jsonl"
+        self.status = self.root / "status.json"
+        self.checkpoints = self.root / "checkpoints"
+        self.eval = self.root / "eval"
+        self.lock = self.root / ".lock"
+
+    def is_run(self) -> bool:
+        """Whether the folder holds a run (its ``config.yaml``)."""
+        return self.config.is_file()
+
+    def remove_stale_temp_files(self) -> list[Path]:
+        """Delete the temporaries a crashed writer left (``common.files.stale_temp_files``)."""
+        found = [
+            p
+            for folder in (self.root, self.checkpoints, self.eval)
+            for p in stale_temp_files(folder)
+        ]
+        for path in found:
+            path.unlink(missing_ok=True)
+        return found
+
+
+# ----------------------------------------------------------------------------- JSON and status
+
+
+def to_json(value: Any, indent: int | None = None) -> str:
+    """Strict JSON: non-finite floats (a metric with no data, e.g. time_to_success) become null."""
+    return json.dumps(_finite_or_none(value), indent=indent, allow_nan=False)
+
+
+def _finite_or_none(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+def write_json(path: Path, value: Any) -> None:
+    """``value`` as indented strict JSON, written atomically."""
+    atomic_write(path, (to_json(value, indent=2) + "\n").encode())
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """A JSON object from a file, or a RunDirError naming the file."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise RunDirError(f"{path}: not valid JSON") from None
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path}: expected a JSON object")
+    return data
+
+
+def write_status(paths: RunPaths, state: str, **extra: Any) -> None:
+    """``status.json``: one of ``STATUSES``, the time, and what the caller adds (a reason, the
+    iteration, the final evaluation)."""
+    assert state in STATUSES, state
+    write_json(
+        paths.status, {"status": state, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra}
+    )
+
+
+def read_status(paths: RunPaths) -> dict[str, Any]:
+    """The run's status, or {} where there is none (or it cannot be read)."""
+    try:
+        return dict(json.loads(paths.status.read_text()))
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def read_config(paths: RunPaths) -> dict[str, Any]:
+    """``config.yaml`` as a plain mapping (not resolved: no algorithm is imported)."""
+    try:
+        config = yaml.safe_load(paths.config.read_text())
+    except OSError as err:
+        raise RunDirError(f"{paths.config}: cannot read ({err.strerror or err})") from None
+    except (yaml.YAMLError, UnicodeDecodeError):
+        raise RunDirError(f"{paths.config}: not valid YAML") from None
+    config = config or {}
+    if not isinstance(config, dict):
+        raise RunDirError(f"{paths.config}: expected a mapping at the top level")
+    return config
+
+
+def write_config(paths: RunPaths, config: dict[str, Any]) -> None:
+    atomic_write(paths.config, yaml.safe_dump(config, sort_keys=False).encode())
+
+
+# ----------------------------------------------------------------------------- metrics rows
+
+
+class Rows:
+    """``metrics.jsonl`` as read back: the whole rows, and whether a torn last line (a run
+    killed mid-write) was left out."""
+
+    def __init__(self, rows: list[dict[str, Any]], torn: bool) -> None:
+        self.rows = rows
+        self.torn = torn
+
+
+def read_rows(path: Path) -> Rows:
+    """Every whole row of a metrics log. Only the last line may be torn (a crash mid-write);
+    a bad line before it, or a line that is not an object, is a RunDirError."""
+    if not path.is_file():
+        return Rows([], torn=False)
+    lines = path.read_text(errors="replace").splitlines()
+    rows: list[dict[str, Any]] = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except ValueError:
+            if number == len(lines):
+                return Rows(rows, torn=True)
+            raise RunDirError(f"{path}: line {number} is not JSON") from None
+        if not isinstance(row, dict):
+            raise RunDirError(f"{path}: line {number} is not a JSON object")
+        rows.append(row)
+    return Rows(rows, torn=False)
+
+
+def write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Replace the metrics log by ``rows`` (atomically)."""
+    atomic_write(path, "".join(to_json(r) + "\n" for r in rows).encode())
+
+
+def append_row(log: IO[str], row: dict[str, Any]) -> None:
+    """One row at the end of an open metrics log, on disk before this returns."""
+    log.write(to_json(row) + "\n")
+    log.flush()
+    os.fsync(log.fileno())
+
+
+def keep_copy(path: Path, why: str) -> Path | None:
+    """Copy a file beside itself as ``<name>.<why>-<time>`` (nothing is ever overwritten);
+    returns the copy, or None where there was nothing to keep."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    copy = path.with_name(f"{path.name}.{why}-{stamp}")
+    n = 1
+    while copy.exists():
+        n += 1
+        copy = path.with_name(f"{path.name}.{why}-{stamp}-{n}")
+    atomic_write(copy, path.read_bytes())
+    return copy
+
+
+# ----------------------------------------------------------------------------- episodes
+
+
+def save_episodes(path: Path, episodes: Episodes) -> None:
+    """Evaluation episodes as one compressed archive (positions, actions, rewards, probs)."""
+    arrays: dict[str, Any] = {
+        "agent_pos": episodes.agent_pos,
+        "landmark_pos": episodes.landmark_pos,
+        "rewards": episodes.rewards,
+        "actions": episodes.actions,
+    }
+    for name in ("probs", "deliveries", "delivery_steps"):
+        if getattr(episodes, name) is not None:
+            arrays[name] = getattr(episodes, name)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    atomic_write(path, buffer.getvalue())
+
+
+def load_episodes(path: Path) -> Episodes:
+    """What ``save_episodes`` wrote (no pickled objects are loaded)."""
+    with np.load(path, allow_pickle=False) as data:
+        return Episodes(
+            agent_pos=data["agent_pos"],
+            landmark_pos=data["landmark_pos"],
+            rewards=data["rewards"],
+            actions=data["actions"],
+            probs=data.get("probs"),
+            deliveries=data.get("deliveries"),
+            delivery_steps=data.get("delivery_steps"),
+        )
+
+
+# ----------------------------------------------------------------------------- the lock
+
+
+class RunLock:
+    """One writer per run directory: an exclusive ``flock`` on ``<run>/.lock`` for as long as a
+    run trains. The kernel drops it when the holder exits however it exits (SIGKILL too), so a
+    crashed run never leaves a lock behind. The file holds the holder's PID, for the message."""
+
+    def __init__(self, paths: RunPaths) -> None:
+        self.paths = paths
+        self._handle: IO[str] | None = None
+
+    def __enter__(self) -> RunLock:
+        self.paths.root.mkdir(parents=True, exist_ok=True)
+        handle = open(self.paths.lock, "a+")
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            handle.close()
+            raise RunDirError(
+                f"{self.paths.root} is in use: locked by process {holder} "
+                "(one run may train in a directory at a time)"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        self._handle = handle
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        if self._handle is not None:
+            self._handle.close()  # closing drops the flock
+            self._handle = None
+
+
+__all__ = [
+    "STATUSES",
+    "STEP_KEY",
+    "Rows",
+    "RunDirError",
+    "RunLock",
+    "RunPaths",
+    "append_row",
+    "keep_copy",
+    "load_episodes",
+    "read_config",
+    "read_json",
+    "read_rows",
+    "read_status",
+    "save_episodes",
+    "to_json",
+    "write_config",
+    "write_json",
+    "write_rows",
+    "write_status",
+]
