@@ -20,8 +20,8 @@ from spreadlab.training import build_trainer, evaluate
 
 JAXMARL = 49_000
 """JaxMARL 0.2.0's feed-forward IPPO on MPE_simple_spread_v3, joint env steps/s end to end on this
-2-core machine, as measured in FINDINGS.md (a reference figure, not re-measured here: JAX is not
-a dependency)."""
+2-core machine, measured by hand with JaxMARL's own ``baselines/IPPO/ippo_ff_mpe.py`` and its
+default schedule (a reference figure, not re-measured here: JAX is not a dependency)."""
 
 
 def throughput(overrides: list[str], seconds: float) -> tuple[float, int]:

@@ -40,7 +40,7 @@ def test_claims_are_computed_from_the_runs(tiny):
     mean = 100 * sum(success) / 2
     assert claims["success rate"]["paper_preset"].startswith(f"{mean:.1f}%")
     assert claims["success rate"]["paper"] == "91% ± 3.5% (5 seeds)"
-    # A random policy's team return over 25 steps is about -81 (FINDINGS.md).
+    # A random policy's team return over 25 steps is about -81 (-27 per agent; see docs/metrics.md).
     assert -90 < float(claims["reward plateau (team return per episode)"]["random"]) < -72
     runs = [load_run(out / f"fast-s{s}") for s in (0, 1)]
     distance = [r.final_eval["inter_agent_distance"] for r in runs]

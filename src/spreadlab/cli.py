@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         help="evaluate a run's policy and save the episodes",
         description="Roll out a run's latest valid checkpoint on fresh seeded episodes, print the "
-        "metrics (DESIGN.md names) and save the episodes under RUN_DIR/eval/.",
+        "metrics (docs/metrics.md) and save the episodes under RUN_DIR/eval/.",
     )
     evaluate.add_argument("run_dir", metavar="RUN_DIR")
     evaluate.add_argument(

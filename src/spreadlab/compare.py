@@ -51,7 +51,7 @@ FINAL_METRICS = (
     "entropy",
     "time_to_success",
 )
-"""From each run's final evaluation (DESIGN.md names)."""
+"""From each run's final evaluation (docs/metrics.md names)."""
 TRAINING_METRICS = (
     "env_steps_to_0.8",
     "seconds_to_0.8",

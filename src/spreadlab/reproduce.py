@@ -51,7 +51,7 @@ class Claim:
 
 CLAIMS = (
     Claim("success rate", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
-          "final greedy evaluation, 1,000 episodes per seed; DESIGN.md success (final step)"),
+          "final greedy evaluation, 1,000 episodes per seed; docs/metrics.md success (final step)"),
     Claim("final policy entropy (nats)", "0.406 ± 0.025, from 1.58", "Figure 9",
           "training-rollout entropy of the last iteration (first iteration in brackets)"),
     Claim("inter-agent distance", "0.651 ± 0.005", "Figure 7",

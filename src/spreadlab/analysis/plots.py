@@ -3,7 +3,7 @@ directories on disk) and returns a ``FigureSpec`` with the arrays it plots.
 
 Reward scale, everywhere: per-agent rewards exactly as simple_spread_v3 pays them (no rescaling);
 an episode's agent return is its team return (the sum over agents and steps) divided by N. A
-random policy scores about -27 per agent over 25 steps at the default settings (FINDINGS.md).
+random policy scores about -27 per agent over 25 steps at the default settings (``algo=random``).
 Distances are in the env's world units (agents and landmarks start in [-1, 1]^2).
 """
 
@@ -152,7 +152,7 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
         panels.append(Panel(traces, title, "x", "y", equal_aspect=True, xlim=LIMITS, ylim=LIMITS))
     caption = (
         f"{run.label}: the first {len(panels)} saved evaluation episodes, one colour per agent, "
-        "circles at the start, X at the landmarks; success as defined in DESIGN.md (final step)."
+        "circles at the start, X at the landmarks; success as in docs/metrics.md (final step)."
     )
     return FigureSpec("trajectories", "Evaluation trajectories", panels, cols=cols, caption=caption)
 
@@ -196,7 +196,7 @@ def success_and_coverage(runs: list[Run]) -> FigureSpec:
             traces += _seed_band(group, members, key, i)
         panels.append(Panel(traces, label, STEPS, label, ylim=(0.0, 1.0)))
     caption = (
-        "Greedy evaluation during training (DESIGN.md definitions, delta 0.1); "
+        "Greedy evaluation during training (docs/metrics.md definitions, delta 0.1); "
         "band: mean ± std over seeds."
     )
     return FigureSpec("success_coverage", "Success and coverage", panels, cols=2, caption=caption)
@@ -331,7 +331,7 @@ def failure_classes(runs: list[Run]) -> FigureSpec:
         traces.append(Trace("bar", x, np.asarray(values), group, color(i), width=width))
     panel = Panel(traces, "", "0 far, 1 contention, 2 indecision", "fraction of failed episodes")
     caption = (
-        "Final evaluation: each unsuccessful episode gets one class (DESIGN.md): far, "
+        "Final evaluation: each unsuccessful episode gets one class (docs/metrics.md): far, "
         "contention, indecision; mean over seeds."
     )
     return FigureSpec("failures", "Failure classes", [panel], caption=caption)

@@ -2,7 +2,7 @@
 
 Agents are discs of their true radius (0.15 world units), landmarks small black discs, each agent
 trails its last few positions (fading); the corner shows the episode, the step and, while the
-DESIGN.md success condition holds, a success marker.
+success condition of docs/metrics.md holds, a success marker.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ TABLE_METRICS = (
     ("deliveries", "deliveries per episode"),
     ("time_per_delivery", "steps from spawn to delivery"),
 )
-"""Rows of the metrics table: DESIGN.md names and how the page calls them."""
+"""Rows of the metrics table: metric names (docs/metrics.md) and how the page calls them."""
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; }
@@ -174,7 +174,7 @@ def build_report(
         intro_html,
         "<h2>Final evaluation, aggregated over seeds</h2>",
         '<p class="caption">Greedy policy, the final evaluation episodes of each run '
-        "(eval/final_greedy.json); DESIGN.md metric definitions, delta 0.1. Returns are sums of "
+        "(eval/final_greedy.json); metrics as in docs/metrics.md, delta 0.1. Returns are sums of "
         "the env's per-agent rewards, unscaled (agent return = team return / N); a random "
         "policy scores about -27 per agent at N = 3, 25 steps, local_ratio 0.5. IQM: mean of "
         "the middle 50% of seeds; CI: percentile bootstrap of the IQM, 2,000 resamples.</p>",
