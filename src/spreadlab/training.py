@@ -195,7 +195,6 @@ def _resume(
             payload = load_checkpoint(path)
         except CheckpointError as err:
             refused.append(str(err))
-            say.notice(f"skipping {err}")
             continue
         if chosen is None:
             chosen = (path, payload)
@@ -216,6 +215,8 @@ def _resume(
         else:  # killed before its first checkpoint: the same rows will be written again
             say.notice("no checkpoint yet: starting from the beginning")
         return []
+    for reason in refused:  # said once there is a checkpoint to resume from
+        say.notice(f"skipping {reason}")
     path, payload = chosen
     try:
         trainer.load_state_dict(payload["trainer"])
