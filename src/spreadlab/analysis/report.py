@@ -18,10 +18,11 @@ from typing import Any
 import yaml
 
 from spreadlab.analysis import plots
-from spreadlab.analysis.aggregate import summarize
+from spreadlab.analysis.aggregate import BOOTSTRAP_RESAMPLES, summarize
 from spreadlab.analysis.figure import FigureSpec, save, to_plotly, write_plotly_bundle
 from spreadlab.analysis.runs import Run, load_runs
 from spreadlab.common.files import atomic_write
+from spreadlab.eval.metrics import DELTA
 
 TABLE_METRICS = (
     ("success", "success (final step)"),
@@ -174,10 +175,11 @@ def build_report(
         intro_html,
         "<h2>Final evaluation, aggregated over seeds</h2>",
         '<p class="caption">Greedy policy, the final evaluation episodes of each run '
-        "(eval/final_greedy.json); metrics as in docs/metrics.md, delta 0.1. Returns are sums of "
-        "the env's per-agent rewards, unscaled (agent return = team return / N); a random "
-        "policy scores about -27 per agent at N = 3, 25 steps, local_ratio 0.5. IQM: mean of "
-        "the middle 50% of seeds; CI: percentile bootstrap of the IQM, 2,000 resamples.</p>",
+        f"(eval/final_greedy.json); metrics as in docs/metrics.md, delta {DELTA:g}. Returns are "
+        "sums of the env's per-agent rewards, unscaled (agent return = team return / N); a "
+        "random policy scores about -27 per agent at N = 3, 25 steps, local_ratio 0.5. IQM: "
+        "mean of the middle 50% of seeds; CI: percentile bootstrap of the IQM, "
+        f"{BOOTSTRAP_RESAMPLES:,} resamples.</p>",
         _table_html(header, rows),
         "<h2>Runs</h2>",
         '<p class="caption">Wall-clock counts rollouts and updates (evaluation excluded).</p>',
