@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+import spreadlab
 from spreadlab.envs import spread
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv, SpreadState
 
@@ -331,6 +336,13 @@ def test_bad_config_names_the_field(kwargs, message):
 def test_bad_env_arguments_name_the_argument(kwargs, message):
     with pytest.raises(ValueError, match=message):
         SpreadEnv(SpreadConfig(), **kwargs)
+
+
+def test_settings_and_metrics_import_without_torch():
+    code = "import sys, spreadlab.envs.config, spreadlab.eval.metrics, spreadlab.envs\n"
+    code += "assert 'torch' not in sys.modules, 'torch was imported'"
+    here = str(Path(spreadlab.__file__).parents[1])  # this checkout's package, not an installed one
+    subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "PYTHONPATH": here})
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA message")

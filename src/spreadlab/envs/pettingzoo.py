@@ -312,7 +312,7 @@ class SpreadParallelEnv(ParallelEnv):
         if seed is None and not self._seeded:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
         if seed is not None:
-            seed = int(seed) % (2**63)
+            seed = int(seed) % (MAX_SEED + 1)  # any int, folded into 0..MAX_SEED
             self._seeded = True
         obs = self._env.reset(seed=seed)
         self.agents = self.possible_agents[:]

@@ -1,7 +1,8 @@
 """Evaluation metrics for coverage tasks.
 
-Every number in a report comes from here, for every algorithm alike. Definitions follow
-DESIGN.md ("Metric definitions"); the paper's equation numbers are given where one exists.
+Every number in a report comes from here, for every algorithm alike. Each metric is defined
+where it is computed (``compute_metrics`` and its helpers); the paper's equation numbers are given
+where one exists.
 Inputs are recorded evaluation episodes (``Episodes``), as numpy arrays, so the same code scores a
 live rollout, a saved ``eval/`` file, or another machine's run.
 
@@ -18,13 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from spreadlab.envs.config import AGENT_SIZE, N_ACTIONS
+
 DELTA = 0.1
 """Default coverage radius: an agent covers a landmark closer than this (paper Eq. 24)."""
-AGENT_SIZE = 0.15
-"""Agent radius in simple_spread; two agents touch below twice this."""
 FAR_RADIUS = 0.5
 """A failed episode is ``far`` when an agent ends farther than this from every landmark."""
-N_ACTIONS = 5
 VISITATION_RANGE = 2.0
 """The visitation histogram covers [-2, 2]^2 (reset draws from [-1, 1]^2)."""
 VISITATION_BINS = 40
@@ -119,7 +119,8 @@ class EpisodeMetrics:
     delta: float = DELTA
 
     def summary(self) -> dict[str, float]:
-        """The DESIGN.md metric names mapped to means over episodes.
+        """Each metric's name (as the training log and comparisons report it) mapped to its mean
+        over episodes.
 
         ``time_to_success`` is the mean over successful-at-any-step episodes (NaN if none);
         ``failure/<class>`` is the fraction of *failed* episodes in each class.
@@ -208,7 +209,7 @@ def classify_failure(dist: np.ndarray, delta: float = DELTA, far: float = FAR_RA
 def compute_metrics(
     episodes: Episodes, delta: float = DELTA, far: float = FAR_RADIUS
 ) -> EpisodeMetrics:
-    """Every DESIGN.md metric for each episode, plus pooled action and position histograms."""
+    """Every metric for each episode, plus pooled action and position histograms."""
     if not delta > 0:
         raise ValueError(f"delta must be > 0, got {delta}")
     e_count, t_count, n, _ = episodes.agent_pos.shape
