@@ -100,6 +100,10 @@ class PettingZooSpreadEnv(BatchedEnv):
         dtype: str | torch.dtype = "float32",
     ) -> None:
         super().__init__(config, num_envs, device, seed, dtype)
+        n, d = self.config.n_agents, self.config.obs_dim
+        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)  # [E]
+        self._episode_return = torch.zeros((num_envs, n), dtype=self.dtype, device=self.device)
+        self._obs = torch.zeros((num_envs, n, d), dtype=self.dtype, device=self.device)
         self.envs = [make_reference_env(self.config) for _ in range(num_envs)]
         self.agents: list[str] = list(self.envs[0].possible_agents)
         self.reset(seed)
@@ -113,6 +117,15 @@ class PettingZooSpreadEnv(BatchedEnv):
             self._read(worlds, "agents", "p_vel"),
             self._read(worlds, "landmarks", "p_pos"),
         )
+
+    @property
+    def steps(self) -> Tensor:
+        """Steps taken in each env's current episode, ``[E]`` int64 (a copy)."""
+        return self._steps.clone()
+
+    def observations(self) -> Tensor:
+        """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
+        return self._obs
 
     def _read(
         self, worlds: list[Any], group: str, field: str, dtype: torch.dtype | None = None

@@ -13,7 +13,7 @@ pure and work in the env's envs-last layout (``[N, 2, E]``, ``[L, 2, E]``):
 * observation noise (``obs_noise``): Gaussian noise of that standard deviation on every observed
   position and velocity, fresh at each step (``add_noise``);
 * action delay (``action_delay``): the action applied at step t is the one chosen at t - d; the
-  first d steps of an episode apply no-ops (``ActionQueue``);
+  first d steps of an episode apply no-ops (``delay_actions``);
 * heterogeneous agents (``accel_spread``, ``max_speed``, ``speed_spread``): per-agent
   acceleration (mpe2's ``accel``) and top speed (mpe2's ``max_speed``), evenly spread from the
   first agent to the last (``agent_profile``, ``clamp_speed``). These two mpe2 supports, and the
@@ -95,37 +95,23 @@ def add_noise(obs: Tensor, std: float, observed: int, generator: torch.Generator
     return noisy
 
 
-class ActionQueue:
-    """The last d chosen actions of every env, oldest first: ``push`` returns the action to
-    apply now (chosen d steps ago; no-op at the start of an episode)."""
-
-    def __init__(self, delay: int, like: Tensor) -> None:
-        self.delay = delay
-        self.actions = like.new_zeros((delay, *like.shape))  # [d, E, N] or [d, E, N, 5]
-
-    def push(self, actions: Tensor) -> Tensor:
-        if actions.dtype != self.actions.dtype:  # keep the actions' own precision (as mpe2)
-            self.actions = self.actions.to(actions.dtype)
-        applied = self.actions[0]
-        self.actions = torch.cat((self.actions[1:], actions.unsqueeze(0)), dim=0)
-        return applied
-
-    def clear(self, done: Tensor | None = None) -> None:
-        """No-ops again for every env (``done`` None) or where ``done`` [E]."""
-        if done is None:
-            self.actions = torch.zeros_like(self.actions)
-        else:
-            shape = (1, -1) + (1,) * (self.actions.dim() - 2)
-            self.actions = self.actions.masked_fill(done.view(shape), 0)
+def delay_actions(queue: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+    """One step of an action delay: the action to apply now, the oldest in ``queue``
+    ``[d, E, N]`` or ``[d, E, N, 5]`` (chosen d steps ago; zeros, the no-op, at the start of an
+    episode), and the queue with ``actions`` ``[E, N, ...]`` appended. The queue takes the
+    actions' dtype, so continuous actions keep their own precision (as mpe2)."""
+    if actions.dtype != queue.dtype:
+        queue = queue.to(actions.dtype)
+    return queue[0], torch.cat((queue[1:], actions.unsqueeze(0)), dim=0)
 
 
 __all__ = [
     "ARENA",
     "DELIVERY_RADIUS",
-    "ActionQueue",
     "add_noise",
     "agent_profile",
     "clamp_speed",
+    "delay_actions",
     "drift",
     "sample_landmark_velocity",
     "serve",

@@ -7,12 +7,15 @@ over whole episodes, and to float32 rounding for a single transition. Over long,
 episodes float32 drifts from the float64 reference (the contact force is stiff and amplifies
 rounding), which is a property of float32 arithmetic, not of this port; see ``docs/env.md``.
 
-The module has two layers:
+The module has three layers:
 
 * pure functions over tensors (``action_force``, ``contact_force``, ``integrate``, ``observe``,
   ``reward``, ``transition``) that hold no state and can be traced or compiled;
-* ``SpreadEnv``, which owns the state, the seeded generator, the step counters and auto-reset,
-  and checks its inputs.
+* ``EnvState``, everything that changes as the worlds step (physics, counters, observations and
+  the scenarios' parts) as one value, with the operations that treat every field alike
+  (``zero_counters``, ``where_done``, ``restore_state``);
+* ``SpreadEnv``, which owns one ``EnvState``, the seeded generator and auto-reset, and checks
+  its inputs.
 
 The settings (``SpreadConfig``) and mpe2's constants live in the torch-free
 ``spreadlab.envs.config``; they are re-exported here.
@@ -335,6 +338,84 @@ def sample_state(
     )
 
 
+# ----------------------------------------------------------------------------- the env's state
+
+
+class EnvState(NamedTuple):
+    """Everything about E worlds that changes as they step, as one value: what a checkpoint
+    holds (with the generator), what a reset replaces and what ``SpreadEnv`` threads through each
+    step. Envs-last where the physics reads it; the counters and observations in the public
+    layout they are reported in. Scenario parts are None where their scenario is off. The field
+    names are the keys of ``SpreadEnv.state_dict``, and ``ENV_AXIS`` says where each keeps E."""
+
+    agent_pos: Tensor  # [N, 2, E]
+    agent_vel: Tensor  # [N, 2, E]
+    landmark_pos: Tensor  # [L, 2, E]
+    steps: Tensor  # [E] int64, steps into the current episode
+    episode_return: Tensor  # [E, N] rewards summed over the current episode
+    obs: Tensor  # [E, N, D] what the last reset or step returned
+    landmark_vel: Tensor | None = None  # [L, 2, E] (landmark_speed)
+    hold: Tensor | None = None  # [L, E] int64 (delivery_hold): steps held in a row
+    age: Tensor | None = None  # [L, E] int64 (delivery_hold): steps since each landmark spawned
+    deliveries: Tensor | None = None  # [E] int64 (delivery_hold): served this episode
+    delivery_steps: Tensor | None = None  # [E] int64 (delivery_hold): their ages when served
+    action_queue: Tensor | None = None  # [d, E, N] or [d, E, N, 5] (action_delay), oldest first
+
+
+ENV_AXIS = {"agent_pos": 2, "agent_vel": 2, "landmark_pos": 2, "steps": 0, "episode_return": 0,
+            "obs": 0, "landmark_vel": 2, "hold": 1, "age": 1, "deliveries": 0,
+            "delivery_steps": 0, "action_queue": 1}  # fmt: skip
+"""The axis of each ``EnvState`` field that runs over the E envs (where a reset masks it)."""
+
+COUNTERS = ("steps", "episode_return", "hold", "age", "deliveries", "delivery_steps",
+            "action_queue")  # fmt: skip
+"""The fields a new episode starts at zero; the others are drawn (the world) or observed."""
+
+
+def state_fields(state: EnvState) -> dict[str, Tensor]:
+    """The fields of ``state`` that exist (those of scenarios that are on), by name."""
+    return {name: value for name, value in state._asdict().items() if value is not None}
+
+
+def zero_counters(state: EnvState) -> EnvState:
+    """``state`` with every counter (``COUNTERS``) at zero, each in its own dtype: the action
+    queue stays in its actions' precision, and zero is the no-op action."""
+    fields = state_fields(state)
+    return state._replace(**{k: torch.zeros_like(fields[k]) for k in COUNTERS if k in fields})
+
+
+def where_done(done: Tensor, new: EnvState, old: EnvState) -> EnvState:
+    """``new`` in the envs where ``done`` ``[E]`` is true, ``old`` elsewhere: one
+    ``torch.where`` per field, with ``done`` laid along that field's env axis (``ENV_AXIS``)."""
+    merged = {}
+    for name, value in state_fields(new).items():
+        shape = [1] * value.dim()
+        shape[ENV_AXIS[name]] = -1
+        merged[name] = torch.where(done.view(shape), value, getattr(old, name))
+    return old._replace(**merged)
+
+
+def restore_state(saved: dict[str, Any], like: EnvState) -> EnvState:
+    """The fields of ``like`` read back from ``saved`` (``SpreadEnv.state_dict``'s tensors), on
+    ``like``'s device and in its dtypes (the action queue in the dtype it was saved in: the
+    chosen actions' own), or a ValueError naming the first field whose shape differs, before
+    anything is converted. Keys ``like`` has no field for (another config's) are not read."""
+    fields = state_fields(like)
+    for name, value in fields.items():
+        got = saved.get(name)
+        if not isinstance(got, Tensor) or got.shape != value.shape:
+            shape = list(got.shape) if isinstance(got, Tensor) else None
+            raise ValueError(f"env state {name}: expected shape {list(value.shape)}, got {shape}")
+    return like._replace(
+        **{
+            name: saved[name]
+            .to(value.device, saved[name].dtype if name == "action_queue" else value.dtype)
+            .clone()
+            for name, value in fields.items()
+        }
+    )
+
+
 # ----------------------------------------------------------------------------- the env
 
 
@@ -372,9 +453,10 @@ TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float, View, Tensor | N
 
 
 class BatchedEnv:
-    """What every backend shares: settings, E, device and dtype, counters, and the views a trainer
-    reads (``observations``, ``global_state``). Subclasses implement ``reset``, ``step``,
-    ``set_state`` and ``state`` with the contract documented on ``SpreadEnv``."""
+    """What every backend shares: settings, E, device and dtype, and the views a trainer reads
+    (``global_state`` from ``observations``). Subclasses implement ``reset``, ``step``,
+    ``steps``, ``observations``, ``set_state``, ``state`` and the checkpoints with the contract
+    documented on ``SpreadEnv``."""
 
     def __init__(
         self,
@@ -393,15 +475,6 @@ class BatchedEnv:
         self.dtype = resolve_dtype(dtype)
         if self.device.type == "mps" and self.dtype == torch.float64:
             raise ValueError("dtype float64 is not supported on device mps; use float32")
-        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        self._episode_return = torch.zeros(
-            (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
-        )
-        self._obs = torch.zeros(
-            (num_envs, self.config.n_agents, self.config.obs_dim),
-            dtype=self.dtype,
-            device=self.device,
-        )
 
     @property
     def n_agents(self) -> int:
@@ -423,16 +496,16 @@ class BatchedEnv:
     @property
     def steps(self) -> Tensor:
         """Steps taken in each env's current episode, ``[E]`` int64 (a copy)."""
-        return self._steps.clone()
+        raise NotImplementedError
 
     def observations(self) -> Tensor:
         """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
-        return self._obs
+        raise NotImplementedError
 
     def global_state(self) -> Tensor:
         """What a centralized critic sees, ``[E, N * D]``: all observations concatenated (the
         same as mpe2's ``state()``)."""
-        return self._obs.reshape(self.num_envs, self.config.state_dim)
+        return self.observations().reshape(self.num_envs, self.config.state_dim)
 
     # What each backend implements (documented on SpreadEnv).
 
@@ -456,6 +529,10 @@ class SpreadEnv(BatchedEnv):
     Episodes end only by truncation, after exactly ``max_cycles`` steps; at that step the
     returned observation is the first of the next episode and ``info`` holds the finished
     episode's data (see ``step``). Same ``seed`` -> same episodes.
+
+    Everything that changes is one ``EnvState``: each operation computes a new one and keeps it
+    only once it is complete, so a step that raises (bad actions, a failed allocation) leaves the
+    state as it was.
     """
 
     def __init__(
@@ -483,24 +560,10 @@ class SpreadEnv(BatchedEnv):
         self._max_speed = (
             self._per_agent(cfg.max_speed, cfg.speed_spread) if cfg.max_speed is not None else None
         )
-        self._queue = (
-            scenarios.ActionQueue(cfg.action_delay, self._noop_actions())
-            if cfg.action_delay
-            else None
-        )
-        # Deliveries: steps each landmark has been held and has existed [L, E]; per-episode
-        # deliveries and the summed steps from spawn to delivery [E].
-        zeros_l = torch.zeros((cfg.num_landmarks, num_envs), dtype=torch.int64, device=self.device)
-        self._hold, self._age = zeros_l, zeros_l.clone()
-        self._deliveries = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        self._delivery_steps = self._deliveries.clone()
-        self._landmark_vel: Tensor | None = None
-        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
-        self._pos, self._vel, self._landmarks = self._sample(num_envs)
         # While every env is at the same step (always, unless set_state said otherwise), the host
         # knows when episodes end and needs no device sync to find out.
         self._lockstep: int | None = 0
-        self._obs = self._observe(self._pos, self._vel, self._landmarks)
+        self._state = self._new_episodes(self._blank())
 
     @property
     def compiled(self) -> bool:
@@ -510,14 +573,25 @@ class SpreadEnv(BatchedEnv):
     @property
     def state(self) -> SpreadState:
         """The current physical state, ``[E, N, 2]`` etc. (views: clone before changing them)."""
+        s = self._state
         return SpreadState(
-            to_envs_first(self._pos), to_envs_first(self._vel), to_envs_first(self._landmarks)
+            to_envs_first(s.agent_pos), to_envs_first(s.agent_vel), to_envs_first(s.landmark_pos)
         )
 
     @property
     def landmark_vel(self) -> Tensor | None:
         """Moving landmarks' velocities ``[E, L, 2]`` (a view), or None where they stay put."""
-        return None if self._landmark_vel is None else to_envs_first(self._landmark_vel)
+        velocity = self._state.landmark_vel
+        return None if velocity is None else to_envs_first(velocity)
+
+    @property
+    def steps(self) -> Tensor:
+        """Steps taken in each env's current episode, ``[E]`` int64 (a copy)."""
+        return self._state.steps.clone()
+
+    def observations(self) -> Tensor:
+        """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
+        return self._state.obs
 
     # -- API ----------------------------------------------------------------------------------
 
@@ -526,78 +600,29 @@ class SpreadEnv(BatchedEnv):
         if seed is not None:
             self.seed = _check_int("seed", seed, 0, MAX_SEED)
             self._generator.manual_seed(self.seed)
-        self._pos, self._vel, self._landmarks = self._sample(self.num_envs)
-        self._steps.zero_()
+        self._state = self._new_episodes(self._state)
         self._lockstep = 0
-        self._episode_return.zero_()
-        self._clear_scenarios(None)
-        self._obs = self._observe(self._pos, self._vel, self._landmarks)
-        return self._obs
+        return self._state.obs
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly where the env is (for checkpoints): the state,
-        the counters and the generator, as CPU tensors and ints."""
+        """Everything needed to continue exactly where the env is (for checkpoints): every field
+        of the state that exists (``EnvState``, under its own name), the lockstep counter (-1:
+        none), the generator and the seed, as CPU tensors and ints."""
         return {
-            "agent_pos": self._pos.cpu().clone(),
-            "agent_vel": self._vel.cpu().clone(),
-            "landmark_pos": self._landmarks.cpu().clone(),
-            "steps": self._steps.cpu().clone(),
-            "episode_return": self._episode_return.cpu().clone(),
-            "obs": self._obs.cpu().clone(),
+            **{name: value.cpu().clone() for name, value in state_fields(self._state).items()},
             "lockstep": -1 if self._lockstep is None else self._lockstep,
             "generator": self._generator.get_state().cpu(),
             "seed": self.seed,
-            **{k: v.cpu().clone() for k, v in self._scenario_state().items()},
         }
-
-    def _scenario_state(self) -> dict[str, Tensor]:
-        """The state the scenarios add (only those set): what a checkpoint must also hold."""
-        out = {}
-        if self._landmark_vel is not None:
-            out["landmark_vel"] = self._landmark_vel
-        if self.config.delivery_hold is not None:
-            out.update(hold=self._hold, age=self._age, deliveries=self._deliveries,
-                       delivery_steps=self._delivery_steps)  # fmt: skip
-        if self._queue is not None:
-            out["action_queue"] = self._queue.actions
-        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` saved (same config, E and dtype), or raise ValueError."""
-        expected = {
-            "agent_pos": tuple(self._pos.shape),
-            "agent_vel": tuple(self._vel.shape),
-            "landmark_pos": tuple(self._landmarks.shape),
-            "steps": tuple(self._steps.shape),
-            "episode_return": tuple(self._episode_return.shape),
-            "obs": tuple(self._obs.shape),
-            **{k: tuple(v.shape) for k, v in self._scenario_state().items()},
-        }
-        for key, shape in expected.items():
-            value = state.get(key)
-            if not isinstance(value, Tensor) or tuple(value.shape) != shape:
-                got = None if not isinstance(value, Tensor) else list(value.shape)
-                raise ValueError(f"env state {key}: expected shape {list(shape)}, got {got}")
-        self._pos = state["agent_pos"].to(self.device, self.dtype).clone()
-        self._vel = state["agent_vel"].to(self.device, self.dtype).clone()
-        self._landmarks = state["landmark_pos"].to(self.device, self.dtype).clone()
-        self._steps = state["steps"].to(self.device, torch.int64).clone()
-        self._episode_return = state["episode_return"].to(self.device, self.dtype).clone()
-        self._obs = state["obs"].to(self.device, self.dtype).clone()
+        restored = restore_state(state, self._state)
         lockstep = int(state["lockstep"])
-        self._lockstep = None if lockstep < 0 else lockstep
         self._generator.set_state(state["generator"].to(self._generator.get_state().device))
+        self._state = restored
+        self._lockstep = None if lockstep < 0 else lockstep
         self.seed = int(state["seed"])
-        if self._landmark_vel is not None:
-            self._landmark_vel = state["landmark_vel"].to(self.device, self.dtype).clone()
-        if self.config.delivery_hold is not None:
-            self._hold, self._age, self._deliveries, self._delivery_steps = (
-                state[k].to(self.device, torch.int64).clone()
-                for k in ("hold", "age", "deliveries", "delivery_steps")
-            )
-        if self._queue is not None:
-            # In the dtype it was saved in: the actions' own (push keeps their precision).
-            self._queue.actions = state["action_queue"].to(self.device).clone()
 
     def set_state(
         self,
@@ -620,23 +645,24 @@ class SpreadEnv(BatchedEnv):
         )
         velocity = self._check_landmark_vel(landmark_vel, checked[2])  # before anything changes
         # check_state copied the inputs, so the env never shares storage with the caller.
-        tensors = [to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]]
+        pos, vel, landmarks = (
+            to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]
+        )
         steps_t = checked[3].to(self.device)
-        self._pos, self._vel, self._landmarks = tensors
-        self._steps = steps_t
-        self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
-        self._episode_return.zero_()
+        state = zero_counters(self._state)._replace(
+            agent_pos=pos, agent_vel=vel, landmark_pos=landmarks, steps=steps_t
+        )
         if velocity is not None:
-            self._landmark_vel = to_envs_last(velocity.to(self.device, self.dtype))
-        self._clear_scenarios(None, velocities=False)
-        self._obs = self._observe(self._pos, self._vel, self._landmarks)
-        return self._obs
+            state = state._replace(landmark_vel=to_envs_last(velocity.to(self.device, self.dtype)))
+        self._state = state._replace(obs=self._observe(state))
+        self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
+        return self._state.obs
 
     def _check_landmark_vel(self, landmark_vel: Tensor | None, landmarks: Tensor) -> Tensor | None:
         """``set_state``'s landmark velocities as a float64 CPU copy (None: keep the env's), and
         the positions of moving landmarks checked: ``drift`` reflects once per step at most, so
         a landmark must start inside the arena and move at most 1 unit per step."""
-        if self._landmark_vel is None:
+        if self._state.landmark_vel is None:
             if landmark_vel is not None:
                 raise ValueError("landmark_vel needs moving landmarks (landmark_speed > 0)")
             return None
@@ -669,47 +695,52 @@ class SpreadEnv(BatchedEnv):
         ended, ``obs`` is the same tensor as ``info["final_obs"]`` and the one behind
         ``observations()`` and ``global_state()``. Clone before changing them in place.
         """
-        force = self._action_force(actions)
-        if self._landmark_vel is not None:  # moving targets move with the agents
-            self._landmarks, self._landmark_vel = scenarios.drift(
-                self._landmarks, self._landmark_vel, DT
-            )
-        out = self._run_transition(self._pos, self._vel, self._landmarks, force)
-        landmarks = self._landmarks  # where the reward saw them (before any respawn)
+        force, state = self._action_force(actions, self._state)
+        if state.landmark_vel is not None:  # moving targets move with the agents
+            moved, velocity = scenarios.drift(state.landmark_pos, state.landmark_vel, DT)
+            state = state._replace(landmark_pos=moved, landmark_vel=velocity)
+        out = self._run_transition(state.agent_pos, state.agent_vel, state.landmark_pos, force)
+        landmarks = state.landmark_pos  # where the reward saw them (before any respawn)
         reward, obs = out.reward, out.obs
         if self.config.delivery_hold is not None:
-            reward, obs = self._deliver(out)
+            state, reward, obs = self._deliver(state, out)
         if self.config.obs_noise:
             obs = self._noisy(obs)
-        out = out._replace(reward=reward, obs=obs)
-        self._steps += 1
-        self._episode_return += out.reward
+        state = state._replace(
+            agent_pos=out.agent_pos,
+            agent_vel=out.agent_vel,
+            obs=obs,
+            steps=state.steps + 1,
+            episode_return=state.episode_return + reward,
+        )
         if self._lockstep is not None:
-            self._lockstep += 1
-            everyone = self._lockstep >= self.config.max_cycles
+            everyone = self._lockstep + 1 >= self.config.max_cycles
             truncated = torch.full((self.num_envs,), everyone, device=self.device)
         else:
-            truncated = self._steps >= self.config.max_cycles
+            truncated = state.steps >= self.config.max_cycles
             everyone = False
-        terminated = torch.zeros_like(truncated)
         info = {
-            "final_obs": out.obs,
+            "final_obs": obs,
             "final_agent_pos": to_envs_first(out.agent_pos),
             "final_landmark_pos": to_envs_first(landmarks),
-            "episode_return": self._episode_return.clone(),
-            "episode_length": self._steps.clone(),
+            "episode_return": state.episode_return.clone(),
+            "episode_length": state.steps.clone(),
             "collisions": out.collisions,
         }
-        if self.config.delivery_hold is not None:
-            info["deliveries"] = self._deliveries.clone()
-            info["delivery_steps"] = self._delivery_steps.clone()
-        self._pos, self._vel, self._obs = out.agent_pos, out.agent_vel, out.obs
+        if state.deliveries is not None:
+            info["deliveries"] = state.deliveries.clone()
+        if state.delivery_steps is not None:
+            info["delivery_steps"] = state.delivery_steps.clone()
         if everyone:
-            self._auto_reset(truncated, everyone=True)
-            self._lockstep = 0
+            state = self._new_episodes(state)
         elif self._lockstep is None and bool(truncated.any()):
-            self._auto_reset(truncated, everyone=False)
-        return self._obs, out.reward, terminated, truncated, info
+            # Every env draws a new episode, so what the generator yields next does not depend
+            # on which envs finished.
+            state = where_done(truncated, self._new_episodes(state), state)
+        self._state = state
+        if self._lockstep is not None:
+            self._lockstep = 0 if everyone else self._lockstep + 1
+        return state.obs, reward, torch.zeros_like(truncated), truncated, info
 
     # -- internals ----------------------------------------------------------------------------
 
@@ -730,109 +761,99 @@ class SpreadEnv(BatchedEnv):
             self._compiled = False
             return transition(*args)
 
+    def _blank(self) -> EnvState:
+        """A state of zeros: which fields this config has, with their shapes and dtypes."""
+        cfg, e = self.config, self.num_envs
+        n, num_l = cfg.n_agents, cfg.num_landmarks
+
+        def zeros(*shape: int, dtype: torch.dtype = self.dtype) -> Tensor:
+            return torch.zeros(shape, dtype=dtype, device=self.device)
+
+        agents, landmarks = zeros(n, 2, e), zeros(num_l, 2, e)
+        delivering = cfg.delivery_hold is not None
+        # No-op actions: index 0, or a zero vector (continuous).
+        action = (e, n, N_ACTIONS) if cfg.continuous_actions else (e, n)
+        action_dtype = self.dtype if cfg.continuous_actions else torch.int64
+        return EnvState(
+            agent_pos=agents,
+            agent_vel=agents,
+            landmark_pos=landmarks,
+            steps=zeros(e, dtype=torch.int64),
+            episode_return=zeros(e, n),
+            obs=zeros(e, n, cfg.obs_dim),
+            landmark_vel=landmarks if cfg.landmark_speed else None,
+            hold=zeros(num_l, e, dtype=torch.int64) if delivering else None,
+            age=zeros(num_l, e, dtype=torch.int64) if delivering else None,
+            deliveries=zeros(e, dtype=torch.int64) if delivering else None,
+            delivery_steps=zeros(e, dtype=torch.int64) if delivering else None,
+            action_queue=(
+                zeros(cfg.action_delay, *action, dtype=action_dtype) if cfg.action_delay else None
+            ),
+        )
+
+    def _new_episodes(self, like: EnvState) -> EnvState:
+        """A new episode in every env: the world drawn (``sample_state``, then moving landmarks'
+        velocities, so the generator draws no more than mpe2's reset unless landmarks move),
+        the counters of ``like`` at zero, and the observation of it all."""
+        pos, vel, landmarks = sample_state(self.num_envs, self.config, self._generator, self.dtype)
+        state = zero_counters(like)._replace(agent_pos=pos, agent_vel=vel, landmark_pos=landmarks)
+        speed = self.config.landmark_speed
+        if speed:
+            velocity = scenarios.sample_landmark_velocity(
+                self.config.num_landmarks, self.num_envs, speed, self._generator, self.dtype
+            )
+            state = state._replace(landmark_vel=velocity)
+        return state._replace(obs=self._observe(state))
+
     # -- scenarios (envs/scenarios.py) ----------------------------------------------------------
 
     def _per_agent(self, base: float, spread: float) -> Tensor:
         values = scenarios.agent_profile(self.config.n_agents, base, spread)
         return torch.tensor(values, dtype=self.dtype, device=self.device).view(-1, 1, 1)
 
-    def _noop_actions(self) -> Tensor:
-        """No-op actions for every env and agent: index 0, or a zero vector (continuous)."""
-        e, n = self.num_envs, self.config.n_agents
-        if self.config.continuous_actions:
-            return torch.zeros((e, n, N_ACTIONS), dtype=self.dtype, device=self.device)
-        return torch.zeros((e, n), dtype=torch.int64, device=self.device)
-
-    def _sample(self, num_envs: int) -> tuple[Tensor, Tensor, Tensor]:
-        """A fresh state (``sample_state``), and moving landmarks' velocities after it (the
-        generator draws no more than mpe2's reset unless landmarks move)."""
-        pos, vel, landmarks = sample_state(num_envs, self.config, self._generator, self.dtype)
-        speed = self.config.landmark_speed
-        if speed:
-            self._fresh_landmark_vel = scenarios.sample_landmark_velocity(
-                self.config.num_landmarks, num_envs, speed, self._generator, self.dtype
-            )
-            if self._landmark_vel is None:
-                self._landmark_vel = self._fresh_landmark_vel
-        return pos, vel, landmarks
-
-    def _observe(self, pos: Tensor, vel: Tensor, landmarks: Tensor) -> Tensor:
-        obs = observe_state(pos, vel, landmarks, self.config.view)
+    def _observe(self, state: EnvState) -> Tensor:
+        obs = observe_state(state.agent_pos, state.agent_vel, state.landmark_pos, self.config.view)
         return self._noisy(obs) if self.config.obs_noise else obs
 
     def _noisy(self, obs: Tensor) -> Tensor:
         observed = 4 + 2 * (self.config.observed_landmarks + self.config.observed_agents)
         return scenarios.add_noise(obs, self.config.obs_noise, observed, self._generator)
 
-    def _deliver(self, out: Transition) -> tuple[Tensor, Tensor]:
+    def _deliver(self, state: EnvState, out: Transition) -> tuple[EnvState, Tensor, Tensor]:
         """Serve the landmarks held long enough (``scenarios.serve``): count and pay the
-        deliveries, respawn those landmarks, and observe the world with them moved."""
-        hold = self.config.delivery_hold
-        assert hold is not None
-        self._age += 1
-        self._hold, served = scenarios.serve(out.landmark_dist, self._hold, hold)
+        deliveries, respawn those landmarks, and observe the world with them moved. Returns the
+        state with the delivery counters and landmarks updated, the reward and the observation."""
+        hold_steps, hold, age = self.config.delivery_hold, state.hold, state.age
+        deliveries, delivery_steps = state.deliveries, state.delivery_steps
+        assert hold_steps is not None and hold is not None and age is not None
+        assert deliveries is not None and delivery_steps is not None
+        age = age + 1
+        hold, served = scenarios.serve(out.landmark_dist, hold, hold_steps)  # [L, E]
         count = served.sum(dim=0)  # [E]
-        self._deliveries += count
-        self._delivery_steps += (self._age * served).sum(dim=0)
-        self._age.masked_fill_(served, 0)
+        deliveries = deliveries + count
+        delivery_steps = delivery_steps + (age * served).sum(dim=0)
+        age = age.masked_fill(served, 0)
         # A fixed-size draw each step, so the generator's stream does not depend on who served.
-        u = torch.rand(self._landmarks.shape, generator=self._generator, dtype=self.dtype,
+        u = torch.rand(state.landmark_pos.shape, generator=self._generator, dtype=self.dtype,
                        device=self.device)  # fmt: skip
-        self._landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, self._landmarks)
+        landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, state.landmark_pos)
         reward = out.reward + (count.to(self.dtype) * self.config.delivery_reward).unsqueeze(1)
-        obs = observe_state(out.agent_pos, out.agent_vel, self._landmarks, self.config.view)
-        return reward, obs
+        obs = observe_state(out.agent_pos, out.agent_vel, landmarks, self.config.view)
+        state = state._replace(landmark_pos=landmarks, hold=hold, age=age, deliveries=deliveries,
+                               delivery_steps=delivery_steps)  # fmt: skip
+        return state, reward, obs
 
-    def _clear_scenarios(self, done: Tensor | None, velocities: bool = True) -> None:
-        """Scenario state of new episodes (every env, or where ``done`` [E]); ``velocities``
-        False keeps the moving landmarks' velocities (``set_state``)."""
-        if self._landmark_vel is not None and velocities:
-            fresh = self._fresh_landmark_vel
-            where = None if done is None else done.view(1, 1, -1)
-            self._landmark_vel = (
-                fresh if where is None else torch.where(where, fresh, self._landmark_vel)
-            )
-        if self.config.delivery_hold is not None:
-            if done is None:
-                self._hold.zero_(), self._age.zero_(), self._deliveries.zero_()
-                self._delivery_steps.zero_()
-            else:
-                self._hold.masked_fill_(done.view(1, -1), 0)
-                self._age.masked_fill_(done.view(1, -1), 0)
-                self._deliveries.masked_fill_(done, 0)
-                self._delivery_steps.masked_fill_(done, 0)
-        if self._queue is not None:
-            self._queue.clear(done)
-
-    def _auto_reset(self, done: Tensor, everyone: bool) -> None:
-        """Start new episodes where ``done`` [E] (``everyone``: all of them). The generator
-        advances by one full draw either way, so what it yields next does not depend on which
-        envs finished."""
-        pos, vel, landmarks = self._sample(self.num_envs)
-        if everyone:
-            self._pos, self._vel, self._landmarks = pos, vel, landmarks
-            self._clear_scenarios(None)
-            self._obs = self._observe(pos, vel, landmarks)
-            self._steps.zero_()
-            self._episode_return.zero_()
-            return
-        mask = done.view(1, 1, -1)  # envs-last
-        self._pos = torch.where(mask, pos, self._pos)
-        self._vel = torch.where(mask, vel, self._vel)
-        self._landmarks = torch.where(mask, landmarks, self._landmarks)
-        self._clear_scenarios(done)
-        fresh_obs = self._observe(self._pos, self._vel, self._landmarks)
-        self._obs = torch.where(done.view(-1, 1, 1), fresh_obs, self._obs)
-        self._steps.masked_fill_(done, 0)
-        self._episode_return.masked_fill_(done.view(-1, 1), 0.0)
-
-    def _action_force(self, actions: Tensor) -> Tensor:
+    def _action_force(self, actions: Tensor, state: EnvState) -> tuple[Tensor, EnvState]:
+        """The control force of checked ``actions`` (those chosen ``action_delay`` steps ago,
+        with the state's queue moved on by one)."""
         checked = check_actions(
             actions, self.config, self.num_envs, self.device, check_values=self.check_actions
         )
-        if self._queue is not None:
-            checked = self._queue.push(checked)
-        return action_force(checked, self.config.continuous_actions, self.dtype, self._accel)
+        if state.action_queue is not None:
+            checked, queue = scenarios.delay_actions(state.action_queue, checked)
+            state = state._replace(action_queue=queue)
+        force = action_force(checked, self.config.continuous_actions, self.dtype, self._accel)
+        return force, state
 
 
 def check_state(
@@ -943,6 +964,7 @@ def _try_compile(fn: TransitionFn) -> TransitionFn:
 
 __all__ = [
     "BatchedEnv",
+    "EnvState",
     "SpreadConfig",
     "SpreadEnv",
     "SpreadState",
@@ -959,7 +981,11 @@ __all__ = [
     "observe_state",
     "off_diagonal",
     "pairwise",
+    "restore_state",
     "reward",
     "sample_state",
+    "state_fields",
     "transition",
+    "where_done",
+    "zero_counters",
 ]
