@@ -6,6 +6,7 @@ import logging
 import os
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -336,6 +337,28 @@ def test_bad_config_names_the_field(kwargs, message):
 def test_bad_env_arguments_name_the_argument(kwargs, message):
     with pytest.raises(ValueError, match=message):
         SpreadEnv(SpreadConfig(), **kwargs)
+
+
+def test_a_world_too_big_for_any_machine_is_refused_before_anything_is_allocated():
+    # Observations [E, N, D] with D = 4 + 2L + 4(N - 1) = 6e6: 1024 * 1e6 * 6e6 float32s.
+    with pytest.raises(ValueError, match=r"^n_agents=1000000 with num_envs=1024 needs about "
+                       r"24,576,000 GB per step for its observations alone \(this machine has "
+                       r"[\d,]+ GB\); use fewer agents or envs$"):  # fmt: skip
+        SpreadEnv(SpreadConfig(n_agents=10**6), num_envs=1024)
+    # Partial views keep observations small; the pairwise offsets [N, N, 2, E] are not.
+    small_view = SpreadConfig(n_agents=10**6, num_agent_neighbors=2, num_landmark_neighbors=2)
+    with pytest.raises(ValueError, match="8,192,000 GB per step for its pairwise distances"):
+        SpreadEnv(small_view, num_envs=1024)
+
+
+def test_the_memory_bound_on_cuda_is_the_gpus_own(monkeypatch):
+    gpu = types.SimpleNamespace(total_memory=80 * 10**9)
+    monkeypatch.setattr(torch.cuda, "get_device_properties", lambda device: gpu)
+    cfg, cuda = SpreadConfig(n_agents=1000), torch.device("cuda")
+    # 4096 * 1000 * 6000 float64s: 196.6 GB of observations.
+    with pytest.raises(ValueError, match=r"needs about 197 GB .* \(this GPU has 80 GB\)"):
+        spread.check_memory(cfg, 4096, cuda, torch.float64)
+    spread.check_memory(cfg, 1024, cuda, torch.float64)  # 49 GB: left to torch
 
 
 def test_settings_and_metrics_import_without_torch():

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -416,6 +417,42 @@ def restore_state(saved: dict[str, Any], like: EnvState) -> EnvState:
     )
 
 
+def check_memory(
+    cfg: SpreadConfig, num_envs: int, device: torch.device, dtype: torch.dtype
+) -> None:
+    """A ValueError, before anything is allocated, where a single tensor of one step would not
+    fit in the memory of ``device`` (the machine's RAM; a GPU's own): the observations
+    ``[E, N, D]``, the agent pairs' offsets ``[N, N, 2, E]`` behind their distances, or the
+    agent-landmark offsets ``[N, L, 2, E]``, all O(N^2 E) or O(N L E). A step holds several of
+    them, so this refuses only what cannot run; without it torch fails in the middle of an
+    allocation with its own message (or the machine starts to swap)."""
+    n, num_l, e = cfg.n_agents, cfg.num_landmarks, num_envs
+    elements, what = max(
+        (e * n * cfg.obs_dim, "observations"),
+        (n * n * 2 * e, "pairwise distances"),
+        (n * num_l * 2 * e, "landmark distances"),
+    )
+    need = elements * dtype.itemsize
+    total, holder = _total_memory(device)
+    if total is not None and need > total:
+        sizes = f"n_agents={n}" + ("" if cfg.n_landmarks is None else f", n_landmarks={num_l}")
+        raise ValueError(
+            f"{sizes} with num_envs={e} needs about {need / 1e9:,.0f} GB per step for its {what} "
+            f"alone ({holder} has {total / 1e9:,.0f} GB); use fewer agents or envs"
+        )
+
+
+def _total_memory(device: torch.device) -> tuple[int | None, str]:
+    """Bytes of memory behind ``device`` (None where the system does not say) and its name."""
+    if device.type == "cuda":
+        return torch.cuda.get_device_properties(device).total_memory, "this GPU"
+    try:  # CPU, and MPS, whose memory is the machine's
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows), or no such name
+        return None, "this machine"
+    return (total if total > 0 else None), "this machine"  # sysconf says -1 when it cannot tell
+
+
 # ----------------------------------------------------------------------------- the env
 
 
@@ -475,6 +512,7 @@ class BatchedEnv:
         self.dtype = resolve_dtype(dtype)
         if self.device.type == "mps" and self.dtype == torch.float64:
             raise ValueError("dtype float64 is not supported on device mps; use float32")
+        check_memory(self.config, self.num_envs, self.device, self.dtype)
 
     @property
     def n_agents(self) -> int:
@@ -972,6 +1010,7 @@ __all__ = [
     "View",
     "action_force",
     "check_actions",
+    "check_memory",
     "check_state",
     "contact_force",
     "contacts_per_agent",
