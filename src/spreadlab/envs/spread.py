@@ -7,12 +7,18 @@ over whole episodes, and to float32 rounding for a single transition. Over long,
 episodes float32 drifts from the float64 reference (the contact force is stiff and amplifies
 rounding), which is a property of float32 arithmetic, not of this port; see ``docs/env.md``.
 
-The module has two layers:
+The module has three layers:
 
 * pure functions over tensors (``action_force``, ``contact_force``, ``integrate``, ``observe``,
   ``reward``, ``transition``) that hold no state and can be traced or compiled;
-* ``SpreadEnv``, which owns the state, the seeded generator, the step counters and auto-reset,
-  and checks its inputs.
+* ``EnvState``, everything that changes as the worlds step (physics, counters, observations and
+  the scenarios' parts) as one value, with the operations that treat every field alike
+  (``zero_counters``, ``where_done``, ``restore_state``);
+* ``SpreadEnv``, which owns one ``EnvState``, the seeded generator and auto-reset, and checks
+  its inputs.
+
+The settings (``SpreadConfig``) and mpe2's constants live in the torch-free
+``spreadlab.envs.config``; they are re-exported here.
 
 Shapes: E = environments, N = agents, L = landmarks, D = observation size.
 """
@@ -21,10 +27,8 @@ from __future__ import annotations
 
 import functools
 import logging
-import math
-import operator
+import os
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import torch
@@ -32,187 +36,28 @@ from torch import Tensor
 
 from spreadlab.common.errors import first_line
 from spreadlab.envs import scenarios
+from spreadlab.envs.config import (
+    ACTION_DIRECTIONS,
+    AGENT_SIZE,
+    COMM_DIM,
+    CONTACT_FORCE,
+    CONTACT_MARGIN,
+    DAMPING,
+    DT,
+    FULL_VIEW,
+    MAX_SEED,
+    N_ACTIONS,
+    SENSITIVITY,
+    SpreadConfig,
+    View,
+    _check_int,
+)
 from spreadlab.envs.scenarios import clamp_speed
 
 log = logging.getLogger(__name__)
 
-# World constants of mpe2: core.World.__init__, simple_spread.Scenario.make_world and
-# SimpleEnv._set_action.
-DT = 0.1
-DAMPING = 0.25
-CONTACT_FORCE = 100.0
-CONTACT_MARGIN = 1e-3
-AGENT_SIZE = 0.15
-SENSITIVITY = 5.0
-COMM_DIM = 2
-N_ACTIONS = 5
-# Discrete action -> unit direction: [no-op, -x, +x, -y, +y] (SimpleEnv._set_action).
-ACTION_DIRECTIONS = ((0.0, 0.0), (-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
-
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 DEVICE_TYPES = ("cpu", "cuda", "mps")
-
-
-@dataclass(frozen=True)
-class SpreadConfig:
-    """Settings of one simple_spread task (the same for every env in a batch)."""
-
-    n_agents: int = 3
-    """Number of agents N (any N >= 1)."""
-    n_landmarks: int | None = None
-    """Number of landmarks L; None means L = N, as in mpe2."""
-    local_ratio: float = 0.5
-    """Weight of the local (collision) reward; the global (coverage) reward gets 1 - local_ratio."""
-    max_cycles: int = 25
-    """Steps per episode; an episode is truncated after exactly this many steps, as in mpe2."""
-    continuous_actions: bool = False
-    """False: actions are int64 indices in 0..4; True: float vectors of 5 in [0, 1] (mpe2's Box)."""
-    num_landmark_neighbors: int | None = None
-    """Partial observability: each agent sees its k nearest landmarks (nearest first, zero slots
-    where fewer exist), mpe2's option of the same name; None: every landmark, in index order."""
-    num_agent_neighbors: int | None = None
-    """Partial observability: each agent sees its k nearest other agents (and their comm),
-    nearest first, zero-padded, as mpe2; None: every other agent, in index order. With both set
-    the observation size does not depend on N, so one policy runs at any N."""
-    # Scenarios past simple_spread (``envs/scenarios.py``); the defaults leave mpe2's task as is.
-    landmark_speed: float = 0.0
-    """Moving targets: landmarks drift at this speed (world units per second; an agent's top
-    speed is 2) on a random heading each episode, bouncing off the arena's walls. 0: fixed."""
-    delivery_hold: int | None = None
-    """Deliveries: a landmark held (an agent within 0.1) for this many steps in a row is served
-    and respawns elsewhere; None: landmarks stay for the whole episode."""
-    delivery_reward: float = 1.0
-    """Paid to every agent for each delivery (with delivery_hold)."""
-    obs_noise: float = 0.0
-    """Standard deviation of Gaussian noise on every observed position and velocity."""
-    action_delay: int = 0
-    """The action applied at step t is the one chosen at t - d (no-ops for the first d steps)."""
-    accel_spread: float = 0.0
-    """Heterogeneous agents: accelerations (mpe2's accel, 5 by default) evenly spread over
-    5 * (1 - s) .. 5 * (1 + s) from agent 0 to agent N-1; s in [0, 1)."""
-    max_speed: float | None = None
-    """A top speed for every agent (mpe2's max_speed; None: no limit, as simple_spread)."""
-    speed_spread: float = 0.0
-    """Heterogeneous agents: top speeds spread over max_speed * (1 -+ s), as accel_spread."""
-
-    def __post_init__(self) -> None:
-        _check_int("n_agents", self.n_agents, 1)
-        if self.n_landmarks is not None:
-            _check_int("n_landmarks", self.n_landmarks, 1)
-        for name in ("num_landmark_neighbors", "num_agent_neighbors"):
-            if getattr(self, name) is not None:
-                _check_int(name, getattr(self, name), 1)
-        _check_int("max_cycles", self.max_cycles, 1)
-        if isinstance(self.local_ratio, bool) or not isinstance(self.local_ratio, (int, float)):
-            raise ValueError(f"local_ratio must be a number in [0, 1], got {self.local_ratio!r}")
-        if not 0.0 <= float(self.local_ratio) <= 1.0:
-            raise ValueError(f"local_ratio must be in [0, 1], got {self.local_ratio!r}")
-        if not isinstance(self.continuous_actions, bool):
-            raise ValueError(
-                f"continuous_actions must be true or false, got {self.continuous_actions!r}"
-            )
-        # At most 1 unit per step, so a drifting landmark needs one reflection at most.
-        _check_number("landmark_speed", self.landmark_speed, 0.0, 1.0 / DT)
-        if self.delivery_hold is not None:
-            _check_int("delivery_hold", self.delivery_hold, 1)
-        _check_number("delivery_reward", self.delivery_reward)
-        _check_number("obs_noise", self.obs_noise, 0.0)
-        _check_int("action_delay", self.action_delay, 0)
-        _check_number("accel_spread", self.accel_spread, 0.0, 1.0, below_max=True)
-        if self.max_speed is not None and _check_number("max_speed", self.max_speed) <= 0:
-            raise ValueError(f"max_speed must be > 0, got {self.max_speed!r}")
-        _check_number("speed_spread", self.speed_spread, 0.0, 1.0, below_max=True)
-        if self.speed_spread and self.max_speed is None:
-            raise ValueError("speed_spread spreads max_speed: set max_speed too")
-
-    @property
-    def scenarios(self) -> list[str]:
-        """The scenario options set away from simple_spread (names of ``SpreadConfig`` fields)."""
-        defaults = SpreadConfig()
-        names = ("landmark_speed", "delivery_hold", "obs_noise", "action_delay", "accel_spread",
-                 "max_speed")  # fmt: skip
-        return [n for n in names if getattr(self, n) != getattr(defaults, n)]
-
-    @property
-    def num_landmarks(self) -> int:
-        """L, with the default (L = N) resolved."""
-        return self.n_agents if self.n_landmarks is None else self.n_landmarks
-
-    @property
-    def view(self) -> View:
-        """How many landmarks and other agents an observation holds (None: all)."""
-        return View(self.num_landmark_neighbors, self.num_agent_neighbors)
-
-    @property
-    def observed_landmarks(self) -> int:
-        """Landmark slots per observation: k, or L under full observability."""
-        k = self.num_landmark_neighbors
-        return self.num_landmarks if k is None else k
-
-    @property
-    def observed_agents(self) -> int:
-        """Other-agent slots per observation: k, or N - 1 under full observability."""
-        k = self.num_agent_neighbors
-        return self.n_agents - 1 if k is None else k
-
-    @property
-    def obs_dim(self) -> int:
-        """D = vel 2 + pos 2 + landmarks 2L + other agents 2(N-1) + their (silent) comm 2(N-1),
-        with k slots instead of L or N - 1 under partial observability."""
-        return 4 + 2 * self.observed_landmarks + (2 + COMM_DIM) * self.observed_agents
-
-    @property
-    def state_dim(self) -> int:
-        """Size of the global state: all agents' observations, concatenated (mpe2's ``state()``)."""
-        return self.n_agents * self.obs_dim
-
-
-def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
-    """``value`` as a Python int in [minimum, maximum], or a ValueError naming ``name``.
-
-    Accepts anything integer-like (numpy integers too), never bools or floats."""
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    try:
-        number = operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
-    if number < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {number}")
-    if maximum is not None and number > maximum:
-        raise ValueError(f"{name} must be <= {maximum}, got {number}")
-    return number
-
-
-def _check_number(
-    name: str,
-    value: Any,
-    minimum: float | None = None,
-    maximum: float | None = None,
-    below_max: bool = False,
-) -> float:
-    """``value`` as a finite float in [minimum, maximum] (``below_max``: below it), or a
-    ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
-    if maximum is not None and (value >= maximum if below_max else value > maximum):
-        raise ValueError(f"{name} must be {'<' if below_max else '<='} {maximum}, got {value!r}")
-    return float(value)
-
-
-MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes a signed 64-bit integer
-
-
-class View(NamedTuple):
-    """What an observation holds: the k nearest landmarks and other agents (None: all)."""
-
-    landmarks: int | None = None
-    agents: int | None = None
-
-
-FULL_VIEW = View()
 
 
 class SpreadState(NamedTuple):
@@ -494,6 +339,120 @@ def sample_state(
     )
 
 
+# ----------------------------------------------------------------------------- the env's state
+
+
+class EnvState(NamedTuple):
+    """Everything about E worlds that changes as they step, as one value: what a checkpoint
+    holds (with the generator), what a reset replaces and what ``SpreadEnv`` threads through each
+    step. Envs-last where the physics reads it; the counters and observations in the public
+    layout they are reported in. Scenario parts are None where their scenario is off. The field
+    names are the keys of ``SpreadEnv.state_dict``, and ``ENV_AXIS`` says where each keeps E."""
+
+    agent_pos: Tensor  # [N, 2, E]
+    agent_vel: Tensor  # [N, 2, E]
+    landmark_pos: Tensor  # [L, 2, E]
+    steps: Tensor  # [E] int64, steps into the current episode
+    episode_return: Tensor  # [E, N] rewards summed over the current episode
+    obs: Tensor  # [E, N, D] what the last reset or step returned
+    landmark_vel: Tensor | None = None  # [L, 2, E] (landmark_speed)
+    hold: Tensor | None = None  # [L, E] int64 (delivery_hold): steps held in a row
+    age: Tensor | None = None  # [L, E] int64 (delivery_hold): steps since each landmark spawned
+    deliveries: Tensor | None = None  # [E] int64 (delivery_hold): served this episode
+    delivery_steps: Tensor | None = None  # [E] int64 (delivery_hold): their ages when served
+    action_queue: Tensor | None = None  # [d, E, N] or [d, E, N, 5] (action_delay), oldest first
+
+
+ENV_AXIS = {"agent_pos": 2, "agent_vel": 2, "landmark_pos": 2, "steps": 0, "episode_return": 0,
+            "obs": 0, "landmark_vel": 2, "hold": 1, "age": 1, "deliveries": 0,
+            "delivery_steps": 0, "action_queue": 1}  # fmt: skip
+"""The axis of each ``EnvState`` field that runs over the E envs (where a reset masks it)."""
+
+COUNTERS = ("steps", "episode_return", "hold", "age", "deliveries", "delivery_steps",
+            "action_queue")  # fmt: skip
+"""The fields a new episode starts at zero; the others are drawn (the world) or observed."""
+
+
+def state_fields(state: EnvState) -> dict[str, Tensor]:
+    """The fields of ``state`` that exist (those of scenarios that are on), by name."""
+    return {name: value for name, value in state._asdict().items() if value is not None}
+
+
+def zero_counters(state: EnvState) -> EnvState:
+    """``state`` with every counter (``COUNTERS``) at zero, each in its own dtype: the action
+    queue stays in its actions' precision, and zero is the no-op action."""
+    fields = state_fields(state)
+    return state._replace(**{k: torch.zeros_like(fields[k]) for k in COUNTERS if k in fields})
+
+
+def where_done(done: Tensor, new: EnvState, old: EnvState) -> EnvState:
+    """``new`` in the envs where ``done`` ``[E]`` is true, ``old`` elsewhere: one
+    ``torch.where`` per field, with ``done`` laid along that field's env axis (``ENV_AXIS``)."""
+    merged = {}
+    for name, value in state_fields(new).items():
+        shape = [1] * value.dim()
+        shape[ENV_AXIS[name]] = -1
+        merged[name] = torch.where(done.view(shape), value, getattr(old, name))
+    return old._replace(**merged)
+
+
+def restore_state(saved: dict[str, Any], like: EnvState) -> EnvState:
+    """The fields of ``like`` read back from ``saved`` (``SpreadEnv.state_dict``'s tensors), on
+    ``like``'s device and in its dtypes (the action queue in the dtype it was saved in: the
+    chosen actions' own), or a ValueError naming the first field whose shape differs, before
+    anything is converted. Keys ``like`` has no field for (another config's) are not read."""
+    fields = state_fields(like)
+    for name, value in fields.items():
+        got = saved.get(name)
+        if not isinstance(got, Tensor) or got.shape != value.shape:
+            shape = list(got.shape) if isinstance(got, Tensor) else None
+            raise ValueError(f"env state {name}: expected shape {list(value.shape)}, got {shape}")
+    return like._replace(
+        **{
+            name: saved[name]
+            .to(value.device, saved[name].dtype if name == "action_queue" else value.dtype)
+            .clone()
+            for name, value in fields.items()
+        }
+    )
+
+
+def check_memory(
+    cfg: SpreadConfig, num_envs: int, device: torch.device, dtype: torch.dtype
+) -> None:
+    """A ValueError, before anything is allocated, where a single tensor of one step would not
+    fit in the memory of ``device`` (the machine's RAM; a GPU's own): the observations
+    ``[E, N, D]``, the agent pairs' offsets ``[N, N, 2, E]`` behind their distances, or the
+    agent-landmark offsets ``[N, L, 2, E]``, all O(N^2 E) or O(N L E). A step holds several of
+    them, so this refuses only what cannot run; without it torch fails in the middle of an
+    allocation with its own message (or the machine starts to swap)."""
+    n, num_l, e = cfg.n_agents, cfg.num_landmarks, num_envs
+    elements, what = max(
+        (e * n * cfg.obs_dim, "observations"),
+        (n * n * 2 * e, "pairwise distances"),
+        (n * num_l * 2 * e, "landmark distances"),
+    )
+    need = elements * dtype.itemsize
+    total, holder = _total_memory(device)
+    if total is not None and need > total:
+        sizes = f"n_agents={n}" + ("" if cfg.n_landmarks is None else f", n_landmarks={num_l}")
+        raise ValueError(
+            f"{sizes} with num_envs={e} needs about {need / 1e9:,.0f} GB per step for its {what} "
+            f"alone ({holder} has {total / 1e9:,.0f} GB); use fewer agents or envs"
+        )
+
+
+def _total_memory(device: torch.device) -> tuple[int | None, str]:
+    """Bytes of memory behind ``device`` (None where the system does not say) and its name."""
+    if device.type == "cuda":
+        return torch.cuda.get_device_properties(device).total_memory, "this GPU"
+    try:  # CPU, and MPS, whose memory is the machine's
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows), or no such name
+        return None, "this machine"
+    return (total if total > 0 else None), "this machine"  # sysconf says -1 when it cannot tell
+
+
 # ----------------------------------------------------------------------------- the env
 
 
@@ -531,9 +490,10 @@ TransitionFn = Callable[[Tensor, Tensor, Tensor, Tensor, float, View, Tensor | N
 
 
 class BatchedEnv:
-    """What every backend shares: settings, E, device and dtype, counters, and the views a trainer
-    reads (``observations``, ``global_state``). Subclasses implement ``reset``, ``step``,
-    ``set_state`` and ``state`` with the contract documented on ``SpreadEnv``."""
+    """What every backend shares: settings, E, device and dtype, and the views a trainer reads
+    (``global_state`` from ``observations``). Subclasses implement ``reset``, ``step``,
+    ``steps``, ``observations``, ``set_state``, ``state`` and the checkpoints with the contract
+    documented on ``SpreadEnv``."""
 
     def __init__(
         self,
@@ -552,15 +512,7 @@ class BatchedEnv:
         self.dtype = resolve_dtype(dtype)
         if self.device.type == "mps" and self.dtype == torch.float64:
             raise ValueError("dtype float64 is not supported on device mps; use float32")
-        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        self._episode_return = torch.zeros(
-            (num_envs, self.config.n_agents), dtype=self.dtype, device=self.device
-        )
-        self._obs = torch.zeros(
-            (num_envs, self.config.n_agents, self.config.obs_dim),
-            dtype=self.dtype,
-            device=self.device,
-        )
+        check_memory(self.config, self.num_envs, self.device, self.dtype)
 
     @property
     def n_agents(self) -> int:
@@ -582,16 +534,16 @@ class BatchedEnv:
     @property
     def steps(self) -> Tensor:
         """Steps taken in each env's current episode, ``[E]`` int64 (a copy)."""
-        return self._steps.clone()
+        raise NotImplementedError
 
     def observations(self) -> Tensor:
         """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
-        return self._obs
+        raise NotImplementedError
 
     def global_state(self) -> Tensor:
         """What a centralized critic sees, ``[E, N * D]``: all observations concatenated (the
         same as mpe2's ``state()``)."""
-        return self._obs.reshape(self.num_envs, self.config.state_dim)
+        return self.observations().reshape(self.num_envs, self.config.state_dim)
 
     # What each backend implements (documented on SpreadEnv).
 
@@ -615,6 +567,10 @@ class SpreadEnv(BatchedEnv):
     Episodes end only by truncation, after exactly ``max_cycles`` steps; at that step the
     returned observation is the first of the next episode and ``info`` holds the finished
     episode's data (see ``step``). Same ``seed`` -> same episodes.
+
+    Everything that changes is one ``EnvState``: each operation computes a new one and keeps it
+    only once it is complete, so a step that raises (bad actions, a failed allocation) leaves the
+    state as it was.
     """
 
     def __init__(
@@ -642,24 +598,10 @@ class SpreadEnv(BatchedEnv):
         self._max_speed = (
             self._per_agent(cfg.max_speed, cfg.speed_spread) if cfg.max_speed is not None else None
         )
-        self._queue = (
-            scenarios.ActionQueue(cfg.action_delay, self._noop_actions())
-            if cfg.action_delay
-            else None
-        )
-        # Deliveries: steps each landmark has been held and has existed [L, E]; per-episode
-        # deliveries and the summed steps from spawn to delivery [E].
-        zeros_l = torch.zeros((cfg.num_landmarks, num_envs), dtype=torch.int64, device=self.device)
-        self._hold, self._age = zeros_l, zeros_l.clone()
-        self._deliveries = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        self._delivery_steps = self._deliveries.clone()
-        self._landmark_vel: Tensor | None = None
-        # The physical state, envs-last: [N, 2, E], [N, 2, E], [L, 2, E].
-        self._pos, self._vel, self._landmarks = self._sample(num_envs)
         # While every env is at the same step (always, unless set_state said otherwise), the host
         # knows when episodes end and needs no device sync to find out.
         self._lockstep: int | None = 0
-        self._obs = self._observe(self._pos, self._vel, self._landmarks)
+        self._state = self._new_episodes(self._blank())
 
     @property
     def compiled(self) -> bool:
@@ -669,14 +611,25 @@ class SpreadEnv(BatchedEnv):
     @property
     def state(self) -> SpreadState:
         """The current physical state, ``[E, N, 2]`` etc. (views: clone before changing them)."""
+        s = self._state
         return SpreadState(
-            to_envs_first(self._pos), to_envs_first(self._vel), to_envs_first(self._landmarks)
+            to_envs_first(s.agent_pos), to_envs_first(s.agent_vel), to_envs_first(s.landmark_pos)
         )
 
     @property
     def landmark_vel(self) -> Tensor | None:
         """Moving landmarks' velocities ``[E, L, 2]`` (a view), or None where they stay put."""
-        return None if self._landmark_vel is None else to_envs_first(self._landmark_vel)
+        velocity = self._state.landmark_vel
+        return None if velocity is None else to_envs_first(velocity)
+
+    @property
+    def steps(self) -> Tensor:
+        """Steps taken in each env's current episode, ``[E]`` int64 (a copy)."""
+        return self._state.steps.clone()
+
+    def observations(self) -> Tensor:
+        """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
+        return self._state.obs
 
     # -- API ----------------------------------------------------------------------------------
 
@@ -685,78 +638,29 @@ class SpreadEnv(BatchedEnv):
         if seed is not None:
             self.seed = _check_int("seed", seed, 0, MAX_SEED)
             self._generator.manual_seed(self.seed)
-        self._pos, self._vel, self._landmarks = self._sample(self.num_envs)
-        self._steps.zero_()
+        self._state = self._new_episodes(self._state)
         self._lockstep = 0
-        self._episode_return.zero_()
-        self._clear_scenarios(None)
-        self._obs = self._observe(self._pos, self._vel, self._landmarks)
-        return self._obs
+        return self._state.obs
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly where the env is (for checkpoints): the state,
-        the counters and the generator, as CPU tensors and ints."""
+        """Everything needed to continue exactly where the env is (for checkpoints): every field
+        of the state that exists (``EnvState``, under its own name), the lockstep counter (-1:
+        none), the generator and the seed, as CPU tensors and ints."""
         return {
-            "agent_pos": self._pos.cpu().clone(),
-            "agent_vel": self._vel.cpu().clone(),
-            "landmark_pos": self._landmarks.cpu().clone(),
-            "steps": self._steps.cpu().clone(),
-            "episode_return": self._episode_return.cpu().clone(),
-            "obs": self._obs.cpu().clone(),
+            **{name: value.cpu().clone() for name, value in state_fields(self._state).items()},
             "lockstep": -1 if self._lockstep is None else self._lockstep,
             "generator": self._generator.get_state().cpu(),
             "seed": self.seed,
-            **{k: v.cpu().clone() for k, v in self._scenario_state().items()},
         }
-
-    def _scenario_state(self) -> dict[str, Tensor]:
-        """The state the scenarios add (only those set): what a checkpoint must also hold."""
-        out = {}
-        if self._landmark_vel is not None:
-            out["landmark_vel"] = self._landmark_vel
-        if self.config.delivery_hold is not None:
-            out.update(hold=self._hold, age=self._age, deliveries=self._deliveries,
-                       delivery_steps=self._delivery_steps)  # fmt: skip
-        if self._queue is not None:
-            out["action_queue"] = self._queue.actions
-        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` saved (same config, E and dtype), or raise ValueError."""
-        expected = {
-            "agent_pos": tuple(self._pos.shape),
-            "agent_vel": tuple(self._vel.shape),
-            "landmark_pos": tuple(self._landmarks.shape),
-            "steps": tuple(self._steps.shape),
-            "episode_return": tuple(self._episode_return.shape),
-            "obs": tuple(self._obs.shape),
-            **{k: tuple(v.shape) for k, v in self._scenario_state().items()},
-        }
-        for key, shape in expected.items():
-            value = state.get(key)
-            if not isinstance(value, Tensor) or tuple(value.shape) != shape:
-                got = None if not isinstance(value, Tensor) else list(value.shape)
-                raise ValueError(f"env state {key}: expected shape {list(shape)}, got {got}")
-        self._pos = state["agent_pos"].to(self.device, self.dtype).clone()
-        self._vel = state["agent_vel"].to(self.device, self.dtype).clone()
-        self._landmarks = state["landmark_pos"].to(self.device, self.dtype).clone()
-        self._steps = state["steps"].to(self.device, torch.int64).clone()
-        self._episode_return = state["episode_return"].to(self.device, self.dtype).clone()
-        self._obs = state["obs"].to(self.device, self.dtype).clone()
+        restored = restore_state(state, self._state)
         lockstep = int(state["lockstep"])
-        self._lockstep = None if lockstep < 0 else lockstep
         self._generator.set_state(state["generator"].to(self._generator.get_state().device))
+        self._state = restored
+        self._lockstep = None if lockstep < 0 else lockstep
         self.seed = int(state["seed"])
-        if self._landmark_vel is not None:
-            self._landmark_vel = state["landmark_vel"].to(self.device, self.dtype).clone()
-        if self.config.delivery_hold is not None:
-            self._hold, self._age, self._deliveries, self._delivery_steps = (
-                state[k].to(self.device, torch.int64).clone()
-                for k in ("hold", "age", "deliveries", "delivery_steps")
-            )
-        if self._queue is not None:
-            # In the dtype it was saved in: the actions' own (push keeps their precision).
-            self._queue.actions = state["action_queue"].to(self.device).clone()
 
     def set_state(
         self,
@@ -779,23 +683,24 @@ class SpreadEnv(BatchedEnv):
         )
         velocity = self._check_landmark_vel(landmark_vel, checked[2])  # before anything changes
         # check_state copied the inputs, so the env never shares storage with the caller.
-        tensors = [to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]]
+        pos, vel, landmarks = (
+            to_envs_last(t.to(device=self.device, dtype=self.dtype)) for t in checked[:3]
+        )
         steps_t = checked[3].to(self.device)
-        self._pos, self._vel, self._landmarks = tensors
-        self._steps = steps_t
-        self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
-        self._episode_return.zero_()
+        state = zero_counters(self._state)._replace(
+            agent_pos=pos, agent_vel=vel, landmark_pos=landmarks, steps=steps_t
+        )
         if velocity is not None:
-            self._landmark_vel = to_envs_last(velocity.to(self.device, self.dtype))
-        self._clear_scenarios(None, velocities=False)
-        self._obs = self._observe(self._pos, self._vel, self._landmarks)
-        return self._obs
+            state = state._replace(landmark_vel=to_envs_last(velocity.to(self.device, self.dtype)))
+        self._state = state._replace(obs=self._observe(state))
+        self._lockstep = int(steps_t[0]) if bool((steps_t == steps_t[0]).all()) else None
+        return self._state.obs
 
     def _check_landmark_vel(self, landmark_vel: Tensor | None, landmarks: Tensor) -> Tensor | None:
         """``set_state``'s landmark velocities as a float64 CPU copy (None: keep the env's), and
         the positions of moving landmarks checked: ``drift`` reflects once per step at most, so
         a landmark must start inside the arena and move at most 1 unit per step."""
-        if self._landmark_vel is None:
+        if self._state.landmark_vel is None:
             if landmark_vel is not None:
                 raise ValueError("landmark_vel needs moving landmarks (landmark_speed > 0)")
             return None
@@ -828,47 +733,52 @@ class SpreadEnv(BatchedEnv):
         ended, ``obs`` is the same tensor as ``info["final_obs"]`` and the one behind
         ``observations()`` and ``global_state()``. Clone before changing them in place.
         """
-        force = self._action_force(actions)
-        if self._landmark_vel is not None:  # moving targets move with the agents
-            self._landmarks, self._landmark_vel = scenarios.drift(
-                self._landmarks, self._landmark_vel, DT
-            )
-        out = self._run_transition(self._pos, self._vel, self._landmarks, force)
-        landmarks = self._landmarks  # where the reward saw them (before any respawn)
+        force, state = self._action_force(actions, self._state)
+        if state.landmark_vel is not None:  # moving targets move with the agents
+            moved, velocity = scenarios.drift(state.landmark_pos, state.landmark_vel, DT)
+            state = state._replace(landmark_pos=moved, landmark_vel=velocity)
+        out = self._run_transition(state.agent_pos, state.agent_vel, state.landmark_pos, force)
+        landmarks = state.landmark_pos  # where the reward saw them (before any respawn)
         reward, obs = out.reward, out.obs
         if self.config.delivery_hold is not None:
-            reward, obs = self._deliver(out)
+            state, reward, obs = self._deliver(state, out)
         if self.config.obs_noise:
             obs = self._noisy(obs)
-        out = out._replace(reward=reward, obs=obs)
-        self._steps += 1
-        self._episode_return += out.reward
+        state = state._replace(
+            agent_pos=out.agent_pos,
+            agent_vel=out.agent_vel,
+            obs=obs,
+            steps=state.steps + 1,
+            episode_return=state.episode_return + reward,
+        )
         if self._lockstep is not None:
-            self._lockstep += 1
-            everyone = self._lockstep >= self.config.max_cycles
+            everyone = self._lockstep + 1 >= self.config.max_cycles
             truncated = torch.full((self.num_envs,), everyone, device=self.device)
         else:
-            truncated = self._steps >= self.config.max_cycles
+            truncated = state.steps >= self.config.max_cycles
             everyone = False
-        terminated = torch.zeros_like(truncated)
         info = {
-            "final_obs": out.obs,
+            "final_obs": obs,
             "final_agent_pos": to_envs_first(out.agent_pos),
             "final_landmark_pos": to_envs_first(landmarks),
-            "episode_return": self._episode_return.clone(),
-            "episode_length": self._steps.clone(),
+            "episode_return": state.episode_return.clone(),
+            "episode_length": state.steps.clone(),
             "collisions": out.collisions,
         }
-        if self.config.delivery_hold is not None:
-            info["deliveries"] = self._deliveries.clone()
-            info["delivery_steps"] = self._delivery_steps.clone()
-        self._pos, self._vel, self._obs = out.agent_pos, out.agent_vel, out.obs
+        if state.deliveries is not None:
+            info["deliveries"] = state.deliveries.clone()
+        if state.delivery_steps is not None:
+            info["delivery_steps"] = state.delivery_steps.clone()
         if everyone:
-            self._auto_reset(truncated, everyone=True)
-            self._lockstep = 0
+            state = self._new_episodes(state)
         elif self._lockstep is None and bool(truncated.any()):
-            self._auto_reset(truncated, everyone=False)
-        return self._obs, out.reward, terminated, truncated, info
+            # Every env draws a new episode, so what the generator yields next does not depend
+            # on which envs finished.
+            state = where_done(truncated, self._new_episodes(state), state)
+        self._state = state
+        if self._lockstep is not None:
+            self._lockstep = 0 if everyone else self._lockstep + 1
+        return state.obs, reward, torch.zeros_like(truncated), truncated, info
 
     # -- internals ----------------------------------------------------------------------------
 
@@ -889,109 +799,99 @@ class SpreadEnv(BatchedEnv):
             self._compiled = False
             return transition(*args)
 
+    def _blank(self) -> EnvState:
+        """A state of zeros: which fields this config has, with their shapes and dtypes."""
+        cfg, e = self.config, self.num_envs
+        n, num_l = cfg.n_agents, cfg.num_landmarks
+
+        def zeros(*shape: int, dtype: torch.dtype = self.dtype) -> Tensor:
+            return torch.zeros(shape, dtype=dtype, device=self.device)
+
+        agents, landmarks = zeros(n, 2, e), zeros(num_l, 2, e)
+        delivering = cfg.delivery_hold is not None
+        # No-op actions: index 0, or a zero vector (continuous).
+        action = (e, n, N_ACTIONS) if cfg.continuous_actions else (e, n)
+        action_dtype = self.dtype if cfg.continuous_actions else torch.int64
+        return EnvState(
+            agent_pos=agents,
+            agent_vel=agents,
+            landmark_pos=landmarks,
+            steps=zeros(e, dtype=torch.int64),
+            episode_return=zeros(e, n),
+            obs=zeros(e, n, cfg.obs_dim),
+            landmark_vel=landmarks if cfg.landmark_speed else None,
+            hold=zeros(num_l, e, dtype=torch.int64) if delivering else None,
+            age=zeros(num_l, e, dtype=torch.int64) if delivering else None,
+            deliveries=zeros(e, dtype=torch.int64) if delivering else None,
+            delivery_steps=zeros(e, dtype=torch.int64) if delivering else None,
+            action_queue=(
+                zeros(cfg.action_delay, *action, dtype=action_dtype) if cfg.action_delay else None
+            ),
+        )
+
+    def _new_episodes(self, like: EnvState) -> EnvState:
+        """A new episode in every env: the world drawn (``sample_state``, then moving landmarks'
+        velocities, so the generator draws no more than mpe2's reset unless landmarks move),
+        the counters of ``like`` at zero, and the observation of it all."""
+        pos, vel, landmarks = sample_state(self.num_envs, self.config, self._generator, self.dtype)
+        state = zero_counters(like)._replace(agent_pos=pos, agent_vel=vel, landmark_pos=landmarks)
+        speed = self.config.landmark_speed
+        if speed:
+            velocity = scenarios.sample_landmark_velocity(
+                self.config.num_landmarks, self.num_envs, speed, self._generator, self.dtype
+            )
+            state = state._replace(landmark_vel=velocity)
+        return state._replace(obs=self._observe(state))
+
     # -- scenarios (envs/scenarios.py) ----------------------------------------------------------
 
     def _per_agent(self, base: float, spread: float) -> Tensor:
         values = scenarios.agent_profile(self.config.n_agents, base, spread)
         return torch.tensor(values, dtype=self.dtype, device=self.device).view(-1, 1, 1)
 
-    def _noop_actions(self) -> Tensor:
-        """No-op actions for every env and agent: index 0, or a zero vector (continuous)."""
-        e, n = self.num_envs, self.config.n_agents
-        if self.config.continuous_actions:
-            return torch.zeros((e, n, N_ACTIONS), dtype=self.dtype, device=self.device)
-        return torch.zeros((e, n), dtype=torch.int64, device=self.device)
-
-    def _sample(self, num_envs: int) -> tuple[Tensor, Tensor, Tensor]:
-        """A fresh state (``sample_state``), and moving landmarks' velocities after it (the
-        generator draws no more than mpe2's reset unless landmarks move)."""
-        pos, vel, landmarks = sample_state(num_envs, self.config, self._generator, self.dtype)
-        speed = self.config.landmark_speed
-        if speed:
-            self._fresh_landmark_vel = scenarios.sample_landmark_velocity(
-                self.config.num_landmarks, num_envs, speed, self._generator, self.dtype
-            )
-            if self._landmark_vel is None:
-                self._landmark_vel = self._fresh_landmark_vel
-        return pos, vel, landmarks
-
-    def _observe(self, pos: Tensor, vel: Tensor, landmarks: Tensor) -> Tensor:
-        obs = observe_state(pos, vel, landmarks, self.config.view)
+    def _observe(self, state: EnvState) -> Tensor:
+        obs = observe_state(state.agent_pos, state.agent_vel, state.landmark_pos, self.config.view)
         return self._noisy(obs) if self.config.obs_noise else obs
 
     def _noisy(self, obs: Tensor) -> Tensor:
         observed = 4 + 2 * (self.config.observed_landmarks + self.config.observed_agents)
         return scenarios.add_noise(obs, self.config.obs_noise, observed, self._generator)
 
-    def _deliver(self, out: Transition) -> tuple[Tensor, Tensor]:
+    def _deliver(self, state: EnvState, out: Transition) -> tuple[EnvState, Tensor, Tensor]:
         """Serve the landmarks held long enough (``scenarios.serve``): count and pay the
-        deliveries, respawn those landmarks, and observe the world with them moved."""
-        hold = self.config.delivery_hold
-        assert hold is not None
-        self._age += 1
-        self._hold, served = scenarios.serve(out.landmark_dist, self._hold, hold)
+        deliveries, respawn those landmarks, and observe the world with them moved. Returns the
+        state with the delivery counters and landmarks updated, the reward and the observation."""
+        hold_steps, hold, age = self.config.delivery_hold, state.hold, state.age
+        deliveries, delivery_steps = state.deliveries, state.delivery_steps
+        assert hold_steps is not None and hold is not None and age is not None
+        assert deliveries is not None and delivery_steps is not None
+        age = age + 1
+        hold, served = scenarios.serve(out.landmark_dist, hold, hold_steps)  # [L, E]
         count = served.sum(dim=0)  # [E]
-        self._deliveries += count
-        self._delivery_steps += (self._age * served).sum(dim=0)
-        self._age.masked_fill_(served, 0)
+        deliveries = deliveries + count
+        delivery_steps = delivery_steps + (age * served).sum(dim=0)
+        age = age.masked_fill(served, 0)
         # A fixed-size draw each step, so the generator's stream does not depend on who served.
-        u = torch.rand(self._landmarks.shape, generator=self._generator, dtype=self.dtype,
+        u = torch.rand(state.landmark_pos.shape, generator=self._generator, dtype=self.dtype,
                        device=self.device)  # fmt: skip
-        self._landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, self._landmarks)
+        landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, state.landmark_pos)
         reward = out.reward + (count.to(self.dtype) * self.config.delivery_reward).unsqueeze(1)
-        obs = observe_state(out.agent_pos, out.agent_vel, self._landmarks, self.config.view)
-        return reward, obs
+        obs = observe_state(out.agent_pos, out.agent_vel, landmarks, self.config.view)
+        state = state._replace(landmark_pos=landmarks, hold=hold, age=age, deliveries=deliveries,
+                               delivery_steps=delivery_steps)  # fmt: skip
+        return state, reward, obs
 
-    def _clear_scenarios(self, done: Tensor | None, velocities: bool = True) -> None:
-        """Scenario state of new episodes (every env, or where ``done`` [E]); ``velocities``
-        False keeps the moving landmarks' velocities (``set_state``)."""
-        if self._landmark_vel is not None and velocities:
-            fresh = self._fresh_landmark_vel
-            where = None if done is None else done.view(1, 1, -1)
-            self._landmark_vel = (
-                fresh if where is None else torch.where(where, fresh, self._landmark_vel)
-            )
-        if self.config.delivery_hold is not None:
-            if done is None:
-                self._hold.zero_(), self._age.zero_(), self._deliveries.zero_()
-                self._delivery_steps.zero_()
-            else:
-                self._hold.masked_fill_(done.view(1, -1), 0)
-                self._age.masked_fill_(done.view(1, -1), 0)
-                self._deliveries.masked_fill_(done, 0)
-                self._delivery_steps.masked_fill_(done, 0)
-        if self._queue is not None:
-            self._queue.clear(done)
-
-    def _auto_reset(self, done: Tensor, everyone: bool) -> None:
-        """Start new episodes where ``done`` [E] (``everyone``: all of them). The generator
-        advances by one full draw either way, so what it yields next does not depend on which
-        envs finished."""
-        pos, vel, landmarks = self._sample(self.num_envs)
-        if everyone:
-            self._pos, self._vel, self._landmarks = pos, vel, landmarks
-            self._clear_scenarios(None)
-            self._obs = self._observe(pos, vel, landmarks)
-            self._steps.zero_()
-            self._episode_return.zero_()
-            return
-        mask = done.view(1, 1, -1)  # envs-last
-        self._pos = torch.where(mask, pos, self._pos)
-        self._vel = torch.where(mask, vel, self._vel)
-        self._landmarks = torch.where(mask, landmarks, self._landmarks)
-        self._clear_scenarios(done)
-        fresh_obs = self._observe(self._pos, self._vel, self._landmarks)
-        self._obs = torch.where(done.view(-1, 1, 1), fresh_obs, self._obs)
-        self._steps.masked_fill_(done, 0)
-        self._episode_return.masked_fill_(done.view(-1, 1), 0.0)
-
-    def _action_force(self, actions: Tensor) -> Tensor:
+    def _action_force(self, actions: Tensor, state: EnvState) -> tuple[Tensor, EnvState]:
+        """The control force of checked ``actions`` (those chosen ``action_delay`` steps ago,
+        with the state's queue moved on by one)."""
         checked = check_actions(
             actions, self.config, self.num_envs, self.device, check_values=self.check_actions
         )
-        if self._queue is not None:
-            checked = self._queue.push(checked)
-        return action_force(checked, self.config.continuous_actions, self.dtype, self._accel)
+        if state.action_queue is not None:
+            checked, queue = scenarios.delay_actions(state.action_queue, checked)
+            state = state._replace(action_queue=queue)
+        force = action_force(checked, self.config.continuous_actions, self.dtype, self._accel)
+        return force, state
 
 
 def check_state(
@@ -1102,6 +1002,7 @@ def _try_compile(fn: TransitionFn) -> TransitionFn:
 
 __all__ = [
     "BatchedEnv",
+    "EnvState",
     "SpreadConfig",
     "SpreadEnv",
     "SpreadState",
@@ -1109,6 +1010,7 @@ __all__ = [
     "View",
     "action_force",
     "check_actions",
+    "check_memory",
     "check_state",
     "contact_force",
     "contacts_per_agent",
@@ -1118,7 +1020,11 @@ __all__ = [
     "observe_state",
     "off_diagonal",
     "pairwise",
+    "restore_state",
     "reward",
     "sample_state",
+    "state_fields",
     "transition",
+    "where_done",
+    "zero_counters",
 ]
