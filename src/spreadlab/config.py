@@ -22,7 +22,7 @@ from typing import Any, ClassVar, TypeVar
 import yaml
 
 from spreadlab.common import validation as check
-from spreadlab.envs.spread import MAX_SEED, SpreadConfig, resolve_device
+from spreadlab.envs.config import MAX_SEED, SpreadConfig
 from spreadlab.roles import Role, flatten, roles
 
 T = TypeVar("T")
@@ -235,6 +235,8 @@ class EnvSettings(SpreadConfig):
         super().__post_init__()
         check.one_of(self, "backend", ("torch", "pettingzoo"))
         check.one_of(self, "dtype", ("float32", "float64"))
+        from spreadlab.envs.spread import resolve_device  # torch: only when a config is built
+
         resolve_device(self.device)
 
     def task(self) -> SpreadConfig:
