@@ -17,6 +17,7 @@ import functools
 import os
 import signal
 import time
+import warnings
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -278,20 +279,49 @@ class LocalPool(Pool):
     def restart(self) -> None:
         # A broken executor has told its other workers to stop (SIGTERM: each checkpoints);
         # shutting it down waits for them, so their status files are final afterwards.
+        _relaunch_tracker_quietly()
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._pool = self._new()
 
     def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
+        _relaunch_tracker_quietly()  # a new worker process connects to the tracker
         return self._pool.submit(_train, cfg, run_dir, threads)
 
     def stop(self) -> None:
         for process in list(getattr(self._pool, "_processes", {}).values()):
             if process.is_alive():
                 process.terminate()  # SIGTERM: the worker's train_run checkpoints and exits
+        _relaunch_tracker_quietly()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
+        _relaunch_tracker_quietly()
         self._pool.shutdown(wait=True)
+
+
+def _relaunch_tracker_quietly() -> None:
+    """If multiprocessing's resource tracker has died (killed by hand, say), start its
+    successor with stderr on /dev/null. The successor never saw the semaphores the pool made
+    before, and prints a KeyError traceback for each one the pool releases (CPython's
+    ``resource_tracker.main``); they are not errors of any run. Where this Python's tracker
+    lacks the private ``_check_alive``, the stdlib relaunches it as usual."""
+    from multiprocessing import resource_tracker
+
+    tracker = getattr(resource_tracker, "_resource_tracker", None)
+    check = getattr(tracker, "_check_alive", None)
+    if tracker is None or check is None or getattr(tracker, "_fd", None) is None or check():
+        return
+    saved = os.dup(2)
+    quiet = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(quiet, 2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "relaunching": what this function is for
+            tracker.ensure_running()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(quiet)
 
 
 class RayPool(Pool):
