@@ -13,6 +13,7 @@ import json
 import math
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -124,20 +125,22 @@ def read_config(paths: RunPaths) -> dict[str, Any]:
     return config
 
 
-def write_config(paths: RunPaths, config: dict[str, Any]) -> None:
+def save_config(paths: RunPaths, config: dict[str, Any]) -> None:
+    """``config.yaml``: the resolved config as nested mappings, written atomically."""
     atomic_write(paths.config, yaml.safe_dump(config, sort_keys=False).encode())
 
 
 # ----------------------------------------------------------------------------- metrics rows
 
 
+@dataclass(frozen=True)
 class Rows:
-    """``metrics.jsonl`` as read back: the whole rows, and whether a torn last line (a run
-    killed mid-write) was left out."""
+    """``metrics.jsonl`` as read back."""
 
-    def __init__(self, rows: list[dict[str, Any]], torn: bool) -> None:
-        self.rows = rows
-        self.torn = torn
+    rows: list[dict[str, Any]]
+    """Every whole row, in file order."""
+    torn: bool
+    """Whether a torn last line (a run killed mid-write) was left out."""
 
 
 def read_rows(path: Path) -> Rows:
@@ -274,9 +277,9 @@ __all__ = [
     "read_json",
     "read_rows",
     "read_status",
+    "save_config",
     "save_episodes",
     "to_json",
-    "write_config",
     "write_json",
     "write_rows",
     "write_status",

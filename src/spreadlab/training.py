@@ -50,9 +50,9 @@ from spreadlab.rundir import (
     keep_copy,
     read_rows,
     read_status,
+    save_config,
     save_episodes,
     to_json,
-    write_config,
     write_json,
     write_rows,
     write_status,
@@ -145,17 +145,13 @@ def train_run(
         rows = _resume(paths, trainer, say, restart) if resume else []
         try:
             if not resume or write_config:
-                _write_config(paths, cfg)
+                save_config(paths, cfg.to_dict())
             write_rows(paths.metrics, rows)
         except OSError as err:
             raise RunError(f"{run_dir}: cannot write ({err.strerror or err})") from None
         if not resume:
             say.message(f"run directory {run_dir}")
         return _train(cfg, paths, trainer, say, writer_class)
-
-
-def _write_config(paths: RunPaths, cfg: RunConfig) -> None:
-    write_config(paths, cfg.to_dict())
 
 
 def _check_empty(paths: RunPaths) -> None:
