@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from spreadlab.common.nets import EntityOrder, GroupedLinear, GroupedMLP, entity_order
+from spreadlab.common.nets import (
+    EntityOrder,
+    GroupedLinear,
+    GroupedMLP,
+    agent_groups,
+    clip_grad_norm,
+    entity_order,
+)
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
 
@@ -34,6 +41,23 @@ def test_one_input_for_all_agents_equals_the_same_input_given_to_each(groups, id
     state = torch.randn(5, 8)
     torch.testing.assert_close(net(state), net(state.unsqueeze(1).expand(5, 3, 8)))
     assert net(state).shape == (5, 3, 2)
+
+
+def test_shared_weights_are_one_group_with_ids_and_independent_ones_a_group_per_agent():
+    assert agent_groups(3, share_parameters=True, agent_ids=True) == (1, 3)
+    assert agent_groups(3, share_parameters=True, agent_ids=False) == (1, 0)
+    # One network per agent already knows its agent: no id, whatever agent_ids says.
+    assert agent_groups(3, share_parameters=False, agent_ids=True) == (3, 0)
+    assert agent_groups(3, share_parameters=False, agent_ids=False) == (3, 0)
+
+
+def test_gradient_clipping_returns_the_norm_before_clipping_and_none_never_clips():
+    weight = torch.nn.Parameter(torch.zeros(2))
+    weight.grad = torch.tensor([3.0, 4.0])
+    assert clip_grad_norm([weight], None).item() == pytest.approx(5.0)
+    assert weight.grad.tolist() == [3.0, 4.0]
+    assert clip_grad_norm([weight], 1.0).item() == pytest.approx(5.0)
+    assert weight.grad.norm().item() == pytest.approx(1.0, rel=1e-5)
 
 
 def test_independent_groups_do_not_share_weights():

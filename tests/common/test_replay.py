@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from spreadlab.common.replay import EpisodeReplay, nstep_targets
+from spreadlab.common.replay import EpisodeReplay, ReplayAgents, ReplayConfig, nstep_targets
+from spreadlab.envs.spread import SpreadConfig
 
 
 def test_nstep_targets_bootstrap_from_the_final_observation_at_truncation():
@@ -71,3 +72,19 @@ def test_state_dict_round_trips_the_filled_part():
     wrong = EpisodeReplay(5, t_len=2, n_agents=3, obs_dim=3, device=torch.device("cpu"))
     with pytest.raises(ValueError, match="does not fit"):
         wrong.load_state_dict(state)
+
+
+def test_rewards_are_standardised_over_every_agent_together_and_never_clipped():
+    env_cfg = SpreadConfig(n_agents=2)
+    agents = ReplayAgents(env_cfg, ReplayConfig())
+    rewards = torch.tensor([[[-1.0, -3.0], [-2.0, -2.0]]])  # [E=1, T=2, N=2]: mean -2, std 0.71
+    assert torch.equal(agents.scale_rewards(rewards), rewards)  # no statistics yet: 0 and 1
+    agents.update_reward_norm(rewards)
+    scaled = agents.scale_rewards(rewards)
+    expected = (rewards + 2.0) / 0.5**0.5  # one mean and std for both agents
+    torch.testing.assert_close(scaled, expected)
+    # A reward far from the others stays as far (observations are clipped at 10 std, rewards not).
+    assert agents.scale_rewards(torch.tensor([-100.0])).item() < -100
+    plain = ReplayAgents(env_cfg, ReplayConfig(normalize_rewards=False))
+    plain.update_reward_norm(rewards)
+    assert plain.reward_norm is None and plain.scale_rewards(rewards) is rewards

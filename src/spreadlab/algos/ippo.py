@@ -25,6 +25,8 @@ from spreadlab.common.nets import (
     ObservationInput,
     RunningNorm,
     ValueNorm,
+    agent_groups,
+    clip_grad_norm,
     entity_order,
     load_parts,
 )
@@ -122,10 +124,8 @@ class IPPOAgent(ObservationInput, nn.Module):
         super().__init__()
         n, d = env_cfg.n_agents, env_cfg.obs_dim
         self.n_agents = n
-        self.share = cfg.share_parameters
         self.centralized = cfg.centralized_critic
-        groups = 1 if self.share else n
-        ids = n if self.share and cfg.agent_ids else 0  # which agent shared weights run for
+        groups, ids = agent_groups(n, cfg.share_parameters, cfg.agent_ids)
         critic_in = env_cfg.state_dim if self.centralized else d
         self.actor = GroupedMLP(
             groups, d, N_ACTIONS, cfg.hidden, cfg.layers, cfg.activation, 0.01, agent_ids=ids
@@ -309,7 +309,6 @@ def ppo_update(
         agent.value_norm.update(ret_all)
     size = obs.shape[0]
     mb = max(1, size // cfg.minibatches)
-    clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
     for _ in range(cfg.epochs):
@@ -331,13 +330,11 @@ def ppo_update(
             if cfg.clip_per_network:
                 # Actor and critic are separate networks: clipping them apart keeps a large value
                 # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
-                actor_norm = nn.utils.clip_grad_norm_(agent.actor.parameters(), clip, foreach=True)
-                critic_norm = nn.utils.clip_grad_norm_(
-                    agent.critic.parameters(), clip, foreach=True
-                )
+                actor_norm = clip_grad_norm(agent.actor.parameters(), cfg.max_grad_norm)
+                critic_norm = clip_grad_norm(agent.critic.parameters(), cfg.max_grad_norm)
                 grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
             else:
-                grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip, foreach=True)
+                grad_norm = clip_grad_norm(agent.parameters(), cfg.max_grad_norm)
             optimizer.step()
             sums += torch.cat((stats, grad_norm.reshape(1)))
             count += 1

@@ -17,26 +17,19 @@ Shapes: E envs, N agents, D observation size, S = N * D global state, B batch, A
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 from torch.nn.functional import one_hot
 
 from spreadlab.algos.ippo import logits_policy, sample
 from spreadlab.algos.qlearning import polyak
 from spreadlab.common import validation as check
-from spreadlab.common.nets import (
-    GroupedMLP,
-    ObservationInput,
-    RunningNorm,
-    entity_order,
-    load_parts,
-)
-from spreadlab.common.replay import ReplayConfig, ReplayTrainer, nstep_targets
+from spreadlab.common.nets import GroupedMLP, agent_groups, clip_grad_norm, load_parts
+from spreadlab.common.replay import ReplayAgents, ReplayConfig, ReplayTrainer, nstep_targets
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
@@ -62,25 +55,18 @@ class MADDPGConfig(ReplayConfig):
         check.positive(self, ("actor_lr", "critic_lr", "temperature"))
 
 
-class MADDPGAgents(ObservationInput, nn.Module):
-    """Actors ``[B, N, D] -> [B, N, A]`` logits and critics ``[B, N, S + N A] -> [B, N]``."""
+class MADDPGAgents(ReplayAgents):
+    """Actors ``[B, N, D] -> [B, N, A]`` logits and critics ``[B, N, S + N A] -> [B, N]``, with
+    the replay learners' observation and reward statistics."""
 
     def __init__(self, env_cfg: SpreadConfig, cfg: MADDPGConfig) -> None:
-        super().__init__()
+        super().__init__(env_cfg, cfg)
         n, d = env_cfg.n_agents, env_cfg.obs_dim
         self.n_agents = n
-        groups, ids = (1, n if cfg.agent_ids else 0) if cfg.share_parameters else (n, 0)
+        groups, ids = agent_groups(n, cfg.share_parameters, cfg.agent_ids)
         self.actor = GroupedMLP(groups, d, N_ACTIONS, cfg.hidden, cfg.layers, "relu", 0.01, ids)
         critic_in = env_cfg.state_dim + n * N_ACTIONS
         self.critic = GroupedMLP(groups, critic_in, 1, cfg.hidden, cfg.layers, "relu", 1.0, ids)
-        self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
-        self.order = entity_order(env_cfg, cfg.sort_entities)
-        self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
-
-    def scale_rewards(self, rewards: Tensor) -> Tensor:
-        if self.reward_norm is None:
-            return rewards
-        return self.reward_norm(rewards.unsqueeze(-1)).squeeze(-1)
 
     def q(self, obs_n: Tensor, joint: Tensor) -> Tensor:
         """Each agent's critic ``[B, N]`` on the state and a joint action per agent.
@@ -115,6 +101,8 @@ def straight_through(logits: Tensor, temperature: float, generator: torch.Genera
 
 class MADDPGTrainer(ReplayTrainer):
     """One MADDPG run; ``state_dict`` holds everything, replay included (exact resume)."""
+
+    agents: MADDPGAgents
 
     def __init__(self, env: BatchedEnv, cfg: MADDPGConfig, env_steps: int, seed: int) -> None:
         super().__init__(env, cfg, env_steps, seed, "maddpg")
@@ -153,7 +141,7 @@ class MADDPGTrainer(ReplayTrainer):
         loss = (q - y).pow(2).mean()
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(self.agents.critic.parameters(), self._clip(), foreach=True)
+        clip_grad_norm(self.agents.critic.parameters(), self.cfg.max_grad_norm)
         self.critic_optimizer.step()
         return loss.detach(), q.detach().mean()
 
@@ -177,12 +165,9 @@ class MADDPGTrainer(ReplayTrainer):
                 p.requires_grad_(True)
         self.actor_optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(agents.actor.parameters(), self._clip(), foreach=True)
+        clip_grad_norm(agents.actor.parameters(), cfg.max_grad_norm)
         self.actor_optimizer.step()
         return loss.detach()
-
-    def _clip(self) -> float:
-        return self.cfg.max_grad_norm if self.cfg.max_grad_norm is not None else math.inf
 
     def behaviour(self) -> tuple[Callable[[Tensor], Tensor], dict[str, float]]:
         agents, generator = self.agents, self.action_generator

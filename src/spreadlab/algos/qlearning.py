@@ -20,7 +20,6 @@ Shapes: E envs, N agents, D observation size, S = N * D global state, T episode 
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -29,14 +28,14 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import (
-    GroupedMLP,
-    ObservationInput,
-    RunningNorm,
-    entity_order,
-    load_parts,
+from spreadlab.common.nets import GroupedMLP, agent_groups, clip_grad_norm, load_parts
+from spreadlab.common.replay import (
+    EpisodeReplay,
+    ReplayAgents,
+    ReplayConfig,
+    ReplayTrainer,
+    nstep_targets,
 )
-from spreadlab.common.replay import EpisodeReplay, ReplayConfig, ReplayTrainer, nstep_targets
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 
@@ -71,24 +70,16 @@ class Mixer(nn.Module):
     """Trained on the team reward (sum over agents); False: each agent on its own."""
 
 
-class QAgents(ObservationInput, nn.Module):
-    """The agents' Q-networks (shared or per agent) and the observation normaliser."""
+class QAgents(ReplayAgents):
+    """The agents' Q-networks (shared or per agent), with the replay learners' observation and
+    reward statistics."""
 
     def __init__(self, env_cfg: SpreadConfig, cfg: QConfig) -> None:
-        super().__init__()
-        n = env_cfg.n_agents
-        groups, ids = (1, n if cfg.agent_ids else 0) if cfg.share_parameters else (n, 0)
+        super().__init__(env_cfg, cfg)
+        groups, ids = agent_groups(env_cfg.n_agents, cfg.share_parameters, cfg.agent_ids)
         self.q = GroupedMLP(
             groups, env_cfg.obs_dim, N_ACTIONS, cfg.hidden, cfg.layers, "relu", 1.0, agent_ids=ids
         )
-        self.obs_norm = RunningNorm(env_cfg.obs_dim) if cfg.normalize_obs else None
-        self.order = entity_order(env_cfg, cfg.sort_entities)
-        self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
-
-    def scale_rewards(self, rewards: Tensor) -> Tensor:
-        if self.reward_norm is None:
-            return rewards
-        return self.reward_norm(rewards.unsqueeze(-1)).squeeze(-1)
 
     def forward(self, obs_n: Tensor) -> Tensor:
         """Q-values ``[B, N, 5]`` from normalised observations ``[B, N, D]``."""
@@ -150,6 +141,8 @@ class QTrainer(ReplayTrainer):
     """One Q-learning run with a given mixer; ``state_dict`` holds everything, replay included,
     so a resumed run continues exactly."""
 
+    agents: QAgents
+
     def __init__(
         self, env: BatchedEnv, cfg: QConfig, mixer: Mixer, env_steps: int, seed: int, name: str
     ) -> None:
@@ -192,8 +185,7 @@ class QTrainer(ReplayTrainer):
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         params = [*self.agents.parameters(), *self.mixer.parameters()]
-        clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
-        grad_norm = nn.utils.clip_grad_norm_(params, clip, foreach=True)
+        grad_norm = clip_grad_norm(params, cfg.max_grad_norm)
         self.optimizer.step()
         polyak(self.target_agents, self.agents, cfg.target_tau)
         polyak(self.target_mixer, self.mixer, cfg.target_tau)

@@ -10,6 +10,7 @@ over agents.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import torch
 from torch import Tensor, nn
@@ -94,6 +95,13 @@ class GroupedMLP(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.net(x)
+
+
+def agent_groups(n_agents: int, share_parameters: bool, agent_ids: bool) -> tuple[int, int]:
+    """``(groups, agent_ids)`` of a ``GroupedMLP`` for N agents: shared weights are one group,
+    told which agent they run for when ``agent_ids``; independent weights are N groups, which
+    know their agent already and get no id."""
+    return (1, n_agents if agent_ids else 0) if share_parameters else (n_agents, 0)
 
 
 class RunningNorm(nn.Module):
@@ -260,3 +268,10 @@ def load_parts(module: nn.Module, state: dict[str, Tensor], prefixes: tuple[str,
                 f"{key} is {list(value.shape)} in the checkpoint, {list(own[key].shape)} here"
             )
     module.load_state_dict({**own, **wanted})
+
+
+def clip_grad_norm(parameters: Iterable[Tensor], max_norm: float | None) -> Tensor:
+    """Clip the gradients' joint norm to ``max_norm`` (None: no clipping) and return the norm
+    before clipping, which is measured either way (the algorithms log it)."""
+    limit = max_norm if max_norm is not None else math.inf
+    return nn.utils.clip_grad_norm_(parameters, limit, foreach=True)

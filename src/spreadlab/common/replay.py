@@ -16,10 +16,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from spreadlab.common import validation as check
+from spreadlab.common.nets import ObservationInput, RunningNorm, entity_order
 from spreadlab.common.returns import episode_rows
+from spreadlab.envs.spread import SpreadConfig
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,30 @@ class ReplayConfig:
                 f"learning_starts must be <= buffer_episodes ({self.buffer_episodes}), "
                 f"got {self.learning_starts}"
             )
+
+
+class ReplayAgents(ObservationInput, nn.Module):
+    """What the off-policy learners' networks share: the observation input (``ObservationInput``:
+    entity order, running normalisation) and, with ``normalize_rewards``, the running statistics
+    that standardise the rewards they train on. Subclasses add the networks."""
+
+    def __init__(self, env_cfg: SpreadConfig, cfg: ReplayConfig) -> None:
+        super().__init__()
+        self.obs_norm = RunningNorm(env_cfg.obs_dim) if cfg.normalize_obs else None
+        self.order = entity_order(env_cfg, cfg.sort_entities)
+        # One mean and std over every agent's reward, not clipped (a reward is not an outlier).
+        self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
+
+    def scale_rewards(self, rewards: Tensor) -> Tensor:
+        """Rewards ``[..., N]`` as the losses see them: standardised, or as they are."""
+        if self.reward_norm is None:
+            return rewards
+        return self.reward_norm(rewards.unsqueeze(-1)).squeeze(-1)
+
+    def update_reward_norm(self, rewards: Tensor) -> None:
+        """Merge collected rewards ``[..., N]`` into the statistics (if any)."""
+        if self.reward_norm is not None:
+            self.reward_norm.update(rewards.reshape(-1, 1))
 
 
 class EpisodeReplay:
@@ -185,10 +211,10 @@ def nstep_targets(
 class ReplayTrainer:
     """What the off-policy trainers share: one whole episode per env per iteration into an
     ``EpisodeReplay``, the replay-sampling and action generators, the counters, and their part
-    of ``state_dict``. Subclasses build their networks (with ``agents.obs_norm`` and
-    ``agents.reward_norm``, either may be None) and implement the updates."""
+    of ``state_dict``. Subclasses build their networks as ``agents`` (a ``ReplayAgents``) and
+    implement the updates."""
 
-    agents: Any
+    agents: ReplayAgents
 
     def __init__(self, env: Any, cfg: Any, env_steps: int, seed: int, name: str) -> None:
         if env.config.continuous_actions:
@@ -234,8 +260,7 @@ class ReplayTrainer:
         rewards = torch.stack(rew_l, 1)
         self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
         self.agents.update_obs_norm(episodes[:, 1:])  # targets use the online statistics
-        if self.agents.reward_norm is not None:
-            self.agents.reward_norm.update(rewards.reshape(-1, 1))
+        self.agents.update_reward_norm(rewards)
         return rewards.sum(1)
 
     loss_names: tuple[str, ...] = ()
