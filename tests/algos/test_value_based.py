@@ -74,6 +74,16 @@ def test_epsilon_greedy_and_its_schedule():
     assert trainer.epsilon() == pytest.approx(0.05)
 
 
+def test_collection_refuses_envs_that_are_not_at_the_start_of_an_episode():
+    env = SpreadEnv(SpreadConfig(n_agents=1, max_cycles=5), num_envs=2, seed=0, check_actions=False)
+    cfg = QConfig(num_envs=2, buffer_episodes=2, learning_starts=0)
+    trainer = QTrainer(env, cfg, SumMixer(), 100, 0, "vdn")
+    env.step(torch.zeros(2, 1, dtype=torch.int64))  # one step into every episode
+    with pytest.raises(RuntimeError, match="an episode ended early: vdn needs whole episodes"):
+        trainer.iterate()
+    assert trainer.replay.size == 0  # nothing of the broken episodes was stored
+
+
 @pytest.mark.parametrize(("algo", "n_agents"), [("iql", 1), ("vdn", 2), ("qmix", 2)])
 def test_q_learners_beat_random(algo, n_agents):
     env_cfg = SpreadConfig(n_agents=n_agents)

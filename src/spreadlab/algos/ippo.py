@@ -210,9 +210,7 @@ def collect(
     """Run ``rollout_steps`` steps in every env and compute the advantage targets."""
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
-    obs_l, act_l, logp_l, val_l, rew_l, term_l, end_l, final_l, done_returns = (
-        [] for _ in range(9)
-    )
+    obs_l, act_l, logp_l, val_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(9))
     with torch.no_grad():
         for _ in range(t_len):
             obs_n = agent.normalize(obs_raw)
@@ -226,17 +224,18 @@ def collect(
             obs_raw, reward, terminated, truncated, info = env.step(actions)
             rew_l.append(reward)
             term_l.append(terminated)
-            end_l.append(terminated | truncated)
+            trunc_l.append(truncated)
             final_l.append(info["final_obs"])
-            if bool(truncated.any()):
-                done_returns.append(info["episode_return"][truncated])
+            return_l.append(info["episode_return"])
         final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
         shape = (t_len, env.num_envs, env.n_agents)
         next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(shape)
         values = torch.stack(val_l)
-        ended = torch.stack(end_l).unsqueeze(-1).expand(shape)
+        truncations = torch.stack(trunc_l)  # [T, E]
+        terminations = torch.stack(term_l)
+        ended = (terminations | truncations).unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
-        terminated = torch.stack(term_l).unsqueeze(-1).expand(shape)
+        terminated = terminations.unsqueeze(-1).expand(shape)
         terminal = terminated if cfg.bootstrap_truncation else ended
         rewards = torch.stack(rew_l)
         if cfg.advantage == "gae":
@@ -247,8 +246,9 @@ def collect(
             returns = discounted_returns(rewards, next_values, terminal, ended, cfg.gamma)
             advantages = returns - values
     agent.update_obs_norm(final)
-    empty = rewards.new_zeros(0, env.n_agents)
-    episode_returns = torch.cat(done_returns) if done_returns else empty
+    # The returns of the episodes that ended, step by step and env by env: selected once here,
+    # not at every step (a selection waits for the device to say how many there are).
+    episode_returns = torch.stack(return_l)[truncations]  # [K, N]
     return Rollout(
         torch.stack(obs_l),
         torch.stack(act_l),

@@ -242,23 +242,26 @@ class ReplayTrainer:
         running statistics updated); returns the per-agent returns ``[E, N]``."""
         env = self.env
         obs = env.observations()
-        obs_l, act_l, rew_l, term_l = [], [], [], []
+        obs_l, act_l, rew_l, term_l, trunc_l = [], [], [], [], []
         with torch.no_grad():
-            for t in range(self.t_len):
+            for _ in range(self.t_len):
                 actions = act(obs)
                 obs_l.append(obs)
                 act_l.append(actions)
                 obs, reward, terminated, truncated, info = env.step(actions)
                 rew_l.append(reward)
                 term_l.append(terminated)
-                if t < self.t_len - 1 and bool((terminated | truncated).any()):
-                    raise RuntimeError(f"an episode ended early: {self.name} needs whole episodes")
-            if not bool(truncated.all()):
-                raise RuntimeError("envs out of step: every env must end its episode together")
+                trunc_l.append(truncated)
             obs_l.append(info["final_obs"])
+        # Checked once the episode is over, not at every step (each check waits for the device).
+        terminations, truncations = torch.stack(term_l, 1), torch.stack(trunc_l, 1)  # [E, T]
+        if bool((terminations | truncations)[:, :-1].any()):
+            raise RuntimeError(f"an episode ended early: {self.name} needs whole episodes")
+        if not bool(truncations[:, -1].all()):
+            raise RuntimeError("envs out of step: every env must end its episode together")
         episodes = torch.stack(obs_l, 1)  # [E, T+1, N, D]
         rewards = torch.stack(rew_l, 1)
-        self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
+        self.replay.add(episodes, torch.stack(act_l, 1), rewards, terminations)
         self.agents.update_obs_norm(episodes[:, 1:])  # targets use the online statistics
         self.agents.update_reward_norm(rewards)
         return rewards.sum(1)
