@@ -1,22 +1,25 @@
-"""The algorithm registry: name -> (config class, trainer factory).
+"""The algorithm registry: name -> (config class, trainer factory), and the variants: names
+beside the registry's for an algorithm with other settings.
 
-A trainer factory takes ``(env, config, env_steps, seed)`` and returns an object with
-``iterate() -> dict``, ``iterations``, ``iteration``, ``env_steps``, ``policy(greedy, generator)``,
-``parameters_finite()``, ``state_dict()`` and ``load_state_dict()``; ``spreadlab.training`` drives
-any of them the same way (run directory, evaluation, checkpoints, resume).
+A trainer factory takes ``(env, config, env_steps, seed)`` and returns a ``Trainer``
+(``spreadlab.algos.base``: what ``spreadlab.training`` calls to drive any of them the same way,
+with run directory, evaluation, checkpoints and resume). The registry's type makes mypy check
+every factory's trainer against that protocol.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 from spreadlab.algos import ippo, iql, maddpg, mappo, qmix, references, vdn
+from spreadlab.algos.base import Trainer, TrainerFactory
 
 
 class Algo(NamedTuple):
     config: type
-    make_trainer: Callable[..., Any]
+    """The algorithm's frozen config dataclass (the ``algo.*`` keys); ``make_trainer`` takes an
+    instance of it."""
+    make_trainer: TrainerFactory
     summary: str
 
 
@@ -55,4 +58,25 @@ ALGOS: dict[str, Algo] = {
     ),
 }
 
-__all__ = ["ALGOS", "Algo"]
+
+class Variant(NamedTuple):
+    """A registered algorithm with other settings, under a name of its own (``spreadlab compare``
+    and sweeps accept it wherever they accept an algorithm)."""
+
+    algo: str
+    """The registered algorithm (a key of ``ALGOS``)."""
+    settings: tuple[str, ...]
+    """``algo.KEY=VALUE`` overrides, applied before the caller's own."""
+    summary: str
+
+
+VARIANTS: dict[str, Variant] = {
+    "ippo-ns": Variant("ippo", ("algo.share_parameters=false",), "IPPO, one network per agent"),
+    "ippo-local": Variant(
+        "ippo",
+        ("algo.centralized_critic=false",),
+        "IPPO, each critic on its own observation (de Witt et al. 2020)",
+    ),
+}
+
+__all__ = ["ALGOS", "VARIANTS", "Algo", "Trainer", "TrainerFactory", "Variant"]

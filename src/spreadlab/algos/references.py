@@ -141,8 +141,8 @@ def lookahead_actions(
 
 
 class ReferenceTrainer:
-    """The trainer protocol of ``spreadlab.algos`` for a policy that does not learn: one
-    iteration of no env steps, then the usual evaluation and checkpoint."""
+    """A ``Trainer`` (``spreadlab.algos.base``) for a policy that does not learn: one iteration
+    of no env steps, then the usual evaluation and checkpoint."""
 
     steps_per_iteration = 0
     iterations = 1
