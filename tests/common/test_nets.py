@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -10,6 +12,7 @@ from spreadlab.common.nets import (
     GroupedLinear,
     GroupedMLP,
     agent_groups,
+    all_finite,
     clip_grad_norm,
     entity_order,
 )
@@ -58,6 +61,13 @@ def test_gradient_clipping_returns_the_norm_before_clipping_and_none_never_clips
     assert weight.grad.tolist() == [3.0, 4.0]
     assert clip_grad_norm([weight], 1.0).item() == pytest.approx(5.0)
     assert weight.grad.norm().item() == pytest.approx(1.0, rel=1e-5)
+
+
+def test_all_finite_finds_one_bad_value_in_any_tensor():
+    good = [torch.zeros(3), torch.ones(2, 2)]
+    assert all_finite(good) and all_finite([])
+    for bad in (math.nan, math.inf, -math.inf):
+        assert not all_finite([*good, torch.tensor([0.0, bad])])
 
 
 def test_independent_groups_do_not_share_weights():

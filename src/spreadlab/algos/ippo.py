@@ -26,6 +26,7 @@ from spreadlab.common.nets import (
     RunningNorm,
     ValueNorm,
     agent_groups,
+    all_finite,
     clip_grad_norm,
     entity_order,
     load_parts,
@@ -401,7 +402,7 @@ class IPPOTrainer:
         return logits_policy(lambda obs: agent.logits(agent.normalize(obs)), greedy, generator)
 
     def parameters_finite(self) -> bool:
-        return all(bool(torch.isfinite(p).all()) for p in self.agent.parameters())
+        return all_finite(self.agent.parameters())
 
     def state_dict(self) -> dict[str, Any]:
         return {

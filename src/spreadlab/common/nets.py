@@ -270,6 +270,13 @@ def load_parts(module: nn.Module, state: dict[str, Tensor], prefixes: tuple[str,
     module.load_state_dict({**own, **wanted})
 
 
+def all_finite(parameters: Iterable[Tensor]) -> bool:
+    """Whether every value of every tensor is finite, with one wait for the device in all (not
+    one per tensor)."""
+    checks = [torch.isfinite(p).all() for p in parameters]
+    return bool(torch.stack(checks).all()) if checks else True
+
+
 def clip_grad_norm(parameters: Iterable[Tensor], max_norm: float | None) -> Tensor:
     """Clip the gradients' joint norm to ``max_norm`` (None: no clipping) and return the norm
     before clipping, which is measured either way (the algorithms log it)."""

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
-from spreadlab.common.nets import ObservationInput, RunningNorm, entity_order
+from spreadlab.common.nets import ObservationInput, RunningNorm, all_finite, entity_order
 from spreadlab.common.returns import episode_rows
 from spreadlab.envs.spread import SpreadConfig
 
@@ -307,7 +307,7 @@ class ReplayTrainer:
 
     def parameters_finite(self) -> bool:
         modules = [m for m in self.parts().values() if isinstance(m, torch.nn.Module)]
-        return all(bool(torch.isfinite(p).all()) for m in modules for p in m.parameters())
+        return all_finite(p for m in modules for p in m.parameters())
 
     def state_dict(self) -> dict[str, Any]:
         return {
