@@ -3,10 +3,9 @@ on the same evaluation episodes."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 
+from spreadlab.algos import Trainer
 from spreadlab.envs.spread import SpreadConfig
 from spreadlab.eval.metrics import compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
@@ -17,7 +16,7 @@ def random_policy(obs: torch.Tensor) -> tuple[torch.Tensor, None]:
 
 
 def train_and_score(
-    trainer: Any, env_cfg: SpreadConfig, episodes: int = 200
+    trainer: Trainer, env_cfg: SpreadConfig, episodes: int = 200
 ) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
     """(learned greedy metrics, random metrics, the last iteration's row)."""
     row: dict[str, float] = {}
