@@ -25,6 +25,9 @@ from spreadlab.common.nets import (
     ObservationInput,
     RunningNorm,
     ValueNorm,
+    agent_groups,
+    all_finite,
+    clip_grad_norm,
     entity_order,
     load_parts,
 )
@@ -142,10 +145,8 @@ class IPPOAgent(ObservationInput, nn.Module):
         super().__init__()
         n, d = env_cfg.n_agents, env_cfg.obs_dim
         self.n_agents = n
-        self.share = cfg.share_parameters
         self.centralized = cfg.centralized_critic
-        groups = 1 if self.share else n
-        ids = n if self.share and cfg.agent_ids else 0  # which agent shared weights run for
+        groups, ids = agent_groups(n, cfg.share_parameters, cfg.agent_ids)
         critic_in = env_cfg.state_dim if self.centralized else d
         self.actor = GroupedMLP(
             groups, d, N_ACTIONS, cfg.hidden, cfg.layers, cfg.activation, 0.01, agent_ids=ids
@@ -230,9 +231,7 @@ def collect(
     """Run ``rollout_steps`` steps in every env and compute the advantage targets."""
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
-    obs_l, act_l, logp_l, val_l, rew_l, term_l, end_l, final_l, done_returns = (
-        [] for _ in range(9)
-    )
+    obs_l, act_l, logp_l, val_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(9))
     with torch.no_grad():
         for _ in range(t_len):
             obs_n = agent.normalize(obs_raw)
@@ -246,17 +245,18 @@ def collect(
             obs_raw, reward, terminated, truncated, info = env.step(actions)
             rew_l.append(reward)
             term_l.append(terminated)
-            end_l.append(terminated | truncated)
+            trunc_l.append(truncated)
             final_l.append(info["final_obs"])
-            if bool(truncated.any()):
-                done_returns.append(info["episode_return"][truncated])
+            return_l.append(info["episode_return"])
         final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
         shape = (t_len, env.num_envs, env.n_agents)
         next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(shape)
         values = torch.stack(val_l)
-        ended = torch.stack(end_l).unsqueeze(-1).expand(shape)
+        truncations = torch.stack(trunc_l)  # [T, E]
+        terminations = torch.stack(term_l)
+        ended = (terminations | truncations).unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
-        terminated = torch.stack(term_l).unsqueeze(-1).expand(shape)
+        terminated = terminations.unsqueeze(-1).expand(shape)
         terminal = terminated if cfg.bootstrap_truncation else ended
         rewards = torch.stack(rew_l)
         if cfg.advantage == "gae":
@@ -267,8 +267,9 @@ def collect(
             returns = discounted_returns(rewards, next_values, terminal, ended, cfg.gamma)
             advantages = returns - values
     agent.update_obs_norm(final)
-    empty = rewards.new_zeros(0, env.n_agents)
-    episode_returns = torch.cat(done_returns) if done_returns else empty
+    # The returns of the episodes that ended, step by step and env by env: selected once here,
+    # not at every step (a selection waits for the device to say how many there are).
+    episode_returns = torch.stack(return_l)[truncations]  # [K, N]
     return Rollout(
         torch.stack(obs_l),
         torch.stack(act_l),
@@ -329,7 +330,6 @@ def ppo_update(
         agent.value_norm.update(ret_all)
     size = obs.shape[0]
     mb = max(1, size // cfg.minibatches)
-    clip = cfg.max_grad_norm if cfg.max_grad_norm is not None else math.inf
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
     for _ in range(cfg.epochs):
@@ -351,13 +351,11 @@ def ppo_update(
             if cfg.clip_per_network:
                 # Actor and critic are separate networks: clipping them apart keeps a large value
                 # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
-                actor_norm = nn.utils.clip_grad_norm_(agent.actor.parameters(), clip, foreach=True)
-                critic_norm = nn.utils.clip_grad_norm_(
-                    agent.critic.parameters(), clip, foreach=True
-                )
+                actor_norm = clip_grad_norm(agent.actor.parameters(), cfg.max_grad_norm)
+                critic_norm = clip_grad_norm(agent.critic.parameters(), cfg.max_grad_norm)
                 grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
             else:
-                grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), clip, foreach=True)
+                grad_norm = clip_grad_norm(agent.parameters(), cfg.max_grad_norm)
             optimizer.step()
             sums += torch.cat((stats, grad_norm.reshape(1)))
             count += 1
@@ -424,7 +422,7 @@ class IPPOTrainer:
         return logits_policy(lambda obs: agent.logits(agent.normalize(obs)), greedy, generator)
 
     def parameters_finite(self) -> bool:
-        return all(bool(torch.isfinite(p).all()) for p in self.agent.parameters())
+        return all_finite(self.agent.parameters())
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -16,10 +16,12 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from spreadlab.common import validation as check
+from spreadlab.common.nets import ObservationInput, RunningNorm, all_finite, entity_order
 from spreadlab.common.returns import episode_rows
+from spreadlab.envs.spread import SpreadConfig
 from spreadlab.roles import Role
 
 
@@ -105,6 +107,30 @@ class ReplayConfig:
                 f"learning_starts must be <= buffer_episodes ({self.buffer_episodes}), "
                 f"got {self.learning_starts}"
             )
+
+
+class ReplayAgents(ObservationInput, nn.Module):
+    """What the off-policy learners' networks share: the observation input (``ObservationInput``:
+    entity order, running normalisation) and, with ``normalize_rewards``, the running statistics
+    that standardise the rewards they train on. Subclasses add the networks."""
+
+    def __init__(self, env_cfg: SpreadConfig, cfg: ReplayConfig) -> None:
+        super().__init__()
+        self.obs_norm = RunningNorm(env_cfg.obs_dim) if cfg.normalize_obs else None
+        self.order = entity_order(env_cfg, cfg.sort_entities)
+        # One mean and std over every agent's reward, not clipped (a reward is not an outlier).
+        self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
+
+    def scale_rewards(self, rewards: Tensor) -> Tensor:
+        """Rewards ``[..., N]`` as the losses see them: standardised, or as they are."""
+        if self.reward_norm is None:
+            return rewards
+        return self.reward_norm(rewards.unsqueeze(-1)).squeeze(-1)
+
+    def update_reward_norm(self, rewards: Tensor) -> None:
+        """Merge collected rewards ``[..., N]`` into the statistics (if any)."""
+        if self.reward_norm is not None:
+            self.reward_norm.update(rewards.reshape(-1, 1))
 
 
 class EpisodeReplay:
@@ -202,10 +228,10 @@ def nstep_targets(
 class ReplayTrainer:
     """What the off-policy trainers share: one whole episode per env per iteration into an
     ``EpisodeReplay``, the replay-sampling and action generators, the counters, and their part
-    of ``state_dict``. Subclasses build their networks (with ``agents.obs_norm`` and
-    ``agents.reward_norm``, either may be None) and implement the updates."""
+    of ``state_dict``. Subclasses build their networks as ``agents`` (a ``ReplayAgents``) and
+    implement the updates."""
 
-    agents: Any
+    agents: ReplayAgents
 
     def __init__(self, env: Any, cfg: Any, env_steps: int, seed: int, name: str) -> None:
         if env.config.continuous_actions:
@@ -233,26 +259,28 @@ class ReplayTrainer:
         running statistics updated); returns the per-agent returns ``[E, N]``."""
         env = self.env
         obs = env.observations()
-        obs_l, act_l, rew_l, term_l = [], [], [], []
+        obs_l, act_l, rew_l, term_l, trunc_l = [], [], [], [], []
         with torch.no_grad():
-            for t in range(self.t_len):
+            for _ in range(self.t_len):
                 actions = act(obs)
                 obs_l.append(obs)
                 act_l.append(actions)
                 obs, reward, terminated, truncated, info = env.step(actions)
                 rew_l.append(reward)
                 term_l.append(terminated)
-                if t < self.t_len - 1 and bool((terminated | truncated).any()):
-                    raise RuntimeError(f"an episode ended early: {self.name} needs whole episodes")
-            if not bool(truncated.all()):
-                raise RuntimeError("envs out of step: every env must end its episode together")
+                trunc_l.append(truncated)
             obs_l.append(info["final_obs"])
+        # Checked once the episode is over, not at every step (each check waits for the device).
+        terminations, truncations = torch.stack(term_l, 1), torch.stack(trunc_l, 1)  # [E, T]
+        if bool((terminations | truncations)[:, :-1].any()):
+            raise RuntimeError(f"an episode ended early: {self.name} needs whole episodes")
+        if not bool(truncations[:, -1].all()):
+            raise RuntimeError("envs out of step: every env must end its episode together")
         episodes = torch.stack(obs_l, 1)  # [E, T+1, N, D]
         rewards = torch.stack(rew_l, 1)
-        self.replay.add(episodes, torch.stack(act_l, 1), rewards, torch.stack(term_l, 1))
+        self.replay.add(episodes, torch.stack(act_l, 1), rewards, terminations)
         self.agents.update_obs_norm(episodes[:, 1:])  # targets use the online statistics
-        if self.agents.reward_norm is not None:
-            self.agents.reward_norm.update(rewards.reshape(-1, 1))
+        self.agents.update_reward_norm(rewards)
         return rewards.sum(1)
 
     loss_names: tuple[str, ...] = ()
@@ -296,7 +324,7 @@ class ReplayTrainer:
 
     def parameters_finite(self) -> bool:
         modules = [m for m in self.parts().values() if isinstance(m, torch.nn.Module)]
-        return all(bool(torch.isfinite(p).all()) for m in modules for p in m.parameters())
+        return all_finite(p for m in modules for p in m.parameters())
 
     def state_dict(self) -> dict[str, Any]:
         return {
