@@ -14,7 +14,7 @@ from spreadlab.envs.config import SpreadConfig
 if TYPE_CHECKING:
     import torch
 
-    from spreadlab.envs.spread import SpreadEnv, SpreadState
+    from spreadlab.envs.spread import BatchedEnv, SpreadEnv, SpreadState
 
 BACKENDS = ("torch", "pettingzoo")
 
@@ -27,7 +27,7 @@ def make_env(
     seed: int = 0,
     dtype: str | torch.dtype = "float32",
     **torch_options: Any,
-) -> Any:
+) -> BatchedEnv:
     """A batched env on the chosen backend: ``torch`` (``SpreadEnv``, fast) or ``pettingzoo``
     (mpe2 + SuperSuit, the paper's pipeline). Both have the same ``reset``/``step`` contract.
 
