@@ -255,6 +255,21 @@ def test_restart_keeps_the_previous_rows_beside_the_new_ones(run, capsys):
     assert [p for p in kept if p.read_bytes() == before], kept
 
 
+def test_a_checkpoint_cut_short_starts_over_and_keeps_the_rows(run, capsys):
+    """A run killed while writing its first checkpoint (the .pt without its checksum file:
+    never finished, not damaged) trains again from the start without being asked, and the
+    rows it had are kept beside the new ones."""
+    before = (run / "metrics.jsonl").read_bytes()
+    for name in (OLDER, NEWEST):
+        (run / "checkpoints" / name).with_suffix(".sha256").unlink()
+    set_status(run, "interrupted")
+    code, err = run_main(capsys, "train", "--resume", str(run))
+    assert code == 0, err
+    assert "from the beginning" in err
+    assert iterations(run) == list(range(1, ITERATIONS + 1))
+    assert [p for p in run.glob("metrics.jsonl.*") if p.read_bytes() == before]
+
+
 # ----------------------------------------------------------------------------- 2: torn last row
 
 

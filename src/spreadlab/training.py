@@ -198,18 +198,20 @@ def _resume(
             chosen = (path, payload)
             break
     if chosen is None:
-        if files and not restart:
+        # A checkpoint with its checksum file was finished, so one that fails to verify was
+        # damaged afterwards: refuse rather than train over the rows. One without was a write
+        # cut short (killed before its first checkpoint was whole): start again.
+        finished = [p for p in files if p.with_suffix(".sha256").exists()]
+        if finished and not restart:
             raise RunError(
                 f"{paths.root}: no usable checkpoint ({'; '.join(refused)}); its "
                 f"{len(read.rows)} metrics rows are kept. To train it again from the start: "
                 f"spreadlab train --resume {paths.root} --restart"
             )
-        if restart:
-            kept = keep_copy(paths.metrics, "before-restart")
-            if kept is not None:
-                say.notice(f"restarting from iteration 0; the old rows are in {kept.name}")
-        else:  # killed before its first checkpoint: the same rows will be written again
-            say.notice("no checkpoint yet: starting from the beginning")
+        start = "restarting" if finished else "no finished checkpoint yet: starting"
+        kept = keep_copy(paths.metrics, "before-restart")
+        where = f"; the old rows are in {kept.name}" if kept is not None else ""
+        say.notice(f"{start} from the beginning{where}")
         return []
     for reason in refused:  # said once there is a checkpoint to resume from
         say.notice(f"skipping {reason}")
