@@ -291,6 +291,23 @@ def test_a_torn_last_row_is_replayed_and_said(run, capsys):
     assert [x for x in err.splitlines() if "metrics" in x and word.search(x)], err
 
 
+def test_rows_missing_for_good_are_never_taken_with_them(run, capsys):
+    """Rows 3-4 lost while both checkpoints are newer: the run goes on from the newest, says
+    the rows stay missing, and neither that resume nor the next drops the rows after the
+    gap."""
+    path = run / "metrics.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:2] + lines[4:]))
+    for budget in (7, 9):
+        set_status(run, "interrupted")
+        code, err = run_main(
+            capsys, "train", "--resume", str(run), f"train.env_steps={budget * 8 * 25}"
+        )
+        assert code == 0, err
+        assert "3..4" in err and "stay missing" in err, err
+        assert iterations(run) == [1, 2, *range(5, budget + 1)]
+
+
 # ----------------------------------------------------------------------------- 3: two at once
 
 

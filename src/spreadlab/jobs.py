@@ -28,8 +28,8 @@ from typing import Any
 
 from spreadlab.common.errors import first_line
 from spreadlab.config import ConfigError, RunConfig, load_saved, resolve, same_run_changes
-from spreadlab.rundir import RunPaths, read_status, write_status
-from spreadlab.training import EXIT_INTERRUPTED, EXIT_OK, RunError, train_run
+from spreadlab.rundir import RunDirError, RunPaths, read_status, write_status
+from spreadlab.training import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunError, train_run
 
 
 @dataclass(frozen=True)
@@ -138,27 +138,42 @@ def _settle(
     return True
 
 
+def _broke(future: Future[int]) -> bool:
+    return future.done() and isinstance(future.exception(), BrokenProcessPool)
+
+
 def _recover(
     label: str,
     job: Job,
+    killed: set[int],
+    losses: int,
     pending: list[tuple[str, Job]],
     keep_going: bool,
     failures: list[str],
     say: Callable[[str], None],
 ) -> None:
-    """A run that was in progress when its pool broke: finished ones are kept, those the pool
-    stopped (checkpointed, ``interrupted``) or never started go back to the front of the queue,
-    and the one whose process died mid-run (still ``running``) is reported."""
+    """A run that was in progress when its pool broke (for the ``losses``-th time). Finished
+    and failed runs are settled as such. The run of a worker that was ``killed`` (its PID in
+    the run's ``running`` status), or one lost twice, is reported as crashed, resumable; the
+    others (the pool stopped them, checkpointed, or they had not started) go back to the front
+    of the queue."""
     paths = RunPaths(job.run_dir)
-    status = read_status(paths).get("status")
-    if status == "finished":
-        say(f"{label}: finished")
+    status = read_status(paths)
+    state = status.get("status")
+    if state in ("finished", "failed"):
+        code = EXIT_OK if state == "finished" else EXIT_FAILED
+        if _settle(label, job, lambda: code, keep_going, failures, say) and state == "finished":
+            say(f"{label}: finished")
         return
-    if status != "running":
+    crashed = state == "running" and status.get("pid") in killed
+    if not crashed and losses < 2:
         pending.insert(0, (label, job))
         return
     reason = "its worker process died (killed, or out of memory)"
-    write_status(paths, "interrupted", reason=reason)  # resumable from its last checkpoint
+    if losses >= 2 and not crashed:
+        reason = "its worker process died twice"
+    if paths.is_run():
+        write_status(paths, "interrupted", reason=reason)  # resumable from its last checkpoint
     message = f"{label} crashed: {reason}; run the same command again to resume it"
     if not keep_going:
         raise RunError(message)
@@ -167,7 +182,7 @@ def _recover(
 
 
 def _failure(label: str, job: Job, err: Exception) -> str:
-    if isinstance(err, RunError):
+    if isinstance(err, RunDirError):  # a RunError, or a directory in use: its own one line
         return str(err)
     return f"{label} crashed ({first_line(err)}); see {job.run_dir}/status.json"
 
@@ -197,6 +212,7 @@ def _parallel(
     failures: list[str] = []
     pending = list(todo)
     running: dict[Future[int], tuple[str, Job, float]] = {}
+    retries: dict[Path, int] = {}  # runs lost with a broken pool, by run directory
     try:
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     except ValueError:  # not the main thread: SIGTERM stays as it was
@@ -212,16 +228,19 @@ def _parallel(
                 future = pool.submit(cfg, job.run_dir.absolute(), threads)
                 running[future] = (label, job, time.perf_counter())
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
-                lost = list(running.values())
-                running.clear()
-                say(
-                    f"a worker process died; {len(lost)} run(s) in progress stop, a new pool starts"
-                )
-                pool.restart()  # the old workers have exited (each checkpointed) when it returns
-                for label, job, _t0 in reversed(lost):
-                    _recover(label, job, pending, keep_going, failures, say)
-                continue
+            if any(_broke(f) for f in done):
+                # Every run in progress is lost with the pool; the others in `done` ended first.
+                lost = {f: running.pop(f) for f in list(running) if f not in done or _broke(f)}
+                say(f"a worker process died; {len(lost)} run(s) in progress stop; new pool")
+                killed = pool.restart()  # the old workers have exited (each checkpointed)
+                for future, (label, job, _t0) in reversed(list(lost.items())):
+                    if not _broke(future):  # it ended on its own while the pool went down
+                        _settle(label, job, future.result, keep_going, failures, say)
+                        continue
+                    retries[job.run_dir] = retries.get(job.run_dir, 0) + 1
+                    _recover(label, job, killed, retries[job.run_dir], pending, keep_going,
+                             failures, say)  # fmt: skip
+                continue  # runs that ended on their own before the break are settled next
             for future in done:
                 label, job, t0 = running.pop(future)
                 if not _settle(label, job, future.result, keep_going, failures, say):
@@ -260,8 +279,9 @@ class Pool:
     def close(self) -> None:
         raise NotImplementedError
 
-    def restart(self) -> None:
-        """Replace a broken pool by a new one, once the old one's workers have exited."""
+    def restart(self) -> set[int]:
+        """Replace a broken pool by a new one, once the old one's workers have exited; the PIDs
+        of those that were killed (by a signal other than the pool's own SIGTERM)."""
         raise NotImplementedError
 
 
@@ -276,12 +296,18 @@ class LocalPool(Pool):
     def _new(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(self._workers, mp_context=get_context("spawn"))
 
-    def restart(self) -> None:
+    def restart(self) -> set[int]:
         # A broken executor has told its other workers to stop (SIGTERM: each checkpoints);
         # shutting it down waits for them, so their status files are final afterwards.
+        workers = list(getattr(self._pool, "_processes", {}).values())
         _relaunch_tracker_quietly()
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._pool = self._new()
+        return {
+            p.pid
+            for p in workers
+            if p.exitcode is not None and p.exitcode < 0 and p.exitcode != -signal.SIGTERM
+        }
 
     def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
         _relaunch_tracker_quietly()  # a new worker process connects to the tracker

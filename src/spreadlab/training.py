@@ -18,6 +18,7 @@ newest checkpoint is ahead of the whole rows goes back to one the rows cover.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import time
 from pathlib import Path
@@ -175,14 +176,18 @@ def _resume(
     paths: RunPaths, trainer: Trainer, say: Progress, restart: bool
 ) -> list[dict[str, Any]]:
     """Load the newest checkpoint the whole metrics rows cover into ``trainer`` and return the
-    rows up to it; refuse (RunError) where that would lose what is on disk."""
+    rows up to it; refuse (RunError) where that would lose what is on disk. Rows are dropped
+    only where the checkpoint will write them again (those after it), and a copy of the file is
+    kept whenever more than that goes."""
     for stale in paths.remove_stale_temp_files():
         say.notice(f"removed {stale.relative_to(paths.root)}, left by a writer that died")
     read = read_rows(paths.metrics)
-    whole = _contiguous(read.rows)
-    if read.torn or len(whole) < len(read.rows):
-        where = "last row torn" if read.torn else f"rows after iteration {len(whole)} out of order"
-        say.notice(f"{paths.metrics.name}: {where}; keeping the {len(whole)} whole rows")
+    by_iteration = _by_iteration(read.rows)
+    covered = 0  # rows 1..covered are all there
+    while covered + 1 in by_iteration:
+        covered += 1
+    if read.torn:
+        say.notice(f"{paths.metrics.name}: last row torn; keeping the {len(read.rows)} whole rows")
     files = list_checkpoints(paths.checkpoints)
     chosen: tuple[Path, dict[str, Any]] | None = None
     refused = []
@@ -194,7 +199,7 @@ def _resume(
             continue
         if chosen is None:
             chosen = (path, payload)
-        if int(payload.get("iteration", -1)) <= len(whole):
+        if int(payload.get("iteration", -1)) <= covered:
             chosen = (path, payload)
             break
     if chosen is None:
@@ -221,25 +226,44 @@ def _resume(
         set_rng_states(payload["rng"])
     except (KeyError, ValueError, RuntimeError) as err:
         raise RunError(f"{path.name} does not fit this config ({first_line(err)})") from None
-    if trainer.iteration > len(whole):
+    done = trainer.iteration
+    if done > covered:
+        missing = [i for i in range(1, done + 1) if i not in by_iteration]
         say.notice(
-            f"{paths.metrics.name} lacks the rows of iterations {len(whole) + 1}.."
-            f"{trainer.iteration} and no checkpoint before them verifies; they stay missing"
+            f"{paths.metrics.name} lacks the rows of iterations {_spans(missing)} and no "
+            "checkpoint before them verifies; they stay missing"
         )
     elif files and path != files[-1] and not refused:
         say.notice(f"{path.name} is the newest checkpoint the whole rows cover")
-    say.notice(f"resuming from {path.name} (iteration {trainer.iteration})")
-    return whole[: trainer.iteration]
+    rows = [by_iteration[i] for i in sorted(by_iteration) if i <= done]
+    replayed = sum(1 for r in read.rows if r.get("iteration", 0) > done)
+    if len(rows) + replayed < len(read.rows) or (path != files[-1] and replayed):
+        kept = keep_copy(paths.metrics, "before-resume")
+        if kept is not None:
+            say.notice(f"the rows as they were are kept in {kept.name}")
+    say.notice(f"resuming from {path.name} (iteration {done})")
+    return rows
 
 
-def _contiguous(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The rows of iterations 1, 2, ... up to the first gap or repeat."""
-    out: list[dict[str, Any]] = []
+def _by_iteration(rows: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    """Rows by their iteration; where one appears twice (two timelines), the later one."""
+    out: dict[int, dict[str, Any]] = {}
     for row in rows:
-        if row.get("iteration") != len(out) + 1:
-            break
-        out.append(row)
+        iteration = row.get("iteration")
+        if isinstance(iteration, int) and not isinstance(iteration, bool) and iteration >= 1:
+            out[iteration] = row
     return out
+
+
+def _spans(numbers: list[int]) -> str:
+    """``[3, 4, 5, 9]`` -> ``"3..5, 9"``."""
+    spans: list[list[int]] = []
+    for n in numbers:
+        if spans and n == spans[-1][1] + 1:
+            spans[-1][1] = n
+        else:
+            spans.append([n, n])
+    return ", ".join(f"{a}..{b}" if a != b else f"{a}" for a, b in spans)
 
 
 def _train(
@@ -253,7 +277,8 @@ def _train(
         if writer_class is not None
         else None
     )
-    write_status(paths, "running", iteration=trainer.iteration)
+    # The PID tells a pool whose worker died which run it was running (jobs._recover).
+    write_status(paths, "running", iteration=trainer.iteration, pid=os.getpid())
     try:
         with _Stop() as stop:
             code = _loop(cfg, paths, trainer, say, board, stop)
