@@ -108,3 +108,16 @@ def test_the_wide_preset_trades_gradient_steps_for_envs():
     assert (cfg.algo.num_envs, cfg.algo.epochs, cfg.algo.minibatches) == (4096, 1, 4)
     assert cfg.algo.critic_heads and cfg.train.env_steps == 60_000_000
     assert resolve({}, ["preset=wide", "algo.num_envs=8"]).algo.num_envs == 8  # overrides win
+
+
+@pytest.mark.parametrize("text", ["1e99999999", "-1e99999999", "9" * 5000, "9223372036854775808"])
+def test_integers_past_int64_are_refused_at_once_without_building_them(text):
+    with pytest.raises(ConfigError, match=r"train\.env_steps: must fit in 64 bits") as err:
+        resolve({}, [f"train.env_steps={text}"])
+    assert len(str(err.value)) < 160  # a 5,000-digit value is not echoed whole
+
+
+@pytest.mark.parametrize(("text", "value"), [("1e18", 10**18), ("9223372036854775807", 2**63 - 1),
+                                             ("2.5e3", 2500), ("1_000", 1000)])  # fmt: skip
+def test_integers_are_parsed_exactly(text, value):
+    assert resolve({}, [f"train.env_steps={text}"]).train.env_steps == value

@@ -149,7 +149,7 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
             raise ConfigError(f"{path}: must be an integer, got {value!r}")
         if not -(2**63) <= number <= INT64_MAX:
             raise ConfigError(
-                f"{path}: must be at most {INT64_MAX:,} (a 64-bit integer), got {value}"
+                f"{path}: must fit in 64 bits (-2**63 .. {INT64_MAX:,}), got {_short(value)}"
             )
         return number
     if kind is float:
@@ -171,6 +171,12 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
 
 INT64_MAX = 2**63 - 1
 """The largest integer setting: counters and seeds are 64-bit in torch and in checkpoints."""
+
+
+def _short(value: Any) -> str:
+    """A value for an error line: a 5,000-digit number is shown by its start and length."""
+    text = str(value)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text):,} characters)"
 
 
 def _exact_int(value: Any) -> int | None:
@@ -196,6 +202,8 @@ def _exact_int(value: Any) -> int | None:
         return None
     if not exact.is_finite() or exact != exact.to_integral_value():
         return None
+    if exact.adjusted() > 18:  # past int64 whatever its digits: never build a huge int
+        return -(2**63) - 1 if exact < 0 else INT64_MAX + 1
     return int(exact)
 
 
