@@ -433,6 +433,30 @@ def test_disk_full_while_checkpointing_marks_the_run_failed(tmp_path, monkeypatc
     assert code == 1, err
 
 
+def test_a_disk_that_stays_full_still_marks_the_run_failed(tmp_path, monkeypatch, capsys):
+    """No new file can be made once the third checkpoint is due (every rename fails from then
+    on): status.json, written over itself in place, still ends as failed with its fields."""
+    real = os.replace
+    full: list[bool] = []
+
+    def replace(src: Any, dst: Any, *args: Any, **kwargs: Any) -> None:
+        if full or Path(dst).name == "ckpt_00000003.pt":
+            full.append(True)
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(src, dst, *args, **kwargs)
+
+    monkeypatch.setattr(os, "replace", replace)
+    run = tmp_path / "run"
+    code, err = run_main(capsys, "train", "--run-dir", str(run), *TINY)
+    monkeypatch.undo()
+    assert len(full) > 1, "the status was never written while the disk was full"
+    state = status(run)
+    assert state["status"] == "failed" and "No space" in state["reason"], state
+    assert state["iteration"] == 3 and "time" in state, state
+    assert code == 1, err
+    assert not [p for p in run.rglob("*") if ".tmp-" in p.name]
+
+
 def test_resume_removes_temporary_files_of_dead_writers(run, capsys):
     """Temporary files a dead process left (``.ckpt_*.tmp-PID``, ``.status.json.tmp-PID``)
     are gone after a --resume."""

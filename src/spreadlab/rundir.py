@@ -96,11 +96,23 @@ def read_json(path: Path) -> dict[str, Any]:
 
 def write_status(paths: RunPaths, state: str, **extra: Any) -> None:
     """``status.json``: one of ``STATUSES``, the time, and what the caller adds (a reason, the
-    iteration, the final evaluation)."""
+    iteration, the final evaluation). Written atomically; where that fails (a full disk has no
+    room for the new file), written over the old file in place, which needs no new blocks for
+    a file this small; the first error is raised only if both fail."""
     assert state in STATUSES, state
-    write_json(
-        paths.status, {"status": state, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra}
-    )
+    body = {"status": state, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra}
+    data = (to_json(body, indent=2) + "\n").encode()
+    try:
+        atomic_write(paths.status, data)
+    except OSError as first:
+        try:
+            with open(paths.status, "r+b") as handle:
+                handle.write(data)
+                handle.truncate()
+                handle.flush()
+                os.fsync(handle.fileno())
+        except OSError:
+            raise first from None
 
 
 def read_status(paths: RunPaths) -> dict[str, Any]:

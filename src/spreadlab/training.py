@@ -53,7 +53,6 @@ from spreadlab.rundir import (
     read_status,
     save_config,
     save_episodes,
-    to_json,
     write_json,
     write_rows,
     write_status,
@@ -298,18 +297,10 @@ def _train(
 
 
 def _set_status(paths: RunPaths, say: Progress, state: str, **extra: Any) -> None:
-    """``write_status``, and where even that fails (the disk is full) the same status written
-    over the old file in place, which needs no new blocks; said either way."""
+    """``write_status``, said where even its in-place fallback fails, instead of hiding the
+    error that ended the run behind this one."""
     try:
         write_status(paths, state, **extra)
-        return
-    except OSError:
-        pass
-    try:
-        body = to_json({"status": state, "reason": str(extra.get("reason", ""))}) + "\n"
-        with open(paths.status, "r+b") as handle:
-            handle.write(body.encode())
-            handle.truncate()
     except OSError as err:
         say.notice(f"could not mark {paths.root} {state} ({err.strerror or err})")
 
