@@ -560,3 +560,16 @@ def test_a_binary_config_file_is_one_line_naming_it(tmp_path, capsys):
     assert code == 2
     assert str(config) in one_error_line(err), err
     assert not run.exists()
+
+
+def test_an_evaluation_too_big_for_the_machine_is_refused_before_training(tmp_path, capsys):
+    """The training env fits but the final evaluation's (one world per episode) would not:
+    refused at the start in one line, not after the whole budget."""
+    run = tmp_path / "run"
+    argv = ["train", "--run-dir", str(run), *TINY, "env.n_agents=1000", "algo.num_envs=1",
+            "train.final_eval_episodes=100000000"]  # fmt: skip
+    code, err = run_main(capsys, *argv)
+    assert code == 2, err
+    line = one_error_line(err)
+    assert "evaluating 100,000,000 episodes" in line and "n_agents=1000" in line, line
+    assert not run.exists()

@@ -39,7 +39,7 @@ from spreadlab.common.checkpoint import (
 from spreadlab.common.errors import first_line
 from spreadlab.config import RunConfig
 from spreadlab.envs import make_env
-from spreadlab.envs.spread import MAX_SEED
+from spreadlab.envs.spread import MAX_SEED, check_memory, resolve_device
 from spreadlab.eval.metrics import Episodes, compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.progress import Progress
@@ -135,6 +135,7 @@ def train_run(
     if not resume:
         _check_empty(paths)
     writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
+    _check_evaluation_fits(cfg)
     trainer = build_trainer(cfg)
     say = Progress(
         cfg.log.progress, total=trainer.iterations * trainer.steps_per_iteration, stream=stream
@@ -152,6 +153,16 @@ def train_run(
         if not resume:
             say.message(f"run directory {run_dir}")
         return _train(cfg, paths, trainer, say, writer_class)
+
+
+def _check_evaluation_fits(cfg: RunConfig) -> None:
+    """Evaluation plays its episodes in one env of that many worlds (float32): refuse now a
+    size that would fail at the first evaluation, or at the final one after hours."""
+    episodes = max(cfg.train.eval_episodes, cfg.train.final_eval_episodes)
+    try:
+        check_memory(cfg.env.task(), episodes, resolve_device(cfg.env.device), torch.float32)
+    except ValueError as err:
+        raise RunError(f"evaluating {episodes:,} episodes at once: {err}") from None
 
 
 def _check_empty(paths: RunPaths) -> None:
