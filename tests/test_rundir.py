@@ -108,3 +108,27 @@ def test_status_is_strict_json(tmp_path):
     write_status(paths, "finished", final_eval={"time_to_success": float("nan")})
     body = json.loads(paths.status.read_text())
     assert body["status"] == "finished" and body["final_eval"]["time_to_success"] is None
+
+
+def test_a_file_system_without_locks_trains_unlocked(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    def no_locks(*_args):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    with RunLock(RunPaths(tmp_path / "run")) as lock:
+        assert lock.unsupported == "No locks available"
+
+
+def test_other_lock_errors_are_not_hidden(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    def broken(*_args):
+        raise OSError(errno.EBADF, "Bad file descriptor")
+
+    monkeypatch.setattr(fcntl, "flock", broken)
+    with pytest.raises(OSError, match="Bad file"), RunLock(RunPaths(tmp_path / "run")):
+        pass

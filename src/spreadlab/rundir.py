@@ -7,6 +7,7 @@ from folders copied off another machine. The format is documented in ``docs/run-
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import io
 import json
@@ -240,18 +241,25 @@ def load_episodes(path: Path) -> Episodes:
 # ----------------------------------------------------------------------------- the lock
 
 
+NO_LOCKS = {errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP}
+"""What ``flock`` says on a file system that has no locks."""
+
+
 class RunLock:
     """One writer per run directory: an exclusive ``flock`` on ``<run>/.lock`` for as long as a
     run trains. The kernel drops it when the holder exits however it exits (SIGKILL too), so a
-    crashed run never leaves a lock behind. The file holds the holder's PID, for the message."""
+    crashed run never leaves a lock behind. The file holds the holder's PID, for the message.
+    Where the file system has no locks (Lustre without ``-o flock``, some NFS mounts) the run
+    goes on unlocked and ``unsupported`` says why, for the caller to tell the user."""
 
     def __init__(self, paths: RunPaths) -> None:
         self.paths = paths
+        self.unsupported: str | None = None
         self._handle: IO[str] | None = None
 
     def __enter__(self) -> RunLock:
         self.paths.root.mkdir(parents=True, exist_ok=True)
-        handle = open(self.paths.lock, "a+")
+        handle = open(self.paths.lock, "a+")  # held until __exit__
         try:
             fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -262,6 +270,12 @@ class RunLock:
                 f"{self.paths.root} is in use: locked by process {holder} "
                 "(one run may train in a directory at a time)"
             ) from None
+        except OSError as err:
+            handle.close()
+            if err.errno not in NO_LOCKS:
+                raise
+            self.unsupported = err.strerror or str(err)
+            return self
         handle.seek(0)
         handle.truncate()
         handle.write(f"{os.getpid()}\n")

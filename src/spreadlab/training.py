@@ -140,7 +140,10 @@ def train_run(
     say = Progress(
         cfg.log.progress, total=trainer.iterations * trainer.steps_per_iteration, stream=stream
     )
-    with RunLock(paths):
+    with RunLock(paths) as lock:
+        if lock.unsupported:
+            say.notice(f"{paths.root} cannot be locked here ({lock.unsupported}): "
+                       "make sure no other process trains in it")  # fmt: skip
         if not resume:
             _check_empty(paths)  # again, now that no other process can start here
         rows = _resume(paths, trainer, say, restart) if resume else []
