@@ -16,27 +16,25 @@ def module_name(path: Path) -> str:
 
 
 def imports(path: Path, known: set[str]) -> set[str]:
-    """The spreadlab modules ``path`` imports, at module level or inside functions alike. A
-    package's own ``__init__`` is left out: Python imports it before any of its submodules,
-    which is not a circle."""
-    name = module_name(path)
+    """The spreadlab modules ``path`` imports, at module level or inside functions alike.
+    Importing a submodule through its package (``from spreadlab.envs import scenarios``) is an
+    edge to the submodule only: Python runs a package's ``__init__`` before any submodule, which
+    is not a circle; importing a *name* from the package (``from spreadlab.algos import
+    ALGOS``) is an edge to the package."""
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            candidates = {node.module, *(f"{node.module}.{a.name}" for a in node.names)}
+            submodules = {f"{node.module}.{a.name}" for a in node.names} & known
+            names = [a for a in node.names if f"{node.module}.{a.name}" not in known]
+            found |= submodules | ({node.module} & known if names else set())
         elif isinstance(node, ast.Import):
-            candidates = {a.name for a in node.names}
-        else:
-            continue
-        found |= {c for c in candidates if c in known}
-    return {m for m in found if m != name and not name.startswith(f"{m}.")}
+            found |= {a.name for a in node.names} & known
+    return found - {module_name(path)}
 
 
 def test_no_import_circles():
     files = {module_name(p): p for p in ROOT.rglob("*.py")}
     graph = {m: imports(p, set(files)) for m, p in files.items()}
-    # a package importing its own submodules (a registry) is its parent edge, not a circle
-    graph = {m: {d for d in deps if not d.startswith(f"{m}.")} for m, deps in graph.items()}
     circles = []
 
     def visit(node: str, path: list[str]) -> None:

@@ -438,7 +438,7 @@ def _train(cfg: RunConfig, run_dir: Path, threads: int) -> int:
         import torch
 
         torch.set_num_threads(threads)
-    return train_run(cfg, run_dir, resume=RunPaths(run_dir).config.is_file())
+    return train_run(cfg, run_dir, resume=RunPaths(run_dir).is_run(), label=str(run_dir))
 
 
 def _finish(label: str, job: Job, code: int) -> None:

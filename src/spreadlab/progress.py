@@ -27,7 +27,12 @@ class Progress:
     """Steps done of ``total``, steps/s, ETA and the latest success and return."""
 
     def __init__(
-        self, mode: str, total: int, stream: TextIO | None = None, line_every: float = 10.0
+        self,
+        mode: str,
+        total: int,
+        stream: TextIO | None = None,
+        line_every: float = 10.0,
+        label: str | None = None,
     ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         if mode == "auto":
@@ -39,6 +44,8 @@ class Progress:
         self.first_steps: int | None = None
         self.last_line = -math.inf
         self.open_bar = False
+        self.label = label
+        """Put before every line of its own (which run it is, where several share a stream)."""
 
     def text(self, steps: int, row: dict[str, Any], evaluation: dict[str, float]) -> str:
         now = time.perf_counter()
@@ -84,7 +91,8 @@ class Progress:
         """A line of its own whatever the mode: what a user must hear of even with progress
         off (a checkpoint skipped, rows that could not be kept, why a run stopped)."""
         self.close()
-        self.stream.write(f"spreadlab: {text}\n")
+        who = f"{self.label}: " if self.label else ""
+        self.stream.write(f"spreadlab: {who}{text}\n")
         self.stream.flush()
 
     def close(self) -> None:

@@ -119,6 +119,7 @@ def train_run(
     stream: TextIO | None = None,
     write_config: bool = False,
     restart: bool = False,
+    label: str | None = None,
 ) -> int:
     """Train ``cfg`` into ``run_dir`` (or continue it with ``resume``); returns the exit status.
 
@@ -127,7 +128,8 @@ def train_run(
     ``write_config`` (with ``resume``) replaces config.yaml by ``cfg`` once the checkpoint has
     loaded, for overrides such as a larger budget. ``restart`` (with ``resume``) trains a run
     that has no usable checkpoint again from the start, keeping its old rows in
-    ``metrics.jsonl.before-restart-<time>``.
+    ``metrics.jsonl.before-restart-<time>``. ``label`` starts each of its own lines (runs of a
+    sweep share one stderr).
     """
     paths = RunPaths(run_dir)
     if paths.root.exists() and not paths.root.is_dir():
@@ -137,9 +139,8 @@ def train_run(
     writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
     _check_evaluation_fits(cfg)
     trainer = build_trainer(cfg)
-    say = Progress(
-        cfg.log.progress, total=trainer.iterations * trainer.steps_per_iteration, stream=stream
-    )
+    total = trainer.iterations * trainer.steps_per_iteration
+    say = Progress(cfg.log.progress, total=total, stream=stream, label=label)
     with RunLock(paths) as lock:
         if lock.unsupported:
             say.notice(f"{paths.root} cannot be locked here ({lock.unsupported}): "
