@@ -406,19 +406,19 @@ def test_a_killed_resource_tracker_prints_no_traceback(tmp_path):
 # ----------------------------------------------------------------------------- 5: disk full
 
 
-def test_disk_full_while_checkpointing_marks_the_run_failed(tmp_path, monkeypatch, capsys):
-    """ENOSPC on a checkpoint write: status.json ends as failed with a reason naming the error,
-    not left saying running. Simulated: the third checkpoint's rename fails with ENOSPC, and
-    every rename fails too while that write's temporary file is still there (the disk stays
-    full until it is removed)."""
+def train_on_a_full_disk(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: Any, stays_full: bool
+) -> tuple[int, str, Path, int]:
+    """Train the tiny run while renames fail with ENOSPC from the third checkpoint's on: while
+    that write's temporary file is still there (the disk frees up once it is removed), or for
+    good. Returns the exit status, stderr, the run and how many renames failed."""
     real = os.replace
-    torn: list[Path] = []
+    failed: list[Path] = []
 
     def replace(src: Any, dst: Any, *args: Any, **kwargs: Any) -> None:
-        name = Path(dst).name
-        if not torn and re.fullmatch(r"ckpt_\d{8}\.pt", name) and name >= "ckpt_00000003.pt":
-            torn.append(Path(src))
-        if torn and torn[0].exists():
+        due = Path(dst).name == "ckpt_00000003.pt"
+        if due or (failed and (stays_full or failed[0].exists())):
+            failed.append(Path(src))
             raise OSError(errno.ENOSPC, "No space left on device")
         real(src, dst, *args, **kwargs)
 
@@ -426,35 +426,30 @@ def test_disk_full_while_checkpointing_marks_the_run_failed(tmp_path, monkeypatc
     run = tmp_path / "run"
     code, err = run_main(capsys, "train", "--run-dir", str(run), *TINY)
     monkeypatch.undo()
-    assert torn, "the simulated disk-full never happened (checkpoints not written by os.replace)"
+    return code, err, run, len(failed)
+
+
+def test_disk_full_while_checkpointing_marks_the_run_failed(tmp_path, monkeypatch, capsys):
+    """ENOSPC on a checkpoint write: status.json ends as failed with a reason naming the error,
+    not left saying running, and no temporary file is left behind."""
+    code, err, run, failed = train_on_a_full_disk(tmp_path, monkeypatch, capsys, False)
+    assert failed, "the simulated disk-full never happened (checkpoints not written by os.replace)"
     state = status(run)
     assert state["status"] == "failed", f"status.json says {state}; stderr {err!r}"
     assert re.search(r"(?i)no space|ENOSPC|errno 28|disk", state.get("reason", "")), state
     assert code == 1, err
+    assert not [p for p in run.rglob("*") if ".tmp-" in p.name]
 
 
 def test_a_disk_that_stays_full_still_marks_the_run_failed(tmp_path, monkeypatch, capsys):
-    """No new file can be made once the third checkpoint is due (every rename fails from then
-    on): status.json, written over itself in place, still ends as failed with its fields."""
-    real = os.replace
-    full: list[bool] = []
-
-    def replace(src: Any, dst: Any, *args: Any, **kwargs: Any) -> None:
-        if full or Path(dst).name == "ckpt_00000003.pt":
-            full.append(True)
-            raise OSError(errno.ENOSPC, "No space left on device")
-        real(src, dst, *args, **kwargs)
-
-    monkeypatch.setattr(os, "replace", replace)
-    run = tmp_path / "run"
-    code, err = run_main(capsys, "train", "--run-dir", str(run), *TINY)
-    monkeypatch.undo()
-    assert len(full) > 1, "the status was never written while the disk was full"
+    """No new file can be made once the third checkpoint is due: status.json, written over
+    itself in place, still ends as failed with its fields."""
+    code, err, run, failed = train_on_a_full_disk(tmp_path, monkeypatch, capsys, True)
+    assert failed > 1, "the status was never written while the disk was full"
     state = status(run)
     assert state["status"] == "failed" and "No space" in state["reason"], state
     assert state["iteration"] == 3 and "time" in state, state
     assert code == 1, err
-    assert not [p for p in run.rglob("*") if ".tmp-" in p.name]
 
 
 def test_resume_removes_temporary_files_of_dead_writers(run, capsys):
