@@ -15,7 +15,7 @@ import itertools
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -147,7 +147,7 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
         number = _exact_int(value)
         if number is None:
             raise ConfigError(f"{path}: must be an integer, got {value!r}")
-        if not -(2**63) <= number <= INT64_MAX:
+        if not INT64_MIN <= number <= INT64_MAX:
             raise ConfigError(
                 f"{path}: must fit in 64 bits (-2**63 .. {INT64_MAX:,}), got {_short(value)}"
             )
@@ -169,8 +169,9 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
     raise ConfigError(f"{path}: unsupported config type {kind!r}")
 
 
-INT64_MAX = 2**63 - 1
-"""The largest integer setting: counters and seeds are 64-bit in torch and in checkpoints."""
+INT64_MIN, INT64_MAX = -(2**63), MAX_SEED
+"""The range of integer settings: counters and seeds are 64-bit in torch and in checkpoints
+(the largest is the largest seed torch takes)."""
 
 
 def _short(value: Any) -> str:
@@ -203,7 +204,7 @@ def _exact_int(value: Any) -> int | None:
     if not exact.is_finite() or exact != exact.to_integral_value():
         return None
     if exact.adjusted() > 18:  # past int64 whatever its digits: never build a huge int
-        return -(2**63) - 1 if exact < 0 else INT64_MAX + 1
+        return INT64_MIN - 1 if exact < 0 else INT64_MAX + 1
     return int(exact)
 
 
@@ -339,18 +340,20 @@ class RunConfig:
 def resume_changes(old: RunConfig, new: RunConfig) -> list[str]:
     """The keys fixed on resume (``Role.fixed_on_resume``) whose values differ: a run may not
     continue with them changed."""
-    before, after = flatten(old.to_dict()), flatten(new.to_dict())
-    keys = {**old.key_roles(), **new.key_roles()}
-    return [k for k, role in keys.items() if role.fixed_on_resume and before.get(k) != after.get(k)]
+    return _changes(old, new, lambda role: role.fixed_on_resume)
 
 
 def same_run_changes(old: RunConfig, new: RunConfig) -> list[str]:
     """The keys, ``Role.LOGGING`` aside, whose values differ: a sweep keeps an existing run
     directory only when this is empty (how a run reports does not change what it is)."""
+    return _changes(old, new, lambda role: role is not Role.LOGGING)
+
+
+def _changes(old: RunConfig, new: RunConfig, counts: Callable[[Role], bool]) -> list[str]:
+    """The dotted keys whose role ``counts`` and whose values differ, in ``key_roles`` order."""
     before, after = flatten(old.to_dict()), flatten(new.to_dict())
     keys = {**old.key_roles(), **new.key_roles()}
-    return [k for k, role in keys.items() if role is not Role.LOGGING
-            and before.get(k) != after.get(k)]  # fmt: skip
+    return [k for k, role in keys.items() if counts(role) and before.get(k) != after.get(k)]
 
 
 def experiment_settings(config: Mapping[str, Any]) -> dict[str, Any]:

@@ -29,9 +29,10 @@ import torch
 from spreadlab.algos import ALGOS, Trainer
 from spreadlab.common.checkpoint import (
     CheckpointError,
+    checkpoint_iteration,
     latest_valid,
     list_checkpoints,
-    load_checkpoint,
+    newest_first,
     rng_states,
     save_checkpoint,
     set_rng_states,
@@ -203,18 +204,16 @@ def _resume(
     if read.torn:
         say.notice(f"{paths.metrics.name}: last row torn; keeping the {len(read.rows)} whole rows")
     files = list_checkpoints(paths.checkpoints)
-    chosen: tuple[Path, dict[str, Any]] | None = None
+    chosen: tuple[Path, dict[str, Any]] | None = None  # the newest the rows cover, else newest
     refused = []
-    for path in reversed(files):
-        try:
-            payload = load_checkpoint(path)
-        except CheckpointError as err:
-            refused.append(str(err))
+    for path, found in newest_first(paths.checkpoints):
+        if isinstance(found, CheckpointError):
+            refused.append(str(found))
             continue
-        if chosen is None:
-            chosen = (path, payload)
-        if int(payload.get("iteration", -1)) <= covered:
-            chosen = (path, payload)
+        covers = checkpoint_iteration(path) <= covered
+        if chosen is None or covers:
+            chosen = (path, found)
+        if covers:
             break
     if chosen is None:
         # A checkpoint with its checksum file was finished, so one that fails to verify was

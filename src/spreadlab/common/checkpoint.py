@@ -14,6 +14,7 @@ import hashlib
 import io
 import random
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -127,14 +128,28 @@ def list_checkpoints(folder: Path) -> list[Path]:
     return sorted((p for p in folder.iterdir() if PATTERN.match(p.name)), key=_number)
 
 
+def newest_first(folder: Path) -> Iterator[tuple[Path, dict[str, Any] | CheckpointError]]:
+    """Every checkpoint, newest first, each with its verified payload or why it failed to
+    verify; each is read only when the caller asks for the next."""
+    for path in reversed(list_checkpoints(folder)):
+        try:
+            yield path, load_checkpoint(path)
+        except CheckpointError as err:
+            yield path, err
+
+
+def checkpoint_iteration(path: Path) -> int:
+    """The iteration a checkpoint file is of, from its name."""
+    return _number(path)
+
+
 def latest_valid(folder: Path) -> tuple[Path, dict[str, Any], list[str]] | None:
     """The newest checkpoint that verifies, its payload, and why newer ones were refused."""
     refused: list[str] = []
-    for path in reversed(list_checkpoints(folder)):
-        try:
-            return path, load_checkpoint(path), refused
-        except CheckpointError as err:
-            refused.append(str(err))
+    for path, found in newest_first(folder):
+        if not isinstance(found, CheckpointError):
+            return path, found, refused
+        refused.append(str(found))
     return None
 
 
