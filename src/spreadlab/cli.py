@@ -462,7 +462,9 @@ def _render(args: argparse.Namespace) -> int:
         source = f"{'sampled' if args.sampled else 'greedy'} rollout of the latest checkpoint"
 
     title = f"{run.label}: {source}"
-    print(render(episodes, out, count=args.episodes, fps=args.fps, title=title, say=_say))
+    arena = run.arena(episodes.n_agents)
+    print(render(episodes, out, count=args.episodes, fps=args.fps, title=title, say=_say,
+                 arena=arena))  # fmt: skip
     return 0
 
 

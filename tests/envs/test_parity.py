@@ -144,3 +144,16 @@ def test_compiled_heterogeneous_agents_match_mpe2():
     gap = compare_episode(cfg, 0, "float64", compile=True)
     assert gap.compiled, "the compiled path fell back to eager"
     assert max(gap.obs, gap.reward, gap.state) < 1e-6, gap
+
+
+@pytest.mark.parametrize(
+    ("n_agents", "world"),
+    [(3, {"world_size": 2.5}), (12, {"scale_world": True}), (24, {"scale_world": True})],
+)
+def test_float64_grown_worlds_match_mpe2(n_agents, world):
+    """Worlds grown by world_size or scale_world: the physics, observations and rewards still
+    mpe2's, from mpe2's own (grown) spawn, over whole episodes."""
+    cfg = SpreadConfig(n_agents=n_agents, **world)
+    for seed in range(2):
+        gap = compare_episode(cfg, seed, "float64")
+        assert gap.obs < 1e-6 and gap.reward < 1e-6 and gap.state < 1e-6, gap

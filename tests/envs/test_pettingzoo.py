@@ -46,6 +46,21 @@ def test_reference_global_state_is_mpe2_state():
     np.testing.assert_array_equal(ref.global_state().numpy(), mpe2_states)
 
 
+def test_reference_backend_grows_its_world_like_the_batched_env():
+    """mpe2 has no world size: the backend scales mpe2's own spawn draws, so the worlds differ
+    from the default ones by exactly that factor and everything mpe2 then computes follows."""
+    grown = PettingZooSpreadEnv(SpreadConfig(n_agents=12, scale_world=True), num_envs=2, seed=4)
+    plain = PettingZooSpreadEnv(SpreadConfig(n_agents=12), num_envs=2, seed=4)
+    for pos, base in zip(grown.state[::2], plain.state[::2], strict=True):
+        torch.testing.assert_close(pos, base * 2.0)
+    # The observation holds the agent's own position at slots 2:4, now in the grown world.
+    torch.testing.assert_close(grown.observations()[..., 2:4], grown.state.agent_pos)
+    for _ in range(3):
+        grown.step(torch.randint(0, 5, (2, 12)))
+    mpe2_states = np.stack([env.unwrapped.state() for env in grown.envs])
+    np.testing.assert_array_equal(grown.global_state().numpy(), mpe2_states)
+
+
 def test_reference_backend_is_seeded_per_env():
     a = PettingZooSpreadEnv(SpreadConfig(), num_envs=2, seed=8)
     b = PettingZooSpreadEnv(SpreadConfig(), num_envs=2, seed=8)

@@ -83,6 +83,25 @@ def test_moving_landmarks_keep_their_speed_and_stay_in_the_arena():
     assert headings.std() > 1.0  # random headings, not one direction
 
 
+def test_moving_landmarks_bounce_off_the_walls_of_a_grown_world():
+    env = env_with(num_envs=256, landmark_speed=10.0, world_size=2.0)
+    for _ in range(24):
+        env.step(torch.zeros(256, 3, dtype=torch.int64))
+        assert env.state.landmark_pos.abs().max() <= 2.0
+    assert env.state.landmark_pos.abs().max() > 1.5  # not held to mpe2's [-1, 1]^2
+    with pytest.raises(ValueError, match=r"inside \[-2, 2\]\^2"):
+        env.set_state(FAR.expand(256, 3, 2), torch.zeros(256, 3, 2), torch.full((256, 3, 2), 2.5))
+
+
+def test_deliveries_respawn_inside_a_grown_world():
+    env = env_with(num_envs=512, delivery_hold=1, world_size=3.0)
+    landmarks = torch.zeros(512, 3, 2)  # every landmark under agent 0: served at once
+    env.set_state(torch.zeros(512, 3, 2), torch.zeros(512, 3, 2), landmarks)
+    env.step(torch.zeros(512, 3, dtype=torch.int64))
+    respawned = env.state.landmark_pos
+    assert respawned.abs().max() <= 3.0 and respawned.abs().max() > 2.5
+
+
 def test_a_landmark_held_for_h_steps_is_delivered_paid_and_respawned():
     cfg = {"delivery_hold": 3, "delivery_reward": 2.0, "max_cycles": 10}
     env, plain = env_with(**cfg), env_with(max_cycles=10)
@@ -190,6 +209,7 @@ def test_every_scenario_checkpoints_and_resumes_exactly():
         ({"accel_spread": 1.0}, "accel_spread must be < 1"),
         ({"max_speed": 0.0}, "max_speed must be > 0"),
         ({"speed_spread": 0.5}, "speed_spread spreads max_speed"),
+        ({"landmark_speed": 5.0, "world_size": 0.2}, "landmark_speed must be <= 4"),
     ],
 )
 def test_bad_scenario_settings_are_clear_errors(options, message):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import os
 import subprocess
 import sys
@@ -190,6 +191,28 @@ def test_reset_positions_are_uniform_in_the_square():
     assert (s.agent_vel == 0).all()
 
 
+@pytest.mark.parametrize(
+    ("world", "n_agents", "half_width"),
+    [({"world_size": 2.5}, 4, 2.5), ({"scale_world": True}, 12, 2.0),
+     ({"scale_world": True, "world_size": 0.5}, 27, 1.5)],
+)  # fmt: skip
+def test_a_grown_world_spawns_in_its_own_square(world, n_agents, half_width):
+    cfg = SpreadConfig(n_agents=n_agents, **world)
+    assert cfg.arena == pytest.approx(half_width)  # world_size x sqrt(N / 3) with scale_world
+    env = SpreadEnv(cfg, num_envs=2048, seed=3, dtype="float64")
+    plain = SpreadEnv(SpreadConfig(n_agents=n_agents), num_envs=2048, seed=3, dtype="float64")
+    for pos, base in zip(env.state[::2], plain.state[::2], strict=True):
+        assert pos.abs().max() <= half_width and pos.abs().max() > 0.95 * half_width
+        # The same draws as the mpe2 world, scaled: the generator's stream does not change.
+        torch.testing.assert_close(pos, base * half_width)
+
+
+def test_the_default_world_is_mpe2s_whatever_n():
+    for n in (1, 3, 12):
+        assert SpreadConfig(n_agents=n).arena == 1.0
+    assert SpreadConfig(n_agents=3, scale_world=True).arena == 1.0
+
+
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_batched_envs_equal_single_envs(dtype):
     cfg = SpreadConfig(n_agents=4, local_ratio=0.3, max_cycles=25)
@@ -314,6 +337,10 @@ def test_numpy_integers_are_integers():
         ({"local_ratio": "half"}, "local_ratio must be a number"),
         ({"max_cycles": 0}, "max_cycles must be >= 1"),
         ({"continuous_actions": "yes"}, "continuous_actions must be true or false"),
+        ({"world_size": 0}, "world_size must be > 0"),
+        ({"world_size": -1.0}, "world_size must be > 0"),
+        ({"world_size": math.inf}, "world_size must be a finite number"),
+        ({"scale_world": "yes"}, "scale_world must be true or false"),
     ],
 )
 def test_bad_config_names_the_field(kwargs, message):

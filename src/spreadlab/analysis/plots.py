@@ -4,7 +4,8 @@ directories on disk) and returns a ``FigureSpec`` with the arrays it plots.
 Reward scale, everywhere: per-agent rewards exactly as simple_spread_v3 pays them (no rescaling);
 an episode's agent return is its team return (the sum over agents and steps) divided by N. A
 random policy scores about -27 per agent over 25 steps at the default settings (``algo=random``).
-Distances are in the env's world units (agents and landmarks start in [-1, 1]^2).
+Distances are in the env's world units (agents and landmarks start in [-1, 1]^2, or the run's
+grown world: axes follow ``Run.arena``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from spreadlab.analysis.aggregate import band, moving_average
 from spreadlab.analysis.figure import FigureSpec, Panel, Trace, color
 from spreadlab.analysis.runs import Run
+from spreadlab.envs.config import VIEW_MARGIN
 from spreadlab.eval.metrics import (
     FAILURE_CLASSES,
     VISITATION_BINS,
@@ -26,8 +28,6 @@ from spreadlab.eval.metrics import (
 )
 
 STEPS = "env steps (millions, over all parallel envs)"
-LIMITS = (-1.6, 1.6)
-"""Axis range of trajectory panels (every episode on the same scale)."""
 
 
 def by_group(runs: list[Run]) -> dict[str, list[Run]]:
@@ -139,6 +139,8 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
     start), landmarks as X."""
     panels = []
     success = compute_metrics(episodes.first(count)).success
+    edge = VIEW_MARGIN * run.arena(episodes.n_agents)
+    limits = (-edge, edge)  # every episode on the same scale
     for e in range(min(count, episodes.num_episodes)):
         traces = []
         for i in range(episodes.n_agents):
@@ -149,7 +151,7 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
         marks = episodes.landmark_track[e, -1]  # where they are at the end, if they move
         traces.append(Trace("scatter", marks[:, 0], marks[:, 1], "landmark", "#000000", marker="x"))
         title = f"episode {e} ({'success' if success[e] else 'fail'})"
-        panels.append(Panel(traces, title, "x", "y", equal_aspect=True, xlim=LIMITS, ylim=LIMITS))
+        panels.append(Panel(traces, title, "x", "y", equal_aspect=True, xlim=limits, ylim=limits))
     caption = (
         f"{run.label}: the first {len(panels)} saved evaluation episodes, one colour per agent, "
         "circles at the start, X at the landmarks; success as in docs/metrics.md (final step)."
@@ -160,14 +162,15 @@ def trajectories(run: Run, episodes: Episodes, count: int = 25, cols: int = 5) -
 def visitation_heatmap(run: Run, episodes: Episodes, count: int = 100) -> FigureSpec:
     """Counts of agent positions over the first ``count`` evaluation episodes (every step)."""
     shown = episodes.first(count)
-    counts = compute_metrics(shown).visitation
-    edges = np.linspace(-VISITATION_RANGE, VISITATION_RANGE, VISITATION_BINS + 1)
+    extent = VISITATION_RANGE * run.arena(episodes.n_agents)
+    counts = compute_metrics(shown, arena=run.arena(episodes.n_agents)).visitation
+    edges = np.linspace(-extent, extent, VISITATION_BINS + 1)
     trace = Trace("heatmap", edges, edges, "agent-steps", z=counts, legend=False)
     panel = Panel([trace], "", "x (world units)", "y (world units)", equal_aspect=True)
     caption = (
         f"{run.label}: where the agents were, all agents and steps of {shown.num_episodes} "
         f"evaluation episodes, {VISITATION_BINS}x{VISITATION_BINS} bins over "
-        f"[-{VISITATION_RANGE:g}, {VISITATION_RANGE:g}]^2."
+        f"[-{extent:g}, {extent:g}]^2."
     )
     return FigureSpec("visitation", "Visitation heatmap", [panel], caption=caption)
 

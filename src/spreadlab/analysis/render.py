@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from spreadlab.analysis.figure import color
+from spreadlab.envs.config import VIEW_MARGIN
 from spreadlab.eval.metrics import AGENT_SIZE, DELTA, Episodes, landmark_distances
 
 LANDMARK_SIZE = 0.05
@@ -41,8 +42,10 @@ def render(
     fps: int = 8,
     title: str = "",
     say: Callable[[str], None] | None = None,
+    arena: float = 1.0,
 ) -> Path:
-    """Write the first ``count`` episodes to ``out`` (.gif, or .mp4 when ffmpeg is installed)."""
+    """Write the first ``count`` episodes to ``out`` (.gif, or .mp4 when ffmpeg is installed),
+    on axes that fit a world of half-width ``arena`` (``Run.arena``)."""
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
     from matplotlib.artist import Artist
     from matplotlib.figure import Figure
@@ -62,8 +65,9 @@ def render(
 
     fig = Figure(figsize=(4.8, 4.8), layout="constrained")
     ax = fig.subplots()
-    ax.set_xlim(-1.6, 1.6)
-    ax.set_ylim(-1.6, 1.6)
+    edge = VIEW_MARGIN * arena
+    ax.set_xlim(-edge, edge)
+    ax.set_ylim(-edge, edge)
     ax.set_aspect("equal")
     ax.set_xlabel("x (world units)")
     ax.set_ylabel("y (world units)")
@@ -75,8 +79,8 @@ def render(
     for patch in (*landmarks, *agents):
         ax.add_patch(patch)
     trails = [ax.scatter([], [], s=8, color=color(i), zorder=1) for i in range(n)]
-    label = ax.text(-1.55, 1.45, "", fontsize=9, va="top")
-    mark = ax.text(1.55, 1.45, "", fontsize=10, va="top", ha="right", color="#2ca02c")
+    label = ax.text(-0.97 * edge, 0.9 * edge, "", fontsize=9, va="top")
+    mark = ax.text(0.97 * edge, 0.9 * edge, "", fontsize=10, va="top", ha="right", color="#2ca02c")
 
     def draw(frame: int) -> list[Artist]:
         e, t = frames[frame]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from spreadlab.config import PRESETS, experiment_settings
+from spreadlab.envs.config import arena
 from spreadlab.eval.metrics import Episodes
 from spreadlab.rundir import (
     STEP_KEY,
@@ -53,6 +54,13 @@ class Run:
     def algo(self) -> str:
         algo = self.config.get("algo", {})
         return str(algo.get("name", "?")) if isinstance(algo, dict) else str(algo)
+
+    def arena(self, n_agents: int | None = None) -> float:
+        """Half-width of the run's spawn square (``SpreadConfig.arena``) with N agents (default:
+        the run's own N); 1 for runs saved before worlds could grow."""
+        env = self.config.get("env", {})
+        n = int(env.get("n_agents", 3)) if n_agents is None else n_agents
+        return arena(n, float(env.get("world_size", 1.0)), bool(env.get("scale_world", False)))
 
     @property
     def preset(self) -> str:

@@ -49,6 +49,11 @@ class SpreadConfig:
     """Partial observability: each agent sees its k nearest other agents (and their comm),
     nearest first, zero-padded, as mpe2; None: every other agent, in index order. With both set
     the observation size does not depend on N, so one policy runs at any N."""
+    world_size: float = 1.0
+    """Half-width of the square agents and landmarks spawn in (mpe2: 1, i.e. [-1, 1]^2)."""
+    scale_world: bool = False
+    """Grow the spawn square with N: half-width world_size x sqrt(N / 3), so every agent has the
+    area it has at N = 3 (the agents keep their size, speed and reward)."""
     # Scenarios past simple_spread (``envs/scenarios.py``); the defaults leave mpe2's task as is.
     landmark_speed: float = 0.0
     """Moving targets: landmarks drift at this speed (world units per second; an agent's top
@@ -78,6 +83,10 @@ class SpreadConfig:
             if getattr(self, name) is not None:
                 _check_int(name, getattr(self, name), 1)
         _check_int("max_cycles", self.max_cycles, 1)
+        if _check_number("world_size", self.world_size) <= 0:
+            raise ValueError(f"world_size must be > 0, got {self.world_size!r}")
+        if not isinstance(self.scale_world, bool):
+            raise ValueError(f"scale_world must be true or false, got {self.scale_world!r}")
         if isinstance(self.local_ratio, bool) or not isinstance(self.local_ratio, (int, float)):
             raise ValueError(f"local_ratio must be a number in [0, 1], got {self.local_ratio!r}")
         if not 0.0 <= float(self.local_ratio) <= 1.0:
@@ -88,6 +97,11 @@ class SpreadConfig:
             )
         # At most 1 unit per step, so a drifting landmark needs one reflection at most.
         _check_number("landmark_speed", self.landmark_speed, 0.0, 1.0 / DT)
+        if self.landmark_speed * DT > 2 * self.arena:  # drift reflects once per step at most
+            raise ValueError(
+                f"landmark_speed must be <= {2 * self.arena / DT:g} in a world of half-width "
+                f"{self.arena:g} (one wall per step), got {self.landmark_speed!r}"
+            )
         if self.delivery_hold is not None:
             _check_int("delivery_hold", self.delivery_hold, 1)
         _check_number("delivery_reward", self.delivery_reward)
@@ -107,6 +121,12 @@ class SpreadConfig:
         names = ("landmark_speed", "delivery_hold", "obs_noise", "action_delay", "accel_spread",
                  "max_speed")  # fmt: skip
         return [n for n in names if getattr(self, n) != getattr(defaults, n)]
+
+    @property
+    def arena(self) -> float:
+        """Half-width of the spawn square: ``world_size``, times sqrt(N / 3) with
+        ``scale_world``. Moving landmarks bounce off its walls; deliveries respawn inside it."""
+        return arena(self.n_agents, self.world_size, self.scale_world)
 
     @property
     def num_landmarks(self) -> int:
@@ -140,6 +160,17 @@ class SpreadConfig:
     def state_dim(self) -> int:
         """Size of the global state: all agents' observations, concatenated (mpe2's ``state()``)."""
         return self.n_agents * self.obs_dim
+
+
+def arena(n_agents: int, world_size: float = 1.0, scale_world: bool = False) -> float:
+    """Half-width of the spawn square of N agents: ``world_size``, times sqrt(N / 3) when
+    ``scale_world`` (``SpreadConfig.arena``; also for readers of saved configs)."""
+    return world_size * math.sqrt(n_agents / 3) if scale_world else world_size
+
+
+VIEW_MARGIN = 1.6
+"""Figures and renders show [-1.6 a, 1.6 a]^2 for a world of half-width a (agents leave the
+spawn square while they spread out)."""
 
 
 def _check_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
@@ -199,6 +230,8 @@ __all__ = [
     "MAX_SEED",
     "N_ACTIONS",
     "SENSITIVITY",
+    "VIEW_MARGIN",
     "SpreadConfig",
     "View",
+    "arena",
 ]

@@ -20,6 +20,7 @@ from mpe2 import simple_spread_v3
 from mpe2._mpe_utils.core import Landmark
 from pettingzoo.utils.env_logger import EnvLogger
 
+from spreadlab.envs.pettingzoo import grow_world
 from spreadlab.envs.scenarios import agent_profile
 from spreadlab.envs.spread import SENSITIVITY, SpreadConfig, SpreadEnv
 
@@ -30,7 +31,8 @@ def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
     mpe2 builds one landmark per agent. For ``n_landmarks != n_agents`` the world's landmark list
     is cut or extended (new ones placed uniformly in [-1, 1]^2, like mpe2's own): its scenario
     code loops over ``world.landmarks`` for observations and rewards, so this is the same task
-    with L landmarks, computed by mpe2.
+    with L landmarks, computed by mpe2. A grown world (``cfg.arena != 1``) scales mpe2's spawn
+    draws (``grow_world``, which the pettingzoo backend uses too; mpe2 has no such setting).
     """
     env = simple_spread_v3.parallel_env(
         N=cfg.n_agents,
@@ -40,6 +42,8 @@ def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
         num_agent_neighbors=cfg.num_agent_neighbors,
         num_landmark_neighbors=cfg.num_landmark_neighbors,
     )
+    if cfg.arena != 1.0:
+        grow_world(env.unwrapped.scenario, cfg.arena)
     env.reset(seed=seed)
     world = env.unwrapped.world
     # Heterogeneous agents: mpe2's own per-agent accel and max_speed.
@@ -59,7 +63,7 @@ def make_mpe2(cfg: SpreadConfig, seed: int) -> Any:
         landmark.name = f"landmark {cfg.n_agents + i}"
         landmark.collide = False
         landmark.movable = False
-        landmark.state.p_pos = rng.uniform(-1, 1, world.dim_p)
+        landmark.state.p_pos = rng.uniform(-1, 1, world.dim_p) * cfg.arena
         landmark.state.p_vel = np.zeros(world.dim_p)
         world.landmarks.append(landmark)
     return env

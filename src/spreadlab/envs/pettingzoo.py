@@ -65,6 +65,8 @@ def make_reference_env(config: SpreadConfig) -> Any:
         num_agent_neighbors=config.num_agent_neighbors,
         num_landmark_neighbors=config.num_landmark_neighbors,
     )
+    if config.arena != 1.0:
+        grow_world(env.unwrapped.scenario, config.arena)
     env = ss.pad_observations_v0(env)
     env = ss.pad_action_space_v0(env)
     # Heterogeneous agents are mpe2's own per-agent accel and max_speed.
@@ -80,6 +82,20 @@ def make_reference_env(config: SpreadConfig) -> Any:
         ):
             agent.max_speed = speed
     return env
+
+
+def grow_world(scenario: Any, arena: float) -> None:
+    """Make mpe2's ``reset_world`` spawn in [-arena, arena]^2: it draws [-1, 1]^2, and the same
+    draws are scaled after it (mpe2 has no setting for the world's size; observations are
+    computed from the positions when asked, so they follow)."""
+    reset_world = scenario.reset_world
+
+    def grown(world: Any, np_random: Any) -> None:
+        reset_world(world, np_random)
+        for entity in world.entities:
+            entity.state.p_pos = entity.state.p_pos * arena
+
+    scenario.reset_world = grown
 
 
 class PettingZooSpreadEnv(BatchedEnv):

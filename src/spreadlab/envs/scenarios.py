@@ -6,7 +6,8 @@ number); ``SpreadEnv`` applies them around the physics ``transition``. The funct
 pure and work in the env's envs-last layout (``[N, 2, E]``, ``[L, 2, E]``):
 
 * moving targets (``landmark_speed``): each landmark drifts in a straight line at a set speed
-  (random heading per episode) and bounces off the walls of the [-1, 1]^2 arena (``drift``);
+  (random heading per episode) and bounces off the walls of the spawn square, [-1, 1]^2 unless
+  ``world_size``/``scale_world`` grow it (``drift``);
 * deliveries (``delivery_hold``): a landmark with an agent within ``DELIVERY_RADIUS`` for h steps
   in a row is served: it counts as a delivery, pays ``delivery_reward`` to every agent and
   respawns uniformly in the arena (``serve``);
@@ -27,8 +28,6 @@ import math
 import torch
 from torch import Tensor
 
-ARENA = 1.0
-"""Landmarks spawn in, and moving ones stay in, [-ARENA, ARENA]^2 (mpe2's reset range)."""
 DELIVERY_RADIUS = 0.1
 """An agent holds a landmark within this distance: the radius of the success metric (DELTA)."""
 
@@ -60,13 +59,16 @@ def sample_landmark_velocity(
     return torch.stack((torch.cos(angle), torch.sin(angle)), dim=1) * speed
 
 
-def drift(landmark_pos: Tensor, landmark_vel: Tensor, dt: float) -> tuple[Tensor, Tensor]:
-    """Landmarks after one step of straight-line motion ``[L, 2, E]``, reflected at the arena's
-    walls (a landmark that would leave at ``x > 1`` lands at ``2 - x`` with that velocity
-    component reversed). Speeds below ``ARENA / dt`` per step need one reflection at most."""
+def drift(
+    landmark_pos: Tensor, landmark_vel: Tensor, dt: float, arena: float = 1.0
+) -> tuple[Tensor, Tensor]:
+    """Landmarks after one step of straight-line motion ``[L, 2, E]``, reflected at the walls of
+    the square ``[-arena, arena]^2`` (a landmark that would leave at ``x > arena`` lands at
+    ``2 arena - x`` with that velocity component reversed). Moves of at most ``2 arena`` per
+    step need one reflection at most."""
     pos = landmark_pos + landmark_vel * dt
-    high, low = pos > ARENA, pos < -ARENA
-    pos = torch.where(high, 2 * ARENA - pos, torch.where(low, -2 * ARENA - pos, pos))
+    high, low = pos > arena, pos < -arena
+    pos = torch.where(high, 2 * arena - pos, torch.where(low, -2 * arena - pos, pos))
     vel = torch.where(high | low, -landmark_vel, landmark_vel)
     return pos, vel
 
@@ -106,7 +108,6 @@ def delay_actions(queue: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
 
 
 __all__ = [
-    "ARENA",
     "DELIVERY_RADIUS",
     "add_noise",
     "agent_profile",

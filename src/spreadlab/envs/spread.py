@@ -324,19 +324,26 @@ def observe_state(
 def sample_state(
     num_envs: int, cfg: SpreadConfig, generator: torch.Generator, dtype: torch.dtype
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Positions uniform in [-1, 1]^2 and zero velocity (``Scenario.reset_world``), envs-last.
+    """Positions uniform in [-a, a]^2 with a = ``cfg.arena`` (mpe2's ``Scenario.reset_world``
+    draws [-1, 1]^2: a = 1, the default) and zero velocity, envs-last.
 
     Returns agent_pos ``[N, 2, E]``, agent_vel ``[N, 2, E]``, landmark_pos ``[L, 2, E]``.
     """
     device = generator.device
     n, num_l = cfg.n_agents, cfg.num_landmarks
     u = torch.rand((num_envs, n + num_l, 2), generator=generator, dtype=dtype, device=device)
-    pos = to_envs_last(u * 2.0 - 1.0)  # [N + L, 2, E]
+    pos = to_envs_last(_spawn(u, cfg.arena))  # [N + L, 2, E]
     return (
         pos[:n].contiguous(),
         torch.zeros((n, 2, num_envs), dtype=dtype, device=device),
         pos[n:].contiguous(),
     )
+
+
+def _spawn(u: Tensor, arena: float) -> Tensor:
+    """Uniform draws in [0, 1) to positions in [-arena, arena) (exactly mpe2's at arena 1)."""
+    pos = u * 2.0 - 1.0
+    return pos if arena == 1.0 else pos * arena
 
 
 # ----------------------------------------------------------------------------- the env's state
@@ -704,8 +711,9 @@ class SpreadEnv(BatchedEnv):
             if landmark_vel is not None:
                 raise ValueError("landmark_vel needs moving landmarks (landmark_speed > 0)")
             return None
-        if landmarks.abs().max() > scenarios.ARENA:
-            raise ValueError("moving landmarks must lie inside [-1, 1]^2")
+        arena = self.config.arena
+        if landmarks.abs().max() > arena:
+            raise ValueError(f"moving landmarks must lie inside [-{arena:g}, {arena:g}]^2")
         if landmark_vel is None:
             return None
         shape = (self.num_envs, self.config.num_landmarks, 2)
@@ -735,7 +743,9 @@ class SpreadEnv(BatchedEnv):
         """
         force, state = self._action_force(actions, self._state)
         if state.landmark_vel is not None:  # moving targets move with the agents
-            moved, velocity = scenarios.drift(state.landmark_pos, state.landmark_vel, DT)
+            moved, velocity = scenarios.drift(
+                state.landmark_pos, state.landmark_vel, DT, self.config.arena
+            )
             state = state._replace(landmark_pos=moved, landmark_vel=velocity)
         out = self._run_transition(state.agent_pos, state.agent_vel, state.landmark_pos, force)
         landmarks = state.landmark_pos  # where the reward saw them (before any respawn)
@@ -874,7 +884,8 @@ class SpreadEnv(BatchedEnv):
         # A fixed-size draw each step, so the generator's stream does not depend on who served.
         u = torch.rand(state.landmark_pos.shape, generator=self._generator, dtype=self.dtype,
                        device=self.device)  # fmt: skip
-        landmarks = torch.where(served.unsqueeze(1), u * 2.0 - 1.0, state.landmark_pos)
+        spawned = _spawn(u, self.config.arena)
+        landmarks = torch.where(served.unsqueeze(1), spawned, state.landmark_pos)
         reward = out.reward + (count.to(self.dtype) * self.config.delivery_reward).unsqueeze(1)
         obs = observe_state(out.agent_pos, out.agent_vel, landmarks, self.config.view)
         state = state._replace(landmark_pos=landmarks, hold=hold, age=age, deliveries=deliveries,

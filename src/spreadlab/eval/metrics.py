@@ -26,7 +26,8 @@ DELTA = 0.1
 FAR_RADIUS = 0.5
 """A failed episode is ``far`` when an agent ends farther than this from every landmark."""
 VISITATION_RANGE = 2.0
-"""The visitation histogram covers [-2, 2]^2 (reset draws from [-1, 1]^2)."""
+"""The visitation histogram covers [-2 a, 2 a]^2 for a world of half-width a (reset draws from
+[-a, a]^2; a = 1 in mpe2's world)."""
 VISITATION_BINS = 40
 FAILURE_CLASSES = ("far", "contention", "indecision")
 
@@ -207,9 +208,10 @@ def classify_failure(dist: np.ndarray, delta: float = DELTA, far: float = FAR_RA
 
 
 def compute_metrics(
-    episodes: Episodes, delta: float = DELTA, far: float = FAR_RADIUS
+    episodes: Episodes, delta: float = DELTA, far: float = FAR_RADIUS, arena: float = 1.0
 ) -> EpisodeMetrics:
-    """Every metric for each episode, plus pooled action and position histograms."""
+    """Every metric for each episode, plus pooled action and position histograms (positions
+    over ``[-VISITATION_RANGE * arena, VISITATION_RANGE * arena]^2``)."""
     if not delta > 0:
         raise ValueError(f"delta must be > 0, got {delta}")
     e_count, t_count, n, _ = episodes.agent_pos.shape
@@ -253,7 +255,7 @@ def compute_metrics(
         episodes.agent_pos[..., 0].reshape(-1),
         episodes.agent_pos[..., 1].reshape(-1),
         bins=VISITATION_BINS,
-        range=[[-VISITATION_RANGE, VISITATION_RANGE]] * 2,
+        range=[[-VISITATION_RANGE * arena, VISITATION_RANGE * arena]] * 2,
     )
     return EpisodeMetrics(
         team_return=team_return,
