@@ -20,8 +20,9 @@ from spreadlab.config import (
 )
 from spreadlab.roles import Role, roles
 
-# The keys a resumed run had to keep when they were a hand-written list: the roles must give
-# the same protection (per algorithm, the keys its config has).
+# The keys a resumed run had to keep when they were a hand-written list, and those added since
+# (the world's size, the networks, the curriculum): the roles must give that protection (per
+# algorithm, the keys its config has).
 HAND_LIST = [
     "algo.name",
     "seed",
@@ -40,6 +41,8 @@ HAND_LIST = [
     "env.accel_spread",
     "env.max_speed",
     "env.speed_spread",
+    "env.world_size",
+    "env.scale_world",
     "env.backend",
     "env.device",
     "env.dtype",
@@ -55,6 +58,10 @@ HAND_LIST = [
     "algo.normalize_obs",
     "algo.sort_entities",
     "algo.value_norm",
+    "algo.net",
+    "algo.token_dim",
+    "algo.attention_heads",
+    "train.curriculum",
     "algo.normalize_rewards",
     "algo.buffer_episodes",
     "algo.mixing_embed",

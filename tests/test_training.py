@@ -341,6 +341,6 @@ def test_eval_at_another_n_runs_a_partially_observing_policy(tmp_path, reference
     # A policy whose inputs grow with N cannot, and says what would.
     full = spreadlab("eval", str(reference), "env.n_agents=6")
     assert full.returncode == 2 and full.stderr.count("\n") == 1
-    assert "to transfer across N, train with env.num_landmark_neighbors" in full.stderr
+    assert "to transfer across N, train with algo.net=attention" in full.stderr
     other = spreadlab("eval", str(reference), "algo.lr=1")
     assert other.returncode == 2 and "eval takes env.* settings only" in other.stderr

@@ -10,7 +10,6 @@ the YAML file, then command-line overrides (later wins).
 from __future__ import annotations
 
 import dataclasses
-import decimal
 import itertools
 import math
 import types
@@ -21,7 +20,9 @@ from typing import Any, ClassVar, TypeVar
 
 import yaml
 
+from spreadlab import curriculum
 from spreadlab.common import validation as check
+from spreadlab.common.validation import INT64_MAX, INT64_MIN, exact_int
 from spreadlab.envs.config import MAX_SEED, SpreadConfig
 from spreadlab.roles import Role, flatten, roles
 
@@ -144,7 +145,7 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
             return False
         raise ConfigError(f"{path}: must be true or false, got {value!r}")
     if kind is int:
-        number = _exact_int(value)
+        number = exact_int(value)
         if number is None:
             raise ConfigError(f"{path}: must be an integer, got {value!r}")
         if not INT64_MIN <= number <= INT64_MAX:
@@ -169,43 +170,10 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
     raise ConfigError(f"{path}: unsupported config type {kind!r}")
 
 
-INT64_MIN, INT64_MAX = -(2**63), MAX_SEED
-"""The range of integer settings: counters and seeds are 64-bit in torch and in checkpoints
-(the largest is the largest seed torch takes)."""
-
-
 def _short(value: Any) -> str:
     """A value for an error line: a 5,000-digit number is shown by its start and length."""
     text = str(value)
     return text if len(text) <= 40 else f"{text[:20]}... ({len(text):,} characters)"
-
-
-def _exact_int(value: Any) -> int | None:
-    """An integer from YAML or a command-line string, exactly (``10_000_000``, ``1e6`` and
-    ``2.0`` are integers; ``1.5`` and ``true`` are not), or None. Digits are parsed as
-    integers, never through a float, so a large value is never rounded."""
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, int):
-        return value
-    if isinstance(value, float):
-        return int(value) if value.is_integer() else None
-    if not isinstance(value, str):
-        return None
-    text = value.strip().replace("_", "")
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        exact = decimal.Decimal(text)
-    except decimal.InvalidOperation:
-        return None
-    if not exact.is_finite() or exact != exact.to_integral_value():
-        return None
-    if exact.adjusted() > 18:  # past int64 whatever its digits: never build a huge int
-        return INT64_MIN - 1 if exact < 0 else INT64_MAX + 1
-    return int(exact)
 
 
 def _join(path: str, name: str) -> str:
@@ -258,10 +226,12 @@ class EnvSettings(SpreadConfig):
 class TrainSettings:
     """Budget, evaluation and checkpoint cadence (the same keys for every algorithm)."""
 
-    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
-        ("checkpoint_every", "keep_checkpoints"), Role.LOGGING
-    )
-    """How often a run is made safe does not change what it learns."""
+    ROLES: ClassVar[dict[str, Role]] = {
+        **dict.fromkeys(("checkpoint_every", "keep_checkpoints"), Role.LOGGING),
+        "curriculum": Role.FIXED,
+    }
+    """How often a run is made safe does not change what it learns; a resumed run keeps its
+    curriculum (the stage it is in is in its checkpoints)."""
 
     env_steps: int = 10_000_000
     """Total joint env steps over all parallel envs (one joint step: every agent acts once)."""
@@ -275,6 +245,11 @@ class TrainSettings:
     """Checkpoint every this many iterations (and at the end and on SIGINT/SIGTERM)."""
     keep_checkpoints: int = 2
     """How many verified checkpoints to keep."""
+    curriculum: str = ""
+    """Stages of N before the run's own env.n_agents: N[:STEPS][@COVERAGE] separated by commas
+    (N agents until STEPS env steps, or until an evaluation's greedy coverage reaches COVERAGE),
+    e.g. 3:1e6@0.9,6:2e6; auto: N = 3, 6, 12, ... below the run's N, each to coverage 0.9 or an
+    equal share of half the budget; empty: none. Needs algo.net=attention (preset=many)."""
 
     def __post_init__(self) -> None:
         names = (
@@ -286,6 +261,10 @@ class TrainSettings:
         )
         check.at_least(self, names, 1)
         check.at_least(self, ("eval_every",), 0)
+        try:
+            curriculum.parse(self.curriculum)
+        except ValueError as err:
+            raise ValueError(f"curriculum: {err}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -457,7 +436,7 @@ def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
     seed = coerce(int, merged.get("seed", 0), "seed")
     if not 0 <= seed <= MAX_SEED:
         raise ConfigError(f"seed: must be in 0..{MAX_SEED}, got {seed}")
-    return RunConfig(
+    cfg = RunConfig(
         algo_name=name,
         algo=build(ALGOS[name].config, algo_values, "algo"),
         preset=preset,
@@ -466,6 +445,23 @@ def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
         train=build(TrainSettings, merged.get("train", {}), "train"),
         log=build(LogSettings, merged.get("log", {}), "log"),
     )
+    _check_curriculum(cfg)
+    return cfg
+
+
+def _check_curriculum(cfg: RunConfig) -> None:
+    """A curriculum needs a policy that runs at every N, and a budget left for the run's N."""
+    if not cfg.train.curriculum:
+        return
+    if getattr(cfg.algo, "net", None) != "attention":
+        raise ConfigError(
+            "train.curriculum: moving between N needs weights that fit every N: "
+            "algo=ippo or algo=mappo with algo.net=attention (preset=many sets it)"
+        )
+    try:
+        curriculum.stages(cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps)
+    except ValueError as err:
+        raise ConfigError(f"train.curriculum: {err}") from None
 
 
 LEGACY_ALGO_DEFAULTS = {"sort_entities": False}

@@ -17,6 +17,7 @@ newest checkpoint is ahead of the whole rows goes back to one the rows cover.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import signal
@@ -26,6 +27,7 @@ from typing import Any, TextIO
 
 import torch
 
+from spreadlab import curriculum
 from spreadlab.algos import ALGOS, Trainer
 from spreadlab.common.checkpoint import (
     CheckpointError,
@@ -64,6 +66,57 @@ EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 class RunError(RunDirError):
     """A run that cannot start or resume as asked (reported as one line, exit status 2)."""
+
+
+class Stages:
+    """Where a run is in its curriculum (``spreadlab.curriculum``; one stage, the run's own N,
+    without one): the stage it trains in and the env steps at which that stage began. Both go
+    into every checkpoint, so a resumed run continues in its stage."""
+
+    def __init__(self, cfg: RunConfig) -> None:
+        self.cfg = cfg
+        self.stages = curriculum.stages(cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps)
+        self.index = 0
+        self.start_steps = 0
+
+    @property
+    def active(self) -> bool:
+        return len(self.stages) > 1
+
+    @property
+    def last(self) -> bool:
+        return self.index == len(self.stages) - 1
+
+    def config(self, index: int | None = None) -> RunConfig:
+        """The run's config with the env of stage ``index`` (default: the current one)."""
+        n = self.stages[self.index if index is None else index].n_agents
+        if n == self.cfg.env.n_agents:
+            return self.cfg
+        return dataclasses.replace(self.cfg, env=dataclasses.replace(self.cfg.env, n_agents=n))
+
+    def done(self, env_steps: int, coverage: float | None) -> bool:
+        """Whether the current stage has ended (never the last: it runs to the budget)."""
+        if self.last:
+            return False
+        stage = self.stages[self.index]
+        spent = env_steps - self.start_steps
+        return (stage.env_steps is not None and spent >= stage.env_steps) or (
+            stage.coverage is not None and coverage is not None and coverage >= stage.coverage
+        )
+
+    def enter(self, trainer: Trainer, index: int, start_steps: int) -> None:
+        """Move ``trainer`` to stage ``index``: a fresh env of that stage's N, seeded for it."""
+        if index != self.index:
+            stage_cfg = self.config(index)
+            seed = (self.cfg.seed + 1_000_003 * index) % (MAX_SEED + 1)
+            set_env = getattr(trainer, "set_env", None)
+            if set_env is None:
+                raise RunError(f"{self.cfg.algo_name} cannot change its env between stages")
+            set_env(build_env(stage_cfg, seed))
+        self.index, self.start_steps = index, start_steps
+
+    def state_dict(self) -> dict[str, int]:
+        return {"stage": self.index, "start_steps": self.start_steps}
 
 
 def evaluate(
@@ -139,7 +192,8 @@ def train_run(
         _check_empty(paths)
     writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
     _check_evaluation_fits(cfg)
-    trainer = build_trainer(cfg)
+    stages = Stages(cfg)
+    trainer = build_trainer(stages.config(0))
     total = trainer.iterations * trainer.steps_per_iteration
     say = Progress(cfg.log.progress, total=total, stream=stream, label=label)
     with RunLock(paths) as lock:
@@ -148,7 +202,7 @@ def train_run(
                        "make sure no other process trains in it")  # fmt: skip
         if not resume:
             _check_empty(paths)  # again, now that no other process can start here
-        rows = _resume(paths, trainer, say, restart) if resume else []
+        rows = _resume(paths, trainer, say, restart, stages) if resume else []
         try:
             if not resume or write_config:
                 save_config(paths, cfg.to_dict())
@@ -157,7 +211,7 @@ def train_run(
             raise RunError(f"{run_dir}: cannot write ({err.strerror or err})") from None
         if not resume:
             say.message(f"run directory {run_dir}")
-        return _train(cfg, paths, trainer, say, writer_class)
+        return _train(cfg, paths, trainer, say, writer_class, stages)
 
 
 def _check_evaluation_fits(cfg: RunConfig) -> None:
@@ -188,7 +242,7 @@ def _check_empty(paths: RunPaths) -> None:
 
 
 def _resume(
-    paths: RunPaths, trainer: Trainer, say: Progress, restart: bool
+    paths: RunPaths, trainer: Trainer, say: Progress, restart: bool, stages: Stages
 ) -> list[dict[str, Any]]:
     """Load the newest checkpoint the whole metrics rows cover into ``trainer`` and return the
     rows up to it; refuse (RunError) where that would lose what is on disk. Rows are dropped
@@ -235,6 +289,10 @@ def _resume(
         say.notice(f"skipping {reason}")
     path, payload = chosen
     try:
+        stage = payload.get("curriculum", {"stage": 0, "start_steps": 0})
+        if not 0 <= int(stage["stage"]) < len(stages.stages):
+            raise ValueError(f"curriculum stage {stage['stage']} is not one of this config's")
+        stages.enter(trainer, int(stage["stage"]), int(stage["start_steps"]))
         trainer.load_state_dict(payload["trainer"])
         set_rng_states(payload["rng"])
     except (KeyError, ValueError, RuntimeError) as err:
@@ -280,7 +338,12 @@ def _spans(numbers: list[int]) -> str:
 
 
 def _train(
-    cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress, writer_class: Any
+    cfg: RunConfig,
+    paths: RunPaths,
+    trainer: Trainer,
+    say: Progress,
+    writer_class: Any,
+    stages: Stages,
 ) -> int:
     """The loop and the final evaluation, with ``status.json`` kept true however it ends."""
     # purge_step hides events a killed run logged after its checkpoint (steps >= purge_step), as
@@ -294,8 +357,15 @@ def _train(
     write_status(paths, "running", iteration=trainer.iteration, pid=os.getpid())
     try:
         with _Stop() as stop:
-            code = _loop(cfg, paths, trainer, say, board, stop)
+            code = _loop(cfg, paths, trainer, say, board, stop, stages)
             if code is None:
+                if not stages.last:  # the policy runs at any N: score it at the run's own
+                    say.notice(
+                        f"the budget ended in curriculum stage {stages.index + 1} of "
+                        f"{len(stages.stages)}: the final evaluation at N = {cfg.env.n_agents} "
+                        "is zero-shot"
+                    )
+                    stages.enter(trainer, len(stages.stages) - 1, trainer.env_steps)
                 _final_evaluation(cfg, paths, trainer, say)
                 code = EXIT_OK
         return code
@@ -320,9 +390,16 @@ def _set_status(paths: RunPaths, say: Progress, state: str, **extra: Any) -> Non
 
 
 def _loop(
-    cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress, board: Any, stop: _Stop
+    cfg: RunConfig,
+    paths: RunPaths,
+    trainer: Trainer,
+    say: Progress,
+    board: Any,
+    stop: _Stop,
+    stages: Stages,
 ) -> int | None:
-    """Iterate to the budget; an exit status if the run stops early, else None."""
+    """Iterate to the budget; an exit status if the run stops early, else None. Training
+    evaluations play the current curriculum stage's N."""
     start = time.perf_counter()
     start_steps = trainer.env_steps
     last_eval: dict[str, float] = {}
@@ -337,13 +414,19 @@ def _loop(
                 return EXIT_FAILED
             i = trainer.iteration
             last = i == trainer.iterations
+            coverage = None
+            stage_cfg = stages.config()
             if last or (cfg.train.eval_every and i % cfg.train.eval_every == 0):
-                _, greedy = evaluate(trainer, cfg, cfg.train.eval_episodes, True, i)
-                _, sampled = evaluate(trainer, cfg, cfg.train.eval_episodes, False, i)
+                _, greedy = evaluate(trainer, stage_cfg, cfg.train.eval_episodes, True, i)
+                _, sampled = evaluate(trainer, stage_cfg, cfg.train.eval_episodes, False, i)
                 last_eval = greedy
+                coverage = greedy["coverage"]
                 row.update({f"eval/{k}": v for k, v in greedy.items()})
                 row.update({f"eval/sampled/{k}": v for k, v in sampled.items()})
             elapsed = time.perf_counter() - start
+            if stages.active:
+                row["train/n_agents"] = float(stage_cfg.env.n_agents)
+                row["train/stage"] = float(stages.index + 1)
             row = {
                 "iteration": i,
                 "train/env_steps": trainer.env_steps,
@@ -357,9 +440,16 @@ def _loop(
                     if key != "iteration" and isinstance(value, float) and math.isfinite(value):
                         board.add_scalar(key, value, trainer.env_steps)
                 board.flush()
-            if last or i % cfg.train.checkpoint_every == 0 or stop.signal is not None:
+            advance = not last and stages.done(trainer.env_steps, coverage)
+            if advance:  # the next stage starts now, and a checkpoint records it
+                stages.enter(trainer, stages.index + 1, trainer.env_steps)
+                say.message(
+                    f"curriculum stage {stages.index + 1} of {len(stages.stages)}: "
+                    f"N = {stages.config().env.n_agents} from {trainer.env_steps:,} env steps"
+                )
+            if last or advance or i % cfg.train.checkpoint_every == 0 or stop.signal is not None:
                 try:
-                    _checkpoint(paths, trainer, cfg)
+                    _checkpoint(paths, trainer, cfg, stages)
                 except CheckpointError as err:
                     _set_status(paths, say, "failed", reason=str(err), iteration=i)
                     say.notice(f"failed: {err}")
@@ -406,17 +496,22 @@ def _tensorboard_writer() -> Any:
 
 def build_trainer(cfg: RunConfig) -> Trainer:
     """The env and the algorithm's trainer for a resolved config (fresh, not yet trained)."""
+    env = build_env(cfg, cfg.seed)
+    return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
+
+
+def build_env(cfg: RunConfig, seed: int) -> Any:
+    """The training env of a resolved config, seeded with ``seed``."""
     env_options = {"compile": cfg.env.compile, "check_actions": False}
-    env = make_env(
+    return make_env(
         cfg.env.task(),
         backend=cfg.env.backend,
         num_envs=cfg.algo.num_envs,
         device=cfg.env.device,
-        seed=cfg.seed,
+        seed=seed,
         dtype=cfg.env.dtype,
         **(env_options if cfg.env.backend == "torch" else {}),
     )
-    return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 
 
 def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Trainer, RunConfig]:
@@ -442,8 +537,11 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     if found is None:
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
     trainer = build_trainer(target)
+    # A checkpoint of an earlier curriculum stage holds another N's env: only its policy fits.
+    stage = found[1].get("curriculum", {}).get("stage")
+    in_last_stage = stage is None or stage == len(Stages(cfg).stages) - 1
     try:
-        if target == cfg:
+        if target == cfg and in_last_stage:
             trainer.load_state_dict(found[1]["trainer"])
         else:
             trainer.load_policy_state(found[1]["trainer"])
@@ -451,8 +549,9 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
         if target != cfg:
             raise RunError(
                 f"the policy of {run_dir} does not run with {' '.join(overrides)} "
-                f"({first_line(err)}); to transfer across N, train with "
-                "env.num_landmark_neighbors, env.num_agent_neighbors and algo.agent_ids=false"
+                f"({first_line(err)}); to transfer across N, train with algo.net=attention "
+                "algo.agent_ids=false (any view), or with env.num_landmark_neighbors, "
+                "env.num_agent_neighbors and algo.agent_ids=false"
             ) from None
         raise RunError(
             f"{found[0].name} does not fit this version's networks for the run's config "
@@ -483,14 +582,18 @@ def evaluate_run(
     return summary
 
 
-def _checkpoint(paths: RunPaths, trainer: Trainer, cfg: RunConfig) -> None:
-    """Save the trainer, every generator and the iteration; a CheckpointError if the run
-    cannot be made safe (a non-finite tensor, a full disk, permissions)."""
+def _checkpoint(paths: RunPaths, trainer: Trainer, cfg: RunConfig, stages: Stages) -> None:
+    """Save the trainer, every generator, the iteration and the curriculum stage; a
+    CheckpointError if the run cannot be made safe (a non-finite tensor, a full disk,
+    permissions)."""
+    payload = {"trainer": trainer.state_dict(), "rng": rng_states(), "iteration": trainer.iteration}
+    if stages.active:
+        payload["curriculum"] = stages.state_dict()
     try:
         save_checkpoint(
             paths.checkpoints,
             trainer.iteration,
-            {"trainer": trainer.state_dict(), "rng": rng_states(), "iteration": trainer.iteration},
+            payload,
             keep=cfg.train.keep_checkpoints,
         )
     except OSError as err:

@@ -35,17 +35,25 @@ TINY = {
     "mixing_embed": 4,
     "hypernet_hidden": 8,
     "horizon": 1,
+    "token_dim": 4,
+    "attention_heads": 2,
 }
 """Small settings, each given to the algorithms whose config has it (a new algorithm gets those it
 shares): every learner updates from its first iteration."""
-NAMES = list(ALGOS)
+NAMES = [*ALGOS, *VARIANTS]
+"""Every algorithm, and every variant (another network is another trainer to hold to it)."""
 
 
 def build(name: str, seed: int) -> Trainer:
     """A fresh trainer as ``training.build_trainer`` makes one: own env, budget and seed."""
-    algo = ALGOS[name]
+    variant = VARIANTS.get(name)
+    algo = ALGOS[variant.algo if variant else name]
     keys = {field.name for field in dataclasses.fields(algo.config)}
-    cfg = algo.config(**{k: v for k, v in TINY.items() if k in keys})
+    values: dict[str, Any] = {k: v for k, v in TINY.items() if k in keys}
+    for setting in variant.settings if variant else ():
+        key, _, text = setting.removeprefix("algo.").partition("=")
+        values[key] = {"true": True, "false": False}.get(text, text)
+    cfg = algo.config(**values)
     env = SpreadEnv(ENV, num_envs=cfg.num_envs, seed=seed, check_actions=False)
     return algo.make_trainer(env, cfg, BUDGET, seed)
 

@@ -77,6 +77,16 @@ VARIANTS: dict[str, Variant] = {
         ("algo.centralized_critic=false",),
         "IPPO, each critic on its own observation (de Witt et al. 2020)",
     ),
+    "ippo-attention": Variant(
+        "ippo",
+        ("algo.net=attention", "algo.agent_ids=false"),
+        "IPPO with entity-attention networks (one set of weights for any N)",
+    ),
+    "mappo-attention": Variant(
+        "mappo",
+        ("algo.net=attention", "algo.agent_ids=false"),
+        "MAPPO with entity-attention networks (one set of weights for any N)",
+    ),
 }
 
 __all__ = ["ALGOS", "VARIANTS", "Algo", "Trainer", "TrainerFactory", "Variant"]

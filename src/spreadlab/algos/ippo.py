@@ -20,6 +20,13 @@ import torch
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
+from spreadlab.common.entities import (
+    EntityActor,
+    EntityCritic,
+    EntityEncoder,
+    EntityLayout,
+    EntityNorm,
+)
 from spreadlab.common.nets import (
     GroupedMLP,
     ObservationInput,
@@ -55,6 +62,9 @@ class IPPOConfig:
             "normalize_obs",
             "sort_entities",
             "value_norm",
+            "net",
+            "token_dim",
+            "attention_heads",
         ),
         Role.FIXED,
     )
@@ -64,6 +74,14 @@ class IPPOConfig:
     """Parallel envs per rollout."""
     rollout_steps: int = 25
     """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
+    net: str = "mlp"
+    """mlp (the observation as one vector) or attention (entities as tokens, attention over
+    them: one set of weights for any N and blind to the entities' order; common/entities.py).
+    attention needs algo.agent_ids=false."""
+    token_dim: int = 32
+    """Width of each entity token (net=attention)."""
+    attention_heads: int = 4
+    """Attention-pooling heads over the tokens (net=attention)."""
     hidden: int = 64
     """Width of each hidden layer, actor and critic."""
     layers: int = 2
@@ -126,6 +144,18 @@ class IPPOConfig:
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
+        check.at_least(self, ("token_dim", "attention_heads"), 1)
+        check.one_of(self, "net", ("mlp", "attention"))
+        if self.net == "attention":
+            if not self.share_parameters:
+                raise ValueError("net=attention shares its networks: share_parameters must be true")
+            if self.agent_ids:
+                raise ValueError(
+                    "net=attention runs one network for every agent and any N: set "
+                    "agent_ids=false too (preset=many does)"
+                )
+            if self.critic_heads:
+                raise ValueError("critic_heads is for net=mlp (the attention critic is per agent)")
         check.at_least(self, ("layers",), 0)
         check.at_least(self, ("value_coef", "entropy_coef", "entropy_coef_final"), 0)
         check.positive(self, ("lr", "clip"))
@@ -139,13 +169,24 @@ class IPPOConfig:
 
 
 class IPPOAgent(ObservationInput, nn.Module):
-    """Actors and critics for N agents (shared or independent weights)."""
+    """Actors and critics for N agents (shared or independent weights, or with
+    ``net=attention`` entity networks that run at any N)."""
+
+    obs_norm: RunningNorm | EntityNorm | None  # type: ignore[assignment]
+    actor: nn.Module
+    critic: nn.Module
 
     def __init__(self, env_cfg: SpreadConfig, cfg: IPPOConfig) -> None:
         super().__init__()
         n, d = env_cfg.n_agents, env_cfg.obs_dim
         self.n_agents = n
         self.centralized = cfg.centralized_critic
+        self.entities = cfg.net == "attention"
+        self.value_norm = ValueNorm() if cfg.value_norm else None
+        self.heads = False
+        if self.entities:
+            self._entity_networks(env_cfg, cfg)
+            return
         groups, ids = agent_groups(n, cfg.share_parameters, cfg.agent_ids)
         critic_in = env_cfg.state_dim if self.centralized else d
         self.actor = GroupedMLP(
@@ -160,7 +201,31 @@ class IPPOAgent(ObservationInput, nn.Module):
             )
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
         self.order = entity_order(env_cfg, cfg.sort_entities)
-        self.value_norm = ValueNorm() if cfg.value_norm else None
+
+    def _entity_networks(self, env_cfg: SpreadConfig, cfg: IPPOConfig) -> None:
+        """``net=attention``: an entity actor and critic (a centralised one attends over the
+        agents), with observation scales that do not depend on N; the order of the entities
+        does not matter to them, so nothing is sorted."""
+        layout = EntityLayout.of(env_cfg)
+        size = (cfg.token_dim, cfg.attention_heads, cfg.hidden, cfg.layers, cfg.activation)
+        self.actor = EntityActor(layout, N_ACTIONS, *size, out_gain=0.01)
+        self.critic = (
+            EntityCritic(layout, *size) if self.centralized
+            else EntityActor(layout, 1, *size, out_gain=1.0)
+        )  # fmt: skip
+        self.obs_norm = EntityNorm(layout) if cfg.normalize_obs else None
+        self.order = None
+
+    def set_env_config(self, env_cfg: SpreadConfig) -> None:
+        """Run on another env config (another N, view or world; ``net=attention`` only): the
+        weights stay, the networks read the new observation layout."""
+        if not self.entities:
+            raise ValueError("only net=attention runs at another N")
+        layout = EntityLayout.of(env_cfg)
+        for module in self.modules():
+            if isinstance(module, (EntityEncoder, EntityNorm, EntityCritic)):
+                module.set_layout(layout)
+        self.n_agents = env_cfg.n_agents
 
     def logits(self, obs_n: Tensor) -> Tensor:
         """Action logits ``[B, N, 5]`` from normalised observations ``[B, N, D]``."""
@@ -174,6 +239,9 @@ class IPPOAgent(ObservationInput, nn.Module):
     def critic_output(self, obs_n: Tensor) -> Tensor:
         """What the critics compute ``[B, N]``: values, or standardised values with
         ``value_norm`` (what the value loss compares with ``value_target``)."""
+        if self.entities:
+            out = self.critic(obs_n)
+            return out if self.centralized else out.squeeze(-1)
         if self.heads:
             return self.critic(obs_n.flatten(1)).squeeze(1)
         if self.centralized:  # the global state: every agent's critic reads the same [B, N * D]
@@ -392,6 +460,15 @@ class IPPOTrainer:
     @property
     def env_steps(self) -> int:
         return self.iteration * self.steps_per_iteration
+
+    def set_env(self, env: BatchedEnv) -> None:
+        """Train on ``env`` from now on (a curriculum's next stage: another N; ``net=attention``
+        only, whose weights fit any N). Same number of envs, so an iteration's samples stay."""
+        if env.num_envs != self.env.num_envs:
+            raise ValueError(f"the new env has {env.num_envs} envs, not {self.env.num_envs}")
+        self.agent.set_env_config(env.config)
+        self.env = env
+        self.env_cfg = env.config
 
     def iterate(self) -> dict[str, float]:
         """One rollout and one PPO update; returns that iteration's train/, loss/, time/ values."""
