@@ -76,7 +76,8 @@ def test_one_set_of_weights_runs_at_3_and_at_50_agents():
     # And the full view at 50: the same weights again.
     full = agent_for(SpreadConfig(n_agents=50), seed=2)
     full.load_state_dict(small.state_dict())
-    assert full.logits(world(SpreadConfig(n_agents=50), 2).observations().float()).shape == (2, 50, 5)
+    obs = world(SpreadConfig(n_agents=50), 2).observations().float()
+    assert full.logits(obs).shape == (2, 50, 5)
 
 
 def test_padding_slots_are_masked_out():
