@@ -2,7 +2,9 @@
 
     python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
-        [--skip-train] [--skip-workers]
+        [--skip-env] [--skip-train] [--skip-workers]
+        [--cases n3,n6,n12,n24,n100] [--steps-scale 1.0] [--zero-shot n24]
+        [--zero-shot-agents 3,6,12,24,48,96]
     spreadlab report runs/scaling        # the figures below, and the transfer figure
 
 Measures here, one part after the other (so no part slows another):
@@ -18,7 +20,15 @@ Measures here, one part after the other (so no part slows another):
    keeps finished runs);
 3. zero-shot transfer: each of those policies evaluated greedily at every other trained N
    (``eval/greedy_1000_env.n_agents=K.json`` in its run, the report's transfer figure);
-4. a sweep's wall-clock on 1 and on 2 workers: the same 4 short IPPO runs, from scratch each time.
+4. a sweep's wall-clock on 1 and on 2 workers: the same 4 short IPPO runs, from scratch each time;
+5. with ``--cases``, the learning targets (``CASES``): each a ``spreadlab train`` command line
+   (the fast preset at N = 3; ``preset=many`` at N = 6 in mpe2's world and at N = 12, 24 and 100
+   in worlds grown with N), trained alone in a child process (resumed if a previous benchmark
+   was stopped), with its wall-clock against the target's limit, env steps/s of training, peak
+   resident memory, and greedy success and coverage on 1,000 episodes beside the scripted
+   oracle's and random's in the same world; then the ``--zero-shot`` case's policy (a
+   curriculum over N) at every N of ``--zero-shot-agents`` in grown worlds, beside both
+   references. ``--steps-scale 0.01`` checks the whole part in minutes.
 
 ``OUT/scaling.json`` holds every figure; ``spreadlab report OUT`` draws them with the runs.
 """
@@ -27,18 +37,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
+from spreadlab.analysis.runs import load_runs
 from spreadlab.bench import bench_spread_env
 from spreadlab.envs.spread import SpreadConfig
 from spreadlab.jobs import cpu_count
 from spreadlab.sweep import SweepSpec, run_sweep
+from spreadlab.training import evaluate_run
 
 ALGOS = ("ippo", "mappo")
 EVAL_EPISODES = 1000
@@ -98,9 +113,6 @@ def training(out: Path, agents: list[int], budget: int, k: int) -> list[dict]:
     failures = run_sweep(spec, out, 1, say)
     if failures:
         raise SystemExit("training runs failed:\n" + "\n".join(failures))
-    from spreadlab.analysis.runs import load_runs
-    from spreadlab.training import evaluate_run
-
     rows = []
     for algo in ALGOS:
         for n in agents:
@@ -119,6 +131,125 @@ def training(out: Path, agents: list[int], budget: int, k: int) -> list[dict]:
                     summary = evaluate_run(run_dir, EVAL_EPISODES, True, [f"env.n_agents={other}"])
                     say(f"  at N={other}: success {summary['success']:.3f}, coverage "
                         f"{summary['coverage']:.3f}")  # fmt: skip
+    return rows
+
+
+class Case(NamedTuple):
+    """One learning target: a ``spreadlab train`` command line and its wall-clock limit."""
+
+    name: str
+    label: str
+    args: tuple[str, ...]
+    limit_min: float
+    """The wall-clock the target allows, in minutes (reported beside the measured one)."""
+
+
+CASES = {
+    c.name: c
+    for c in (
+        Case("n3", "N = 3, default world, spreadlab train", ("env.n_agents=3",), 10),
+        Case("n6", "N = 6, default world, preset=many", ("preset=many", "env.n_agents=6"), 20),
+        Case("n12", "N = 12, scale_world, preset=many",
+             ("preset=many", "env.n_agents=12", "env.scale_world=true"), 30),
+        Case("n24", "N = 24, scale_world, preset=many",
+             ("preset=many", "env.n_agents=24", "env.scale_world=true"), 30),
+        Case("n100", "N = 100, scale_world, preset=many",
+             ("preset=many", "env.n_agents=100", "env.scale_world=true"), 30),
+    )
+}  # fmt: skip
+WORLD_KEYS = ("env.n_agents", "env.scale_world", "env.world_size")
+
+
+def spreadlab(args: list[str]) -> tuple[int, float, float]:
+    """Run ``spreadlab ARGS`` in a child process alone; its exit status, wall-clock seconds and
+    peak resident memory in MB (``wait4``'s own figure for that child)."""
+    start = time.perf_counter()
+    child = subprocess.Popen([sys.executable, "-m", "spreadlab.cli", *args])
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
+    return child.returncode, time.perf_counter() - start, usage.ru_maxrss / 1024
+
+
+def final(run_dir: Path) -> dict:
+    return json.loads((run_dir / "eval" / "final_greedy.json").read_text())
+
+
+def references(out: Path, world: list[str]) -> dict[str, dict]:
+    """Scripted and random, 1,000 episodes each, in the world of ``world`` (the full view: the
+    oracle at its best)."""
+    found = {}
+    for algo in ("scripted", "random"):
+        tag = "_".join(a.split("=", 1)[1] for a in world)
+        run_dir = out / "references" / f"{algo}-{tag}"
+        if not (run_dir / "eval" / "final_greedy.json").is_file():
+            shutil.rmtree(run_dir, ignore_errors=True)
+            args = ["train", f"algo={algo}", *world, "log.progress=off", "--run-dir", str(run_dir),
+                    f"train.final_eval_episodes={EVAL_EPISODES}"]  # fmt: skip
+            if spreadlab(args)[0] != 0:
+                raise SystemExit(f"the {algo} reference failed in {' '.join(world)}")
+        found[algo] = final(run_dir)
+    return found
+
+
+def flat(refs: dict[str, dict]) -> dict[str, float]:
+    """``{"scripted": {"success": ...}}`` -> ``{"scripted_success": ...}`` (and coverage)."""
+    return {f"{algo}_{k}": refs[algo][k] for algo in refs for k in ("success", "coverage")}
+
+
+def learning(out: Path, cases: list[Case], steps_scale: float) -> list[dict]:
+    """Train each case alone (resuming a stopped one), then score it beside the references."""
+    rows = []
+    for case in cases:
+        run_dir = out / "learning" / case.name
+        args = list(case.args)
+        if steps_scale != 1.0:
+            from spreadlab.config import resolve
+
+            budget = resolve({}, args).train.env_steps
+            args.append(f"train.env_steps={max(1, int(budget * steps_scale))}")
+        status = json.loads((run_dir / "status.json").read_text()) if run_dir.is_dir() else {}
+        wall = rss = None
+        if status.get("status") != "finished":
+            command = (["train", "--resume", str(run_dir)] if status
+                       else ["train", "--run-dir", str(run_dir), *args, "log.progress=lines",
+                             f"train.final_eval_episodes={EVAL_EPISODES}"])  # fmt: skip
+            say(f"training {case.label}: spreadlab {' '.join(command)}")
+            code, wall, rss = spreadlab(command)
+            if code != 0:
+                raise SystemExit(f"{case.name}: spreadlab train exited {code}")
+        (run,) = load_runs([run_dir])
+        measured = final(run_dir)
+        world = [a for a in args if a.split("=", 1)[0] in WORLD_KEYS]
+        refs = references(out, world)
+        row = {
+            "case": case.name, "label": case.label, "args": args,
+            "n_agents": int(run.config["env"]["n_agents"]),
+            "scale_world": bool(run.config["env"].get("scale_world", False)),
+            "env_steps": run.env_steps, "train_s": run.wall_clock_s,
+            "limit_s": case.limit_min * 60, "steps_per_s": run.env_steps / run.wall_clock_s,
+            "peak_rss_mb": rss, "process_s": wall,
+            "success": measured["success"], "coverage": measured["coverage"],
+            **flat(refs),
+        }  # fmt: skip
+        rows.append(row)
+        say(f"{case.label}: success {row['success']:.3f} / coverage {row['coverage']:.3f} in "
+            f"{row['train_s'] / 60:.1f} min ({row['steps_per_s']:,.0f} env steps/s); scripted "
+            f"{row['scripted_success']:.3f} / {row['scripted_coverage']:.3f}")  # fmt: skip
+    return rows
+
+
+def zero_shot(out: Path, case: Case, agents: list[int]) -> list[dict]:
+    """The policy of ``case`` (a curriculum run) at every N of ``agents``, in grown worlds."""
+    run_dir = out / "learning" / case.name
+    rows = []
+    for n in agents:
+        world = [f"env.n_agents={n}", "env.scale_world=true"]
+        summary = evaluate_run(run_dir, EVAL_EPISODES, True, world)
+        refs = references(out, world)
+        rows.append({"policy": case.name, "n_agents": n, "success": summary["success"],
+                     "coverage": summary["coverage"], **flat(refs)})  # fmt: skip
+        say(f"zero-shot {case.name} at N={n}: coverage {summary['coverage']:.3f} (scripted "
+            f"{refs['scripted']['coverage']:.3f})")  # fmt: skip
     return rows
 
 
@@ -151,9 +282,29 @@ def main() -> int:
     parser.add_argument("--budget", type=int, default=1_000_000)
     parser.add_argument("--neighbors", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=1.0)
+    parser.add_argument("--skip-env", action="store_true")
     parser.add_argument("--skip-train", action="store_true")
     parser.add_argument("--skip-workers", action="store_true")
+    parser.add_argument(
+        "--cases",
+        type=lambda t: t.split(","),
+        default=[],
+        help=f"learning targets to train ({','.join(CASES)}); default none",
+    )
+    parser.add_argument(
+        "--steps-scale",
+        type=float,
+        default=1.0,
+        help="multiply each case's env-step budget (a short check: 0.01)",
+    )
+    parser.add_argument(
+        "--zero-shot", default="n24", help="the case whose policy is scored at --zero-shot-agents"
+    )
+    parser.add_argument("--zero-shot-agents", type=ints, default=[3, 6, 12, 24, 48, 96])
     args = parser.parse_args()
+    unknown = [c for c in args.cases if c not in CASES]
+    if unknown:
+        parser.error(f"unknown case {unknown[0]!r} (known: {', '.join(CASES)})")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scaling.json"
@@ -164,22 +315,32 @@ def main() -> int:
     def save() -> None:
         path.write_text(json.dumps(data, indent=2) + "\n")
 
-    rows = env_cost(args.agents, args.envs, args.seconds, args.neighbors)
-    data["env"] = rows
-    data["env_growth"] = {
-        f"{variant}, E={e}": slope
-        for variant in (
-            "full view",
-            "full view, eager",
-            f"{args.neighbors} nearest",
-            "all scenarios",
-        )
-        for e in args.envs
-        if (slope := growth(rows, variant, e)) is not None
-    }
-    for name, slope in data["env_growth"].items():
-        say(f"time per joint step grows as N^{slope:.2f} ({name}, N >= 10)")
-    save()
+    if not args.skip_env:
+        rows = env_cost(args.agents, args.envs, args.seconds, args.neighbors)
+        data["env"] = rows
+        data["env_growth"] = {
+            f"{variant}, E={e}": slope
+            for variant in (
+                "full view",
+                "full view, eager",
+                f"{args.neighbors} nearest",
+                "all scenarios",
+            )
+            for e in args.envs
+            if (slope := growth(rows, variant, e)) is not None
+        }
+        for name, slope in data["env_growth"].items():
+            say(f"time per joint step grows as N^{slope:.2f} ({name}, N >= 10)")
+        save()
+    if args.cases:
+        done = {r["case"]: r for r in data.get("learning", [])}
+        for row in learning(out, [CASES[c] for c in args.cases], args.steps_scale):
+            done[row["case"]] = row
+        data["learning"] = [done[c] for c in CASES if c in done]
+        save()
+        if args.zero_shot in args.cases:
+            data["zero_shot"] = zero_shot(out, CASES[args.zero_shot], args.zero_shot_agents)
+            save()
     if not args.skip_train:
         data["training"] = training(out, args.train_agents, args.budget, args.neighbors)
         data["training_neighbors"] = args.neighbors

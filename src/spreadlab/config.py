@@ -374,6 +374,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         },
         "train": {"env_steps": 60_000_000},
     },
+    # Many agents: the fast IPPO with entity-attention networks (one set of weights for any N)
+    # seeing the 6 nearest landmarks and 5 nearest agents (PIC's view; the full view up to
+    # N = 6), trained through a curriculum of N = 3, 6, 12, ... that ends at env.n_agents
+    # (docs/scaling.md).
+    "many": {
+        "algo": {"name": "ippo", "net": "attention", "agent_ids": False},
+        "env": {"num_landmark_neighbors": 6, "num_agent_neighbors": 5},
+        "train": {"curriculum": "auto", "env_steps": 1_500_000},
+    },
     # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
     # documented in docs/training.md.
     "paper": {

@@ -236,3 +236,37 @@ def test_scaling_figures_draw_what_the_benchmark_measured():
     assert "1: 40.0 s, 2: 25.0 s" in workers.caption
     # Parts the file lacks draw nothing (a run with --skip-train, say).
     assert [s.name for s in plots.scaling({"env": SCALING["env"]})] == ["scaling_env"]
+
+
+LEARNING = {
+    "learning": [
+        {"case": "n12", "label": "N = 12", "n_agents": 12, "train_s": 1500.0, "limit_s": 1800.0,
+         "steps_per_s": 900.0, "peak_rss_mb": 800.0, "success": 0.4, "coverage": 0.85,
+         "scripted_success": 0.5, "scripted_coverage": 0.91, "random_success": 0.0,
+         "random_coverage": 0.05},
+        {"case": "n3", "label": "N = 3", "n_agents": 3, "train_s": 600.0, "limit_s": 600.0,
+         "steps_per_s": 9000.0, "peak_rss_mb": None, "success": 0.9, "coverage": 0.95,
+         "scripted_success": 0.91, "scripted_coverage": 0.95, "random_success": 0.0,
+         "random_coverage": 0.1},
+    ],
+    "zero_shot": [
+        {"policy": "n24", "n_agents": n, "success": 0.1, "coverage": c, "scripted_success": 0.2,
+         "scripted_coverage": 0.9, "random_success": 0.0, "random_coverage": 0.05}
+        for n, c in ((6, 0.8), (3, 0.7))
+    ],
+}  # fmt: skip
+
+
+def test_learning_figures_put_the_learned_policy_beside_both_references():
+    learning, zero_shot = plots.scaling(LEARNING)
+    success, coverage = learning.panels
+    names = [t.name for t in success.traces if t.legend]
+    assert names == ["learned", "scripted", "random"]
+    assert success.traces[0].x.tolist() == [3.0, 12.0]  # sorted by N
+    assert success.traces[0].y.tolist() == [0.9, 0.4]
+    assert coverage.traces[2].y.tolist() == [0.95, 0.91]  # scripted's coverage, by N
+    assert "N = 12 (N = 12): 25.0 min of 30 allowed, 900 env steps/s, peak RSS 800 MB" in (
+        learning.caption
+    )
+    assert zero_shot.panels[1].traces[0].y.tolist() == [0.7, 0.8]
+    assert "the n24 run's" in zero_shot.caption

@@ -289,6 +289,7 @@ def scaling(data: dict[str, Any]) -> list[FigureSpec]:
         specs.append(
             FigureSpec("scaling_training", "Training against N", panels, cols=3, caption=caption)
         )
+    specs += _learning_figures(data)
     workers = data.get("workers") or []
     if workers:
         xs = np.array([r["workers"] for r in workers], dtype=float)
@@ -305,6 +306,56 @@ def scaling(data: dict[str, Any]) -> list[FigureSpec]:
         specs.append(
             FigureSpec("scaling_workers", "Sweep wall-clock by workers", [panel], caption=caption)
         )
+    return specs
+
+
+METRICS_AGAINST_N = (("success", "success (final step)"), ("coverage", "coverage"))
+
+
+def _against_n(
+    rows: list[dict[str, Any]], series: list[tuple[str, str]], key: str, label: str
+) -> Panel:
+    """One panel of ``key`` against N: a line per (prefix, name) series, ``prefix + key``."""
+    rows = sorted(rows, key=lambda r: r["n_agents"])
+    ns = np.array([r["n_agents"] for r in rows], dtype=float)
+    traces = []
+    for i, (prefix, name) in enumerate(series):
+        ys = np.array([r[f"{prefix}{key}"] for r in rows], dtype=float)
+        traces.append(Trace("line", ns, ys, name, color(i), width=2.0))
+        traces.append(Trace("scatter", ns, ys, name, color(i), legend=False))
+    return Panel(traces, label, "agents N", label, ylim=(0.0, 1.0))
+
+
+def _learning_figures(data: dict[str, Any]) -> list[FigureSpec]:
+    """``scaling.json``'s learning targets and zero-shot scores: success and coverage against
+    N, the learned policy beside the scripted oracle and random actions in the same world."""
+    series = [("", "learned"), ("scripted_", "scripted"), ("random_", "random")]
+    specs = []
+    learned = data.get("learning") or []
+    if learned:
+        panels = [_against_n(learned, series, k, label) for k, label in METRICS_AGAINST_N]
+        cases = "; ".join(
+            f"N = {r['n_agents']} ({r['label']}): {r['train_s'] / 60:.1f} min of "
+            f"{r['limit_s'] / 60:g} allowed, {r['steps_per_s']:,.0f} env steps/s"
+            + (f", peak RSS {r['peak_rss_mb']:,.0f} MB" if r.get("peak_rss_mb") else "")
+            for r in learned
+        )
+        caption = (
+            "Each target trained alone on this machine, greedy final evaluation over 1,000 "
+            "episodes; scripted and random in the same world (full view). " + cases + "."
+        )
+        specs.append(FigureSpec("scaling_learning", "Learning against N", panels, cols=2,
+                                caption=caption))  # fmt: skip
+    shots = data.get("zero_shot") or []
+    if shots:
+        panels = [_against_n(shots, series, k, label) for k, label in METRICS_AGAINST_N]
+        caption = (
+            f"One policy (the {shots[0]['policy']} run's, a curriculum over N) evaluated "
+            "zero-shot at every N in worlds grown with N (scale_world), greedy, 1,000 episodes, "
+            "beside scripted and random in the same worlds."
+        )
+        specs.append(FigureSpec("scaling_zero_shot", "One policy at every N", panels, cols=2,
+                                caption=caption))  # fmt: skip
     return specs
 
 
