@@ -2,7 +2,7 @@
 
     python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
-        [--skip-env] [--skip-train] [--skip-workers]
+        [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
         [--cases n3,n6,n12,n24,n100] [--steps-scale 1.0] [--zero-shot n24]
         [--zero-shot-agents 3,6,12,24,48,96]
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -20,8 +20,11 @@ Measures here, one part after the other (so no part slows another):
    keeps finished runs);
 3. zero-shot transfer: each of those policies evaluated greedily at every other trained N
    (``eval/greedy_1000_env.n_agents=K.json`` in its run, the report's transfer figure);
-4. a sweep's wall-clock on 1 and on 2 workers: the same 4 short IPPO runs, from scratch each time;
-5. with ``--cases``, the learning targets (``CASES``): each a ``spreadlab train`` command line
+4. network cost: seconds per PPO minibatch step (forward and backward of actor and critic) on
+   1,600 env samples for the MLP and the attention networks, full view and 6/5-nearest view, at
+   ``--net-agents``, and the activation bytes autograd keeps for the backward pass;
+5. a sweep's wall-clock on 1 and on 2 workers: the same 4 short IPPO runs, from scratch each time;
+6. with ``--cases``, the learning targets (``CASES``): each a ``spreadlab train`` command line
    (the fast preset at N = 3; ``preset=many`` at N = 6 in mpe2's world and at N = 12, 24 and 100
    in worlds grown with N), trained alone in a child process (resumed if a previous benchmark
    was stopped), with its wall-clock against the target's limit, env steps/s of training, peak
@@ -43,7 +46,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -134,6 +137,55 @@ def training(out: Path, agents: list[int], budget: int, k: int) -> list[dict]:
     return rows
 
 
+def forward(agent: Any, obs: torch.Tensor) -> torch.Tensor:
+    """What a PPO minibatch step differentiates: the actor's and the critic's outputs."""
+    return agent.logits(obs).sum() + agent.critic_output(obs).sum()
+
+
+def kept_for_backward(agent: Any, obs: torch.Tensor) -> int:
+    """Bytes of the tensors autograd saves for one ``forward`` (then runs its backward)."""
+    sizes: list[int] = []
+
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        sizes.append(t.numel() * t.element_size())
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        loss = forward(agent, obs)
+    loss.backward()
+    return sum(sizes)
+
+
+def network_cost(agents: list[int], view: tuple[int, int], repeats: int = 5) -> list[dict]:
+    """Seconds per PPO minibatch step (forward and backward of actor and critic, optimizer
+    aside) on 1,600 env samples, for the MLP and the attention networks, under the full view
+    and under the (landmarks, agents) nearest ``view``; and the bytes autograd keeps for the
+    backward pass (the saved activations: what memory per sample grows with)."""
+    from spreadlab.algos.ippo import IPPOAgent, IPPOConfig
+
+    rows = []
+    for n in agents:
+        for label, k in (("full view", None), (f"{view[0]}/{view[1]} nearest", view)):
+            if k is None and n > 24:
+                continue  # N^2 per sample: 350 MB of observations alone at N = 96
+            env_cfg = SpreadConfig(n_agents=n, num_landmark_neighbors=k and k[0],
+                                   num_agent_neighbors=k and k[1])  # fmt: skip
+            obs = torch.randn(1600, n, env_cfg.obs_dim)
+            for net in ("mlp", "attention"):
+                cfg = IPPOConfig(net=net, agent_ids=net == "mlp")
+                agent = IPPOAgent(env_cfg, cfg)
+                saved = kept_for_backward(agent, obs)
+                start = time.perf_counter()
+                for _ in range(repeats):
+                    forward(agent, obs).backward()
+                seconds = (time.perf_counter() - start) / repeats
+                rows.append({"n_agents": n, "view": label, "net": net, "step_s": seconds,
+                             "saved_mb": saved / 2**20})  # fmt: skip
+                say(f"{net:<9} N={n:<3} {label:<14} {seconds * 1e3:8.1f} ms per minibatch, "
+                    f"{saved / 2**20:8.1f} MB kept for backward")  # fmt: skip
+    return rows
+
+
 class Case(NamedTuple):
     """One learning target: a ``spreadlab train`` command line and its wall-clock limit."""
 
@@ -153,8 +205,8 @@ CASES = {
              ("preset=many", "env.n_agents=12", "env.scale_world=true"), 30),
         Case("n24", "N = 24, scale_world, preset=many",
              ("preset=many", "env.n_agents=24", "env.scale_world=true"), 30),
-        Case("n100", "N = 100, scale_world, preset=many",
-             ("preset=many", "env.n_agents=100", "env.scale_world=true"), 30),
+        Case("n100", "N = 100, scale_world, preset=many, 32 envs",
+             ("preset=many", "env.n_agents=100", "env.scale_world=true", "algo.num_envs=32"), 30),
     )
 }  # fmt: skip
 WORLD_KEYS = ("env.n_agents", "env.scale_world", "env.world_size")
@@ -283,6 +335,8 @@ def main() -> int:
     parser.add_argument("--neighbors", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=1.0)
     parser.add_argument("--skip-env", action="store_true")
+    parser.add_argument("--skip-nets", action="store_true")
+    parser.add_argument("--net-agents", type=ints, default=[3, 6, 12, 24, 48, 96])
     parser.add_argument("--skip-train", action="store_true")
     parser.add_argument("--skip-workers", action="store_true")
     parser.add_argument(
@@ -341,6 +395,9 @@ def main() -> int:
         if args.zero_shot in args.cases:
             data["zero_shot"] = zero_shot(out, CASES[args.zero_shot], args.zero_shot_agents)
             save()
+    if not args.skip_nets:
+        data["networks"] = network_cost(args.net_agents, (6, 5))
+        save()
     if not args.skip_train:
         data["training"] = training(out, args.train_agents, args.budget, args.neighbors)
         data["training_neighbors"] = args.neighbors
