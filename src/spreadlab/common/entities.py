@@ -7,7 +7,8 @@ its type picks the embedding), the observer itself a token of its velocity. Atte
 tokens pools them into one vector per agent, whatever their number, so the same weights run at
 N = 3 and N = 50; and it is a sum over tokens, so reordering the entities changes nothing
 (permutation invariance). Slots that mpe2's k-nearest view pads with zeros (fewer entities than
-k) are masked out.
+k) are left out: which ones they are follows from the config (``EntityLayout``), so no mask is
+computed and no work is spent on them.
 
 * ``EntityActor``: tokens -> attention pooling -> MLP -> action logits, per agent.
 * ``EntityCritic``: every agent encoded as the actor does, then attention over the agents (all of
@@ -23,8 +24,8 @@ which agent is nearest to it: the quantity that decides who covers what) works o
 On two CPU cores the update, not the env, bounds training, and a transformer block per token
 costs tens of times an MLP (docs/scaling.md has the measurements).
 
-Shapes: B samples, N agents, D observation size, Ls/As landmark/agent slots, T = Ls + As tokens,
-H token width, K heads.
+Shapes: B samples, N agents, D observation size, Ls/As landmark/agent slots of which Lr/Ar are
+real, T = Lr + Ar tokens, H token width, K heads.
 """
 
 from __future__ import annotations
@@ -69,20 +70,15 @@ class EntityLayout(NamedTuple):
         return 4 + 2 * self.landmarks + (2 + COMM_DIM) * self.agents
 
     def split(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """``obs [..., D]`` -> own velocity ``[..., 2]``, own position ``[..., 2]``, landmark
-        offsets ``[..., Ls, 2]`` and other agents' offsets ``[..., As, 2]``."""
+        """``obs [..., D]`` -> own velocity ``[..., 2]``, own position ``[..., 2]``, the real
+        landmark offsets ``[..., Lr, 2]`` and the real other agents' offsets ``[..., Ar, 2]``
+        (padding slots left out)."""
         if obs.shape[-1] != self.obs_dim:
             raise ValueError(f"observation has {obs.shape[-1]} values, this layout {self.obs_dim}")
         start = 4 + 2 * self.landmarks
-        landmarks = obs[..., 4:start].unflatten(-1, (self.landmarks, 2))
-        agents = obs[..., start : start + 2 * self.agents].unflatten(-1, (self.agents, 2))
+        landmarks = obs[..., 4 : 4 + 2 * self.real_landmarks].unflatten(-1, (-1, 2))
+        agents = obs[..., start : start + 2 * self.real_agents].unflatten(-1, (-1, 2))
         return obs[..., 0:2], obs[..., 2:4], landmarks, agents
-
-    def token_mask(self, device: torch.device) -> Tensor:
-        """``[T]`` True for the real tokens (landmarks first, then agents)."""
-        lm = torch.arange(self.landmarks, device=device) < self.real_landmarks
-        ag = torch.arange(self.agents, device=device) < self.real_agents
-        return torch.cat((lm, ag))
 
 
 class EntityNorm(nn.Module):
@@ -111,9 +107,7 @@ class EntityNorm(nn.Module):
 
     def _groups(self, obs: Tensor) -> list[Tensor]:
         vel, pos, landmarks, agents = self.layout.split(obs)
-        offsets = (landmarks[..., : self.layout.real_landmarks, :],
-                   agents[..., : self.layout.real_agents, :])  # fmt: skip
-        return [vel, pos, torch.cat([o.flatten(-2) for o in offsets], dim=-1)]
+        return [vel, pos, torch.cat((landmarks.flatten(-2), agents.flatten(-2)), dim=-1)]
 
     @torch.no_grad()
     def update(self, obs: Tensor) -> None:
@@ -157,7 +151,7 @@ class EntityEncoder(nn.Module):
     2. Tokens: each landmark (its features and that relation) and each other agent gets an
        embedding of width H through its own type's projection (the type embedding).
     3. Pooling: K attention heads, each a learned query over the tokens (Set Transformer's
-       pooling by attention, Lee et al. 2019), padding masked out.
+       pooling by attention, Lee et al. 2019).
     Output: own velocity and the K pooled tokens, ``2 + K H`` values.
     """
 
@@ -186,16 +180,13 @@ class EntityEncoder(nn.Module):
         """``[..., D]`` (normalised) -> ``[..., 2 + K H]``."""
         layout = self.layout
         vel, _, landmarks, agents = layout.split(obs)
-        landmark_f, agent_f = _features(landmarks), _features(agents)  # [..., Ls|As, 3]
+        landmark_f, agent_f = _features(landmarks), _features(agents)  # [..., Lr|Ar, 3]
         if layout.real_agents:
-            q = self.relation_query(landmark_f)  # [..., Ls, r]
-            k = self.relation_key(agent_f)  # [..., As, r]
-            scores = q @ k.transpose(-1, -2) / math.sqrt(q.shape[-1])  # [..., Ls, As]
-            if layout.real_agents < layout.agents:
-                real = torch.arange(layout.agents, device=obs.device) < layout.real_agents
-                scores = scores.masked_fill(~real, -math.inf)
+            q = self.relation_query(landmark_f)  # [..., Lr, r]
+            k = self.relation_key(agent_f)  # [..., Ar, r]
+            scores = q @ k.transpose(-1, -2) / math.sqrt(q.shape[-1])  # [..., Lr, Ar]
             # From the attended agent to the landmark: sum_j a_lj (r_l - r_j).
-            relation = _features(landmarks - scores.softmax(dim=-1) @ agents)  # [..., Ls, 3]
+            relation = _features(landmarks - scores.softmax(dim=-1) @ agents)  # [..., Lr, 3]
         else:  # alone: no agent to compare with
             relation = torch.zeros_like(landmark_f)
         tokens = torch.cat((
@@ -203,8 +194,6 @@ class EntityEncoder(nn.Module):
             torch.relu(self.agent_embed(agent_f)),
         ), dim=-2)  # [..., T, H]  # fmt: skip
         scores = self.pool_scores(tokens)  # [..., T, K]
-        if layout.real_landmarks < layout.landmarks or layout.real_agents < layout.agents:
-            scores = scores.masked_fill(~layout.token_mask(obs.device).unsqueeze(-1), -math.inf)
         pooled = scores.softmax(dim=-2).transpose(-1, -2) @ tokens  # [..., K, H]
         return torch.cat((vel, pooled.flatten(-2)), dim=-1)
 
