@@ -193,8 +193,8 @@ class EntityEncoder(nn.Module):
             torch.relu(self.landmark_embed(torch.cat((landmark_f, relation), dim=-1))),
             torch.relu(self.agent_embed(agent_f)),
         ), dim=-2)  # [..., T, H]  # fmt: skip
-        scores = self.pool_scores(tokens)  # [..., T, K]
-        pooled = scores.softmax(dim=-2).transpose(-1, -2) @ tokens  # [..., K, H]
+        weight = self.pool_scores(tokens).softmax(dim=-2)  # [..., T, K]
+        pooled = weight.transpose(-1, -2) @ tokens  # [..., K, H]
         return torch.cat((vel, pooled.flatten(-2)), dim=-1)
 
 
