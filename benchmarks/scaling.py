@@ -63,6 +63,18 @@ EVAL_EPISODES = 1000
 WORKER_RUNS, WORKER_BUDGET = 4, 150_000
 
 
+def git_commit() -> str | None:
+    """The checked-out commit (with ``+dirty`` for uncommitted changes), or None outside git."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()  # fmt: skip
+        status = ["git", "status", "--porcelain", "--untracked-files=no"]
+        dirty = subprocess.run(status, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
 def say(message: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
 
@@ -363,6 +375,9 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scaling.json"
     data = json.loads(path.read_text()) if path.is_file() else {}
+    data["command"] = " ".join(["python", *sys.argv])
+    data["commit"] = git_commit()
+    data["date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     data["machine"] = {"cpus": cpu_count(), "torch_threads": torch.get_num_threads(),
                        "torch": torch.__version__}  # fmt: skip
 

@@ -439,6 +439,14 @@ def _report(args: argparse.Namespace) -> int:
             extra = scaling_figures(json.loads(scaling.read_text()))
         except (ValueError, KeyError, TypeError, AttributeError) as err:
             raise UsageError(f"{scaling}: not a scaling benchmark's output ({err})") from None
+        # Its learning targets are runs of their own (OUT/learning/<case>), beside any sweep.
+        learning = scaling.parent / "learning"
+        cases = sorted(p for p in learning.iterdir() if (p / "config.yaml").is_file()) if (
+            learning.is_dir()) else []  # fmt: skip
+        if cases:
+            from spreadlab.analysis.runs import load_run
+
+            runs = [*(runs or []), *(load_run(p) for p in cases)]
     path = build_report(args.run_dirs, out, title=args.title, say=_say, runs=runs, extra=extra)
     print(path)
     return 0
