@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from spreadlab import curriculum
+from spreadlab.cli import main
 from spreadlab.config import ConfigError, resolve
 from spreadlab.curriculum import Stage
 from spreadlab.training import Stages
@@ -74,10 +75,10 @@ def test_a_stage_ends_at_its_budget_or_its_coverage_and_the_last_never():
         (["algo.net=attention"], "algo.net=attention runs one network for every agent"),
     ],
 )
-def test_bad_many_agent_settings_are_one_line_errors(tmp_path, args, message):
-    done = spreadlab("train", "--run-dir", str(tmp_path / "run"), *TINY, *args)
-    assert done.returncode == 2, done.stderr
-    assert message in done.stderr and done.stderr.count("\n") == 1, done.stderr
+def test_bad_many_agent_settings_are_one_line_errors(tmp_path, capsys, args, message):
+    assert main(["train", "--run-dir", str(tmp_path / "run"), *TINY, *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
     assert not (tmp_path / "run").exists()
 
 

@@ -119,9 +119,11 @@ def test_a_scaling_folder_with_only_learning_targets_reports_their_runs(run_dirs
     folder = tmp_path / "scaling"
     shutil.copytree(run_dirs[0], folder / "learning" / "n3")
     (folder / "learning" / "notes").mkdir()  # not a run: left alone
-    learned = {"case": "n3", "label": "N = 3", "n_agents": 3, "train_s": 60.0, "limit_s": 600.0,
-               "steps_per_s": 1000.0, "success": 0.5, "coverage": 0.8, "scripted_success": 0.9,
-               "scripted_coverage": 0.95, "random_success": 0.0, "random_coverage": 0.1}  # fmt: skip
+    learned = {
+        "case": "n3", "label": "N = 3", "n_agents": 3, "train_s": 60.0, "limit_s": 600.0,
+        "steps_per_s": 1000.0, "success": 0.5, "coverage": 0.8, "scripted_success": 0.9,
+        "scripted_coverage": 0.95, "random_success": 0.0, "random_coverage": 0.1,
+    }  # fmt: skip
     (folder / "scaling.json").write_text(json.dumps({"learning": [learned]}))
     assert main(["report", str(folder)]) == 0
     page = (folder / "report.html").read_text()
