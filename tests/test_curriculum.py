@@ -4,17 +4,16 @@ moves from one N to the next, checkpoints its stage and resumes there exactly.""
 from __future__ import annotations
 
 import json
-import signal
 
 import pytest
-import torch
 
 from spreadlab import curriculum
 from spreadlab.cli import main
+from spreadlab.common.checkpoint import load_checkpoint
 from spreadlab.config import ConfigError, resolve
 from spreadlab.curriculum import Stage
 from spreadlab.training import Stages
-from tests.test_training import TINY, rows, spreadlab, wait_for_rows
+from tests.test_training import TINY, killed_and_resumed, rows, spreadlab
 
 ATTENTION = ["algo.net=attention", "algo.agent_ids=false", "algo.token_dim=4",
              "algo.attention_heads=2", "algo.hidden=16"]  # fmt: skip
@@ -105,8 +104,8 @@ def test_a_curriculum_run_trains_each_stage_at_its_n(whole):
     assert [r["train/stage"] for r in got][:3] == [1.0, 1.0, 2.0]
     final = json.loads((whole / "eval" / "final_greedy.json").read_text())
     assert final["episodes"] == 20
-    episodes = torch.load(whole / "checkpoints" / "ckpt_00000016.pt", weights_only=False)
-    assert episodes["curriculum"] == {"stage": 1, "start_steps": 1600}
+    payload = load_checkpoint(whole / "checkpoints" / "ckpt_00000016.pt")
+    assert payload["curriculum"] == {"stage": 1, "start_steps": 1600}
     # The policy runs at any N: evaluated at 5 agents, zero-shot.
     moved = spreadlab("eval", str(whole), "--episodes", "10", "--json", "env.n_agents=5")
     assert moved.returncode == 0, moved.stderr
@@ -116,12 +115,7 @@ def test_a_curriculum_run_trains_each_stage_at_its_n(whole):
 @pytest.mark.parametrize("kill_after_rows", [1, 4])
 def test_a_curriculum_run_resumes_exactly_in_its_stage(whole, tmp_path, kill_after_rows):
     run = tmp_path / "run"
-    proc = spreadlab("train", "--run-dir", str(run), *CURRICULUM, wait=False)
-    wait_for_rows(run, kill_after_rows, proc)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    resumed = spreadlab("train", "--resume", str(run))
-    assert resumed.returncode == 0, resumed.stderr
+    killed_and_resumed(run, CURRICULUM, kill_after_rows)
     assert rows(run) == rows(whole)
 
 

@@ -86,15 +86,21 @@ def test_run_directory_holds_what_design_says(reference):
     assert (reference / "eval" / "final_greedy.npz").stat().st_size > 0
 
 
-@pytest.mark.parametrize("kill_after_rows", [2, 7])
-def test_sigkill_then_resume_reproduces_the_rows(reference, tmp_path, kill_after_rows):
-    run = tmp_path / "run"
-    proc = spreadlab("train", "--run-dir", str(run), *TINY, wait=False)
+def killed_and_resumed(run: Path, args: list[str], kill_after_rows: int) -> None:
+    """Train ``args`` into ``run``, SIGKILL it once ``kill_after_rows`` rows are on disk, and
+    resume it to the end."""
+    proc = spreadlab("train", "--run-dir", str(run), *args, wait=False)
     wait_for_rows(run, kill_after_rows, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     resumed = spreadlab("train", "--resume", str(run))
     assert resumed.returncode == 0, resumed.stderr
+
+
+@pytest.mark.parametrize("kill_after_rows", [2, 7])
+def test_sigkill_then_resume_reproduces_the_rows(reference, tmp_path, kill_after_rows):
+    run = tmp_path / "run"
+    killed_and_resumed(run, TINY, kill_after_rows)
     assert rows(run) == rows(reference)
     assert json.loads((run / "status.json").read_text())["status"] == "finished"
 
