@@ -78,6 +78,12 @@ class Stages:
         self.stages = curriculum.stages(cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps)
         self.index = 0
         self.start_steps = 0
+        # Each stage's config, built once (the loop asks for it every iteration).
+        self._configs = [
+            cfg if stage.n_agents == cfg.env.n_agents
+            else dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, n_agents=stage.n_agents))
+            for stage in self.stages
+        ]  # fmt: skip
 
     @property
     def active(self) -> bool:
@@ -89,10 +95,7 @@ class Stages:
 
     def config(self, index: int | None = None) -> RunConfig:
         """The run's config with the env of stage ``index`` (default: the current one)."""
-        n = self.stages[self.index if index is None else index].n_agents
-        if n == self.cfg.env.n_agents:
-            return self.cfg
-        return dataclasses.replace(self.cfg, env=dataclasses.replace(self.cfg.env, n_agents=n))
+        return self._configs[self.index if index is None else index]
 
     def done(self, env_steps: int, coverage: float | None) -> bool:
         """Whether the current stage has ended (never the last: it runs to the budget)."""

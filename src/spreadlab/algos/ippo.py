@@ -218,13 +218,13 @@ class IPPOAgent(ObservationInput, nn.Module):
 
     def set_env_config(self, env_cfg: SpreadConfig) -> None:
         """Run on another env config (another N, view or world; ``net=attention`` only): the
-        weights stay, the networks read the new observation layout."""
+        weights stay, every entity module reads the new observation layout."""
         if not self.entities:
             raise ValueError("only net=attention runs at another N")
         layout = EntityLayout.of(env_cfg)
         for module in self.modules():
             if isinstance(module, (EntityEncoder, EntityNorm, EntityCritic)):
-                module.set_layout(layout)
+                module.layout = layout
         self.n_agents = env_cfg.n_agents
 
     def logits(self, obs_n: Tensor) -> Tensor:

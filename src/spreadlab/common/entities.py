@@ -102,9 +102,6 @@ class EntityNorm(nn.Module):
         self.register_buffer("mean_sq", torch.ones(3, dtype=torch.float64))
         self.register_buffer("count", torch.zeros(3, dtype=torch.float64))
 
-    def set_layout(self, layout: EntityLayout) -> None:
-        self.layout = layout
-
     def _groups(self, obs: Tensor) -> list[Tensor]:
         vel, pos, landmarks, agents = self.layout.split(obs)
         return [vel, pos, torch.cat((landmarks.flatten(-2), agents.flatten(-2)), dim=-1)]
@@ -172,9 +169,6 @@ class EntityEncoder(nn.Module):
     @property
     def out_dim(self) -> int:
         return 2 + self.heads * self.width
-
-    def set_layout(self, layout: EntityLayout) -> None:
-        self.layout = layout
 
     def forward(self, obs: Tensor) -> Tensor:
         """``[..., D]`` (normalised) -> ``[..., 2 + K H]``."""
@@ -247,10 +241,7 @@ class EntityCritic(nn.Module):
         self.value = nn.Linear(hidden, hidden)
         self.value_position = nn.Linear(2, hidden, bias=False)
         self.head = GroupedMLP(1, 2 * hidden, 1, hidden, max(layers - 1, 0), activation)
-        self.neighbors = layout.neighbors
-
-    def set_layout(self, layout: EntityLayout) -> None:
-        self.neighbors = layout.neighbors
+        self.layout = layout
 
     def forward(self, obs: Tensor) -> Tensor:
         pos = obs[..., 2:4]  # [B, N, 2] (normalised positions)
@@ -260,13 +251,14 @@ class EntityCritic(nn.Module):
         v = self.value(h) + self.value_position(pos)  # [B, N, Hd]
         n = obs.shape[-2]
         scale = 1.0 / math.sqrt(q.shape[-1])
-        if self.neighbors is None or self.neighbors + 1 >= n:
+        k_near = self.layout.neighbors
+        if k_near is None or k_near + 1 >= n:
             weight = (q @ k.transpose(-1, -2) * scale).softmax(dim=-1)  # [B, N, N]
             pooled = weight @ v
         else:  # the k nearest agents and itself: [B, N, k + 1] neighbours
             with torch.no_grad():
                 dist = torch.cdist(pos, pos)
-                near = dist.topk(self.neighbors + 1, dim=-1, largest=False).indices
+                near = dist.topk(k_near + 1, dim=-1, largest=False).indices
             rows = torch.arange(obs.shape[0], device=obs.device).view(-1, 1, 1)
             k_near, v_near = k[rows, near], v[rows, near]  # [B, N, k + 1, d | Hd]
             weight = ((k_near @ q.unsqueeze(-1)).squeeze(-1) * scale).softmax(dim=-1)
