@@ -102,6 +102,16 @@ def test_a_curriculum_run_trains_each_stage_at_its_n(whole):
     got = rows(whole)
     assert [r["train/n_agents"] for r in got] == [2.0] * 2 + [3.0] * 14
     assert [r["train/stage"] for r in got][:3] == [1.0, 1.0, 2.0]
+    # The earlier stage holds lr and entropy at their starting values; the run's own N anneals
+    # them over its 14 iterations (not over the whole budget's 16).
+    algo = resolve({}, CURRICULUM).algo
+    lr, entropy = algo.lr, algo.entropy_coef
+    assert [r["train/lr"] for r in got] == pytest.approx(
+        [lr, lr] + [lr * (1 - i / 14) for i in range(14)]
+    )
+    assert [r["train/entropy_coef"] for r in got] == pytest.approx(
+        [entropy, entropy] + [entropy * (1 - i / 14) for i in range(14)]
+    )
     final = json.loads((whole / "eval" / "final_greedy.json").read_text())
     assert final["episodes"] == 20
     payload = load_checkpoint(whole / "checkpoints" / "ckpt_00000016.pt")
@@ -117,6 +127,27 @@ def test_a_curriculum_run_resumes_exactly_in_its_stage(whole, tmp_path, kill_aft
     run = tmp_path / "run"
     killed_and_resumed(run, CURRICULUM, kill_after_rows)
     assert rows(run) == rows(whole)
+
+
+def test_an_n_free_mlp_moves_between_n_and_others_are_refused(tmp_path):
+    # A k-nearest view fixes the observation size; without agent ids or a global-state critic
+    # the MLP's weights fit every N.
+    mlp = [
+        *TINY,
+        "algo.agent_ids=false",
+        "algo.centralized_critic=false",
+        "env.num_landmark_neighbors=2",
+        "env.num_agent_neighbors=1",
+        "train.curriculum=2:1600",
+    ]
+    run = tmp_path / "run"
+    done = spreadlab("train", "--run-dir", str(run), *mlp)
+    assert done.returncode == 0, done.stderr
+    assert [r["train/n_agents"] for r in rows(run)] == [2.0] * 2 + [3.0] * 14
+    with pytest.raises(ConfigError, match="needs weights that fit every N"):
+        resolve({}, [*mlp[:-3], "train.curriculum=2:1600"])  # the full view: size follows N
+    with pytest.raises(ConfigError, match="needs weights that fit every N"):
+        resolve({}, [*mlp[:-4], *mlp[-3:]])  # a critic on the global state
 
 
 def test_a_budget_that_ends_in_an_earlier_stage_is_scored_at_the_runs_n(tmp_path):

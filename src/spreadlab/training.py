@@ -108,7 +108,8 @@ class Stages:
         )
 
     def enter(self, trainer: Trainer, index: int, start_steps: int) -> None:
-        """Move ``trainer`` to stage ``index``: a fresh env of that stage's N, seeded for it."""
+        """Move ``trainer`` to stage ``index`` (begun at ``start_steps``): a fresh env of that
+        stage's N, seeded for it, and its schedules (held, or annealing in the last stage)."""
         if index != self.index:
             stage_cfg = self.config(index)
             seed = (self.cfg.seed + 1_000_003 * index) % (MAX_SEED + 1)
@@ -117,6 +118,12 @@ class Stages:
                 raise RunError(f"{self.cfg.algo_name} cannot change its env between stages")
             set_env(build_env(stage_cfg, seed))
         self.index, self.start_steps = index, start_steps
+        if self.active and hasattr(trainer, "anneal_from"):
+            # Earlier stages train at the starting lr and entropy; the run's own N anneals them
+            # over its share of the budget (annealing over the whole budget left the last stage
+            # a fraction of the lr to learn with).
+            start = start_steps // trainer.steps_per_iteration
+            trainer.anneal_from = start if self.last else None
 
     def state_dict(self) -> dict[str, int]:
         return {"stage": self.index, "start_steps": self.start_steps}
@@ -197,6 +204,7 @@ def train_run(
     _check_evaluation_fits(cfg)
     stages = Stages(cfg)
     trainer = build_trainer(stages.config(0))
+    stages.enter(trainer, 0, 0)
     total = trainer.iterations * trainer.steps_per_iteration
     say = Progress(cfg.log.progress, total=total, stream=stream, label=label)
     with RunLock(paths) as lock:

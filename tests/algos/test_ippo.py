@@ -7,7 +7,15 @@ import dataclasses
 import pytest
 import torch
 
-from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, IPPOTrainer, ppo_loss, sample
+from spreadlab.algos.ippo import (
+    IPPOAgent,
+    IPPOConfig,
+    IPPOTrainer,
+    assignment_rewards,
+    difference_rewards,
+    ppo_loss,
+    sample,
+)
 from spreadlab.config import resolve
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 from spreadlab.training import build_trainer
@@ -131,3 +139,49 @@ def test_fast_preset_iterates_on_the_compiled_env():
     per_agent = [row[f"train/agent_return/{i}"] for i in range(3)]
     assert all(-60.0 < r < -5.0 for r in per_agent), per_agent
     assert dataclasses.asdict(cfg.algo)["share_parameters"] is True
+
+
+def test_difference_rewards_give_each_agent_its_own_share_of_the_coverage():
+    # Agents at (0, 0), (1, 0), (5, 5); landmarks at (0, 1), (1, 1), (3, 0). Nearest agents:
+    # landmark 0 <- agent 0 (1 vs sqrt 2), landmark 1 <- agent 1 (1 vs sqrt 2), landmark 2 <-
+    # agent 1 (2 vs 3). Team coverage G = -(1 + 1 + 2) = -4; without agent 0 landmark 0 is
+    # sqrt 2 away, without agent 1 landmarks 1 and 2 are sqrt 2 and 3 away; agent 2 covers none.
+    agents = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [5.0, 5.0]]])
+    landmarks = torch.tensor([[[0.0, 1.0], [1.0, 1.0], [3.0, 0.0]]])
+    weight, contacts = 0.5, torch.tensor([[0.0, -1.0, 0.0]])
+    env_reward = weight * -4.0 + contacts  # the env's: coverage term plus a contact penalty
+    gap = 2**0.5 - 1
+    own = torch.tensor([[gap, gap + 1.0, 0.0]])
+    got = difference_rewards(env_reward, agents, landmarks, weight)
+    torch.testing.assert_close(got, weight * own + contacts)
+    # One agent has no teammate to compare with: its share is the team's.
+    alone = torch.tensor([[-1.5]])
+    assert difference_rewards(alone, agents[:, :1], landmarks, weight) is alone
+
+
+def test_assignment_rewards_follow_the_nearest_one_to_one_matching():
+    # The same world: the matching of least total distance is agent 0 -> landmark 0 (1), agent
+    # 1 -> landmark 1 (1), agent 2 -> landmark 2 (|(2, 5)| = sqrt 29), 7.39 in all; agent 1's
+    # nearer landmark 2 is not its own.
+    agents = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [5.0, 5.0]]])
+    landmarks = torch.tensor([[[0.0, 1.0], [1.0, 1.0], [3.0, 0.0]]])
+    weight, contacts = 0.5, torch.tensor([[0.0, -1.0, 0.0]])
+    env_reward = weight * -4.0 + contacts
+    got = assignment_rewards(env_reward, agents, landmarks, weight)
+    torch.testing.assert_close(got, weight * -torch.tensor([[1.0, 1.0, 29**0.5]]) + contacts)
+    # A rollout's [T, E, N] at once; with fewer landmarks than agents the one left over gets 0.
+    stacked = assignment_rewards(torch.zeros(2, 1, 3), agents.expand(2, 1, 3, 2),
+                                 landmarks[:, :1].expand(2, 1, 1, 2), 1.0)  # fmt: skip
+    torch.testing.assert_close(stacked, torch.tensor([[[0.0, 1.0, 1.0]]] * 2))
+
+
+@pytest.mark.parametrize("credit", ["difference", "assignment"])
+def test_per_agent_credit_trains_and_needs_per_agent_values(credit):
+    cfg = resolve({}, [f"algo.credit={credit}", "algo.num_envs=8", "train.env_steps=400"])
+    trainer = build_trainer(cfg)
+    row = trainer.iterate()
+    assert torch.isfinite(torch.tensor(row["loss/value"]))
+    with pytest.raises(ValueError, match="one value"):
+        IPPOConfig(credit=credit, agent_ids=False)
+    with pytest.raises(ValueError, match="credit must be one of"):
+        IPPOConfig(credit="shapley")

@@ -16,7 +16,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
 
 from spreadlab.common import validation as check
@@ -130,6 +132,13 @@ class IPPOConfig:
     """Discount."""
     gae_lambda: float = 0.95
     """GAE lambda (used when ``advantage`` is gae)."""
+    credit: str = "team"
+    """What each agent learns from: team (the env's reward, whose coverage term is the whole
+    team's); difference (that term replaced by the agent's own share of it: the team's coverage
+    minus the coverage without the agent, Wolpert and Tumer's difference reward); assignment
+    (that term replaced by minus the agent's distance to its landmark in the nearest one-to-one
+    matching of agents to landmarks, the matching that success is judged by). Both need
+    per-agent values. Training only: evaluation and the logged returns are the env's."""
     advantage: str = "gae"
     """gae, or mc: discounted Monte Carlo return minus V(s) (the paper's Eq. 9-10)."""
     bootstrap_truncation: bool = True
@@ -162,10 +171,30 @@ class IPPOConfig:
         check.in_unit_interval(self, ("gamma", "gae_lambda"))
         check.one_of(self, "activation", ("tanh", "relu"))
         check.one_of(self, "advantage", ("gae", "mc"))
+        check.one_of(self, "credit", ("team", "difference", "assignment"))
+        if (
+            self.credit != "team"
+            and self.net == "mlp"
+            and self.share_parameters
+            and (self.centralized_critic and not self.agent_ids and not self.critic_heads)
+        ):
+            raise ValueError(
+                f"credit={self.credit} gives each agent its own reward: a shared centralised "
+                "critic without agent_ids gives them one value (set agent_ids=true or "
+                "critic_heads=true)"
+            )
         if self.critic_heads and not self.centralized_critic:
             raise ValueError("critic_heads needs centralized_critic (heads share the global state)")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0 or none, got {self.max_grad_norm}")
+
+
+def mlp_is_n_free(env_cfg: SpreadConfig, cfg: IPPOConfig) -> bool:
+    """Whether ``net=mlp`` networks fit every N: one shared function (no agent ids) of an
+    observation whose size a k-nearest view of both landmarks and agents fixes, with the critic
+    on that observation too (the global state grows with N)."""
+    view = env_cfg.num_landmark_neighbors is not None and env_cfg.num_agent_neighbors is not None
+    return view and cfg.share_parameters and not cfg.agent_ids and not cfg.centralized_critic
 
 
 class IPPOAgent(ObservationInput, nn.Module):
@@ -184,6 +213,7 @@ class IPPOAgent(ObservationInput, nn.Module):
         self.entities = cfg.net == "attention"
         self.value_norm = ValueNorm() if cfg.value_norm else None
         self.heads = False
+        self.n_free = self.entities
         if self.entities:
             self._entity_networks(env_cfg, cfg)
             return
@@ -201,6 +231,8 @@ class IPPOAgent(ObservationInput, nn.Module):
             )
         self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
         self.order = entity_order(env_cfg, cfg.sort_entities)
+        self.obs_dim = d
+        self.n_free = mlp_is_n_free(env_cfg, cfg)
 
     def _entity_networks(self, env_cfg: SpreadConfig, cfg: IPPOConfig) -> None:
         """``net=attention``: an entity actor and critic (a centralised one attends over the
@@ -217,14 +249,19 @@ class IPPOAgent(ObservationInput, nn.Module):
         self.order = None
 
     def set_env_config(self, env_cfg: SpreadConfig) -> None:
-        """Run on another env config (another N, view or world; ``net=attention`` only): the
-        weights stay, every entity module reads the new observation layout."""
-        if not self.entities:
-            raise ValueError("only net=attention runs at another N")
-        layout = EntityLayout.of(env_cfg)
-        for module in self.modules():
-            if isinstance(module, (EntityEncoder, EntityNorm, EntityCritic)):
-                module.layout = layout
+        """Run on another env config (another N, view or world) with the same weights:
+        ``net=attention`` reads any layout; an MLP only one of the same observation size whose
+        networks are N-free (``n_free``)."""
+        if self.entities:
+            layout = EntityLayout.of(env_cfg)
+            for module in self.modules():
+                if isinstance(module, (EntityEncoder, EntityNorm, EntityCritic)):
+                    module.layout = layout
+        elif not (self.n_free and env_cfg.obs_dim == self.obs_dim):
+            raise ValueError(
+                "this MLP's weights fit one N: another N needs a fixed k-nearest view, "
+                "agent_ids=false and a critic on the agent's own observation"
+            )
         self.n_agents = env_cfg.n_agents
 
     def logits(self, obs_n: Tensor) -> Tensor:
@@ -293,6 +330,44 @@ def logits_policy(
     return act
 
 
+def difference_rewards(
+    reward: Tensor, agent_pos: Tensor, landmark_pos: Tensor, weight: float
+) -> Tensor:
+    """``reward [E, N]`` with its coverage term (``weight`` x the team's ``G = -sum_l min_j
+    d_lj``) replaced by each agent's difference reward ``D_i = G - G_-i``, where ``G_-i`` is
+    the coverage of the team without agent i: for each landmark whose nearest agent is i, the
+    gap from i to the second nearest. ``G_-i`` does not depend on agent i's moves, so ``D_i``
+    ranks them as ``G`` does. Positions ``[E, N, 2]`` and ``[E, L, 2]``; other terms (the
+    contact penalty, a delivery bonus) stay. With one agent, ``D = G``."""
+    if agent_pos.shape[1] < 2:
+        return reward
+    dist = (agent_pos.unsqueeze(2) - landmark_pos.unsqueeze(1)).norm(dim=-1)  # [E, N, L]
+    two = dist.topk(2, dim=1, largest=False)  # nearest and second nearest agent per landmark
+    nearest, second = two.values[:, 0], two.values[:, 1]  # [E, L]
+    own = torch.zeros_like(reward).scatter_add_(1, two.indices[:, 0], second - nearest)  # [E, N]
+    team = -nearest.sum(dim=1, keepdim=True)  # [E, 1]
+    return reward + weight * (own - team)
+
+
+def assignment_rewards(
+    reward: Tensor, agent_pos: Tensor, landmark_pos: Tensor, weight: float
+) -> Tensor:
+    """``reward [..., N]`` with its coverage term (``weight`` x ``-sum_l min_j d_lj``) replaced
+    by minus each agent's distance to its landmark in the one-to-one matching of least total
+    distance (scipy's assignment solver, state by state; an agent left without a landmark,
+    where there are fewer landmarks than agents, gets 0). Positions ``[..., N, 2]`` and
+    ``[..., L, 2]``."""
+    dist = (agent_pos.unsqueeze(-2) - landmark_pos.unsqueeze(-3)).norm(dim=-1)  # [..., N, L]
+    flat = dist.flatten(0, -3).cpu().double().numpy()
+    own = np.zeros(flat.shape[:2])
+    for k, cost in enumerate(flat):
+        rows, cols = linear_sum_assignment(cost)
+        own[k, rows] = -cost[rows, cols]
+    own_t = torch.as_tensor(own, dtype=reward.dtype, device=reward.device).view_as(reward)
+    team = -dist.amin(dim=-2).sum(dim=-1, keepdim=True)
+    return reward + weight * (own_t - team)
+
+
 def collect(
     agent: IPPOAgent, env: BatchedEnv, cfg: IPPOConfig, generator: torch.Generator
 ) -> Rollout:
@@ -300,6 +375,7 @@ def collect(
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
     obs_l, act_l, logp_l, val_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(9))
+    where_l: list[tuple[Tensor, Tensor]] = []
     with torch.no_grad():
         for _ in range(t_len):
             obs_n = agent.normalize(obs_raw)
@@ -311,6 +387,13 @@ def collect(
             logp_l.append(log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1))
             val_l.append(agent.value(obs_n))
             obs_raw, reward, terminated, truncated, info = env.step(actions)
+            if cfg.credit == "difference":
+                reward = difference_rewards(
+                    reward, info["final_agent_pos"], info["final_landmark_pos"],
+                    1.0 - env.config.local_ratio,
+                )  # fmt: skip
+            elif cfg.credit == "assignment":  # matched once per rollout, on the host
+                where_l.append((info["final_agent_pos"], info["final_landmark_pos"]))
             rew_l.append(reward)
             term_l.append(terminated)
             trunc_l.append(truncated)
@@ -327,6 +410,9 @@ def collect(
         terminated = terminations.unsqueeze(-1).expand(shape)
         terminal = terminated if cfg.bootstrap_truncation else ended
         rewards = torch.stack(rew_l)
+        if where_l:
+            agents, landmarks = (torch.stack(parts) for parts in zip(*where_l, strict=True))
+            rewards = assignment_rewards(rewards, agents, landmarks, 1.0 - env.config.local_ratio)
         if cfg.advantage == "gae":
             advantages, returns = gae(
                 rewards, values, next_values, terminal, ended, cfg.gamma, cfg.gae_lambda
@@ -456,24 +542,35 @@ class IPPOTrainer:
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps
         self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
         self.iteration = 0
+        self.anneal_from: int | None = 0
+        """Iteration from which lr and entropy anneal to the end of the budget (None: held at
+        their starting values; a curriculum holds them in its earlier stages)."""
 
     @property
     def env_steps(self) -> int:
         return self.iteration * self.steps_per_iteration
 
     def set_env(self, env: BatchedEnv) -> None:
-        """Train on ``env`` from now on (a curriculum's next stage: another N; ``net=attention``
-        only, whose weights fit any N). Same number of envs, so an iteration's samples stay."""
+        """Train on ``env`` from now on (a curriculum's next stage: another N; networks whose
+        weights fit any N only). Same number of envs, so an iteration's samples stay."""
         if env.num_envs != self.env.num_envs:
             raise ValueError(f"the new env has {env.num_envs} envs, not {self.env.num_envs}")
         self.agent.set_env_config(env.config)
         self.env = env
         self.env_cfg = env.config
 
+    @property
+    def progress(self) -> float:
+        """How far the schedules (lr, entropy) have annealed: 0 at ``anneal_from``, 1 at the end."""
+        if self.anneal_from is None:
+            return 0.0
+        left = self.iterations - self.anneal_from
+        return max(0.0, (self.iteration - self.anneal_from) / left) if left > 0 else 1.0
+
     def iterate(self) -> dict[str, float]:
         """One rollout and one PPO update; returns that iteration's train/, loss/, time/ values."""
         cfg = self.cfg
-        progress = self.iteration / self.iterations
+        progress = self.progress
         # Set every iteration (not only when annealing), so a resumed run uses the config's lr.
         lr = cfg.lr * (1.0 - progress) if cfg.anneal_lr else cfg.lr
         for group in self.optimizer.param_groups:
