@@ -211,14 +211,19 @@ class Case(NamedTuple):
 CASES = {
     c.name: c
     for c in (
-        Case("n3", "N = 3, default world, spreadlab train", ("env.n_agents=3",), 10),
+        # Budgets in env steps that fit each limit on 2 CPU cores (the wall-clock is reported
+        # beside the limit, so a slower or faster machine shows as such).
+        Case("n3", "N = 3, default world, spreadlab train (4M steps)",
+             ("env.n_agents=3", "train.env_steps=4000000"), 10),
         Case("n6", "N = 6, default world, preset=many", ("preset=many", "env.n_agents=6"), 20),
         Case("n12", "N = 12, scale_world, preset=many",
              ("preset=many", "env.n_agents=12", "env.scale_world=true"), 30),
-        Case("n24", "N = 24, scale_world, preset=many",
-             ("preset=many", "env.n_agents=24", "env.scale_world=true"), 30),
-        Case("n100", "N = 100, scale_world, preset=many, 32 envs",
-             ("preset=many", "env.n_agents=100", "env.scale_world=true", "algo.num_envs=32"), 30),
+        Case("n24", "N = 24, scale_world, preset=many (2M steps)",
+             ("preset=many", "env.n_agents=24", "env.scale_world=true",
+              "train.env_steps=2000000"), 30),
+        Case("n100", "N = 100, scale_world, preset=many, 32 envs (400k steps)",
+             ("preset=many", "env.n_agents=100", "env.scale_world=true", "algo.num_envs=32",
+              "train.env_steps=400000"), 30),
     )
 }  # fmt: skip
 WORLD_KEYS = ("env.n_agents", "env.scale_world", "env.world_size")

@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from spreadlab.algos.ippo import IPPOConfig
+from spreadlab.algos.ippo import IPPOConfig, mlp_is_n_free
 from spreadlab.config import ConfigError, build, load_yaml, merge, parse_overrides, resolve
 from spreadlab.envs.spread import SpreadConfig
 
@@ -108,6 +108,18 @@ def test_the_wide_preset_trades_gradient_steps_for_envs():
     assert (cfg.algo.num_envs, cfg.algo.epochs, cfg.algo.minibatches) == (4096, 1, 4)
     assert cfg.algo.critic_heads and cfg.train.env_steps == 60_000_000
     assert resolve({}, ["preset=wide", "algo.num_envs=8"]).algo.num_envs == 8  # overrides win
+
+
+def test_the_many_preset_is_an_mlp_that_fits_every_n_with_credit_per_agent():
+    cfg = resolve({}, ["preset=many", "env.n_agents=12", "env.scale_world=true"])
+    assert cfg.algo.net == "mlp" and cfg.algo.credit == "assignment" and cfg.algo.value_norm
+    assert mlp_is_n_free(cfg.env.task(), cfg.algo) and cfg.train.curriculum == "auto"
+    # Every N sees the same observation size, so one set of weights runs at each.
+    sizes = {dataclasses.replace(cfg.env, n_agents=n).task().obs_dim for n in (3, 6, 12, 100)}
+    assert sizes == {4 + 2 * 6 + 4 * 5}
+    # Agent ids would tie the weights to N again: the curriculum refuses them.
+    with pytest.raises(ConfigError, match="needs weights that fit every N"):
+        resolve({}, ["preset=many", "env.n_agents=12", "algo.agent_ids=true"])
 
 
 @pytest.mark.parametrize("text", ["1e99999999", "-1e99999999", "9" * 5000, "9223372036854775808"])

@@ -249,7 +249,8 @@ class TrainSettings:
     """Stages of N before the run's own env.n_agents: N[:STEPS][@COVERAGE] separated by commas
     (N agents until STEPS env steps, or until an evaluation's greedy coverage reaches COVERAGE),
     e.g. 3:1e6@0.9,6:2e6; auto: N = 3, 6, 12, ... below the run's N, each to coverage 0.9 or an
-    equal share of half the budget; empty: none. Needs algo.net=attention (preset=many)."""
+    equal share of half the budget; empty: none. Needs weights that fit every N: algo.net=attention
+    (preset=many), or an MLP without agent ids or a centralised critic on a k-nearest view."""
 
     def __post_init__(self) -> None:
         names = (
@@ -374,14 +375,21 @@ PRESETS: dict[str, dict[str, Any]] = {
         },
         "train": {"env_steps": 60_000_000},
     },
-    # Many agents: the fast IPPO with entity-attention networks (one set of weights for any N)
-    # seeing the 6 nearest landmarks and 5 nearest agents (PIC's view; the full view up to
-    # N = 6), trained through a curriculum of N = 3, 6, 12, ... that ends at env.n_agents
-    # (docs/scaling.md).
+    # Many agents: the fast IPPO with one MLP for every agent and any N (no agent ids, the
+    # critic on the agent's own observation) seeing the 6 nearest landmarks and 5 nearest agents
+    # (PIC's view; the full view up to N = 6), each agent rewarded for its own landmark of the
+    # nearest matching (credit=assignment), standardised values, trained through a curriculum of
+    # N = 3, 6, 12, ... that ends at env.n_agents (docs/scaling.md).
     "many": {
-        "algo": {"name": "ippo", "net": "attention", "agent_ids": False},
+        "algo": {
+            "name": "ippo",
+            "agent_ids": False,
+            "centralized_critic": False,
+            "credit": "assignment",
+            "value_norm": True,
+        },
         "env": {"num_landmark_neighbors": 6, "num_agent_neighbors": 5},
-        "train": {"curriculum": "auto", "env_steps": 1_500_000},
+        "train": {"curriculum": "auto", "env_steps": 4_000_000},
     },
     # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
     # documented in docs/training.md.
@@ -462,10 +470,18 @@ def _check_curriculum(cfg: RunConfig) -> None:
     """A curriculum needs a policy that runs at every N, and a budget left for the run's N."""
     if not cfg.train.curriculum:
         return
-    if getattr(cfg.algo, "net", None) != "attention":
+    from spreadlab.algos.ippo import IPPOConfig, mlp_is_n_free
+
+    algo = cfg.algo
+    n_free = isinstance(algo, IPPOConfig) and (
+        algo.net == "attention" or mlp_is_n_free(cfg.env.task(), algo)
+    )
+    if not n_free:
         raise ConfigError(
             "train.curriculum: moving between N needs weights that fit every N: "
-            "algo=ippo or algo=mappo with algo.net=attention (preset=many sets it)"
+            "algo=ippo or algo=mappo with algo.net=attention (preset=many sets it), or "
+            "algo.net=mlp with algo.agent_ids=false, algo.centralized_critic=false and "
+            "env.num_landmark_neighbors and env.num_agent_neighbors set"
         )
     try:
         curriculum.stages(cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps)

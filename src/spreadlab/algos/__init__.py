@@ -77,6 +77,11 @@ VARIANTS: dict[str, Variant] = {
         ("algo.centralized_critic=false",),
         "IPPO, each critic on its own observation (de Witt et al. 2020)",
     ),
+    "ippo-assignment": Variant(
+        "ippo",
+        ("algo.credit=assignment",),
+        "IPPO, each agent rewarded for its own landmark of the nearest matching",
+    ),
     "ippo-attention": Variant(
         "ippo",
         ("algo.net=attention", "algo.agent_ids=false"),
