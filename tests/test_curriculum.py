@@ -146,6 +146,12 @@ def test_an_n_free_mlp_moves_between_n_and_others_are_refused(tmp_path):
     assert [r["train/n_agents"] for r in rows(run)] == [2.0] * 2 + [3.0] * 14
     with pytest.raises(ConfigError, match="needs weights that fit every N"):
         resolve({}, [*mlp[:-3], "train.curriculum=2:1600"])  # the full view: size follows N
+    # A stage whose N leaves slots of the view empty (zeros, variance 0) is refused for an MLP;
+    # auto starts at the least N that fills the view.
+    with pytest.raises(ConfigError, match=r"stage N = 2 leaves slots of the 2/2-nearest view"):
+        resolve({}, [*mlp[:-2], "env.num_agent_neighbors=2", "train.curriculum=2:1600"])
+    many = resolve({}, ["preset=many", "env.n_agents=24"])
+    assert [s.n_agents for s in Stages(many).stages] == [6, 12, 24]
     with pytest.raises(ConfigError, match="needs weights that fit every N"):
         resolve({}, [*mlp[:-4], *mlp[-3:]])  # a critic on the global state
 

@@ -249,8 +249,9 @@ class TrainSettings:
     """Stages of N before the run's own env.n_agents: N[:STEPS][@COVERAGE] separated by commas
     (N agents until STEPS env steps, or until an evaluation's greedy coverage reaches COVERAGE),
     e.g. 3:1e6@0.9,6:2e6; auto: N = 3, 6, 12, ... below the run's N, each to coverage 0.9 or an
-    equal share of half the budget; empty: none. Needs weights that fit every N: algo.net=attention
-    (preset=many), or an MLP without agent ids or a centralised critic on a k-nearest view."""
+    equal share of half the budget (from the least N that fills an MLP's view); empty: none.
+    Needs weights that fit every N: algo.net=attention, or an MLP without agent ids or a
+    centralised critic on a k-nearest view (preset=many)."""
 
     def __post_init__(self) -> None:
         names = (
@@ -379,7 +380,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # critic on the agent's own observation) seeing the 6 nearest landmarks and 5 nearest agents
     # (PIC's view; the full view up to N = 6), each agent rewarded for its own landmark of the
     # nearest matching (credit=assignment), standardised values, trained through a curriculum of
-    # N = 3, 6, 12, ... that ends at env.n_agents (docs/scaling.md).
+    # N = 6, 12, 24, ... (from the least N that fills the view) that ends at env.n_agents
+    # (docs/scaling.md).
     "many": {
         "algo": {
             "name": "ippo",
@@ -473,20 +475,49 @@ def _check_curriculum(cfg: RunConfig) -> None:
     from spreadlab.algos.ippo import IPPOConfig, mlp_is_n_free
 
     algo = cfg.algo
-    n_free = isinstance(algo, IPPOConfig) and (
-        algo.net == "attention" or mlp_is_n_free(cfg.env.task(), algo)
-    )
-    if not n_free:
+    attention = isinstance(algo, IPPOConfig) and algo.net == "attention"
+    if not (attention or (isinstance(algo, IPPOConfig) and mlp_is_n_free(cfg.env.task(), algo))):
         raise ConfigError(
             "train.curriculum: moving between N needs weights that fit every N: "
-            "algo=ippo or algo=mappo with algo.net=attention (preset=many sets it), or "
-            "algo.net=mlp with algo.agent_ids=false, algo.centralized_critic=false and "
-            "env.num_landmark_neighbors and env.num_agent_neighbors set"
+            "algo=ippo or algo=mappo with algo.net=attention, or algo=ippo with "
+            "algo.agent_ids=false, algo.centralized_critic=false and env.num_landmark_neighbors "
+            "and env.num_agent_neighbors set (preset=many)"
         )
     try:
-        curriculum.stages(cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps)
+        stages = curriculum.stages(
+            cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps, curriculum_start(cfg)
+        )
     except ValueError as err:
         raise ConfigError(f"train.curriculum: {err}") from None
+    least = filled_view(cfg)
+    for stage in stages[:-1]:
+        if stage.n_agents < least:
+            raise ConfigError(
+                f"train.curriculum: stage N = {stage.n_agents} leaves slots of the "
+                f"{cfg.env.num_landmark_neighbors}/{cfg.env.num_agent_neighbors}-nearest view "
+                f"empty, and an MLP's observation statistics of empty slots do not fit a larger "
+                f"N: start at N >= {least} (or use algo.net=attention)"
+            )
+
+
+def filled_view(cfg: RunConfig) -> int:
+    """The least N at which an MLP's k-nearest view has no empty slot (1 for attention
+    networks, which leave empty slots out). An empty slot reads zeros, so its running statistics
+    (a variance of 0) would blow real values up once a larger N fills it."""
+    least = 1
+    env = cfg.env
+    if getattr(cfg.algo, "net", "mlp") == "attention":
+        return least
+    if env.num_agent_neighbors is not None:
+        least = max(least, env.num_agent_neighbors + 1)
+    if env.num_landmark_neighbors is not None and env.n_landmarks is None:
+        least = max(least, env.num_landmark_neighbors)
+    return least
+
+
+def curriculum_start(cfg: RunConfig) -> int:
+    """``auto``'s first N: 3, or the least N that fills an MLP's view where that is more."""
+    return max(curriculum.AUTO_START, filled_view(cfg))
 
 
 LEGACY_ALGO_DEFAULTS = {"sort_entities": False}

@@ -4,13 +4,16 @@ run's own ``env.n_agents`` (``train.curriculum``).
 A stage ends after its budget of env steps, or once a training evaluation's greedy coverage
 reaches its threshold, whichever comes first; the last stage is always the run's own N with the
 rest of the budget. Only a policy whose weights do not depend on N can move between stages
-(``algo.net=attention`` for ippo and mappo). The driver (``spreadlab.training``) builds each
-stage's env, checkpoints which stage a run is in, and resumes it there exactly.
+(``algo.net=attention`` for ippo and mappo, or an MLP on a fixed k-nearest view without agent
+ids or a global-state critic: ``config._check_curriculum``). The driver
+(``spreadlab.training``) builds each stage's env, checkpoints which stage a run is in, and
+resumes it there exactly.
 
 Written as ``N[:STEPS][@COVERAGE]`` stages separated by commas, e.g. ``3:1e6@0.9,6:2e6``: three
 agents until 1M env steps or coverage 0.9, then six for up to 2M, then the run's N. ``auto``:
 N = 3, 6, 12, ... (doubling, below the run's N), each ending at coverage ``AUTO_COVERAGE`` or
-after an equal share of half the run's budget. Torch-free (configs are checked with it).
+after an equal share of half the run's budget (an MLP starts at the least N that fills its
+k-nearest view: ``config.curriculum_start``). Torch-free (configs are checked with it).
 """
 
 from __future__ import annotations
@@ -76,13 +79,13 @@ def _stage(part: str) -> Stage:
     return Stage(n, steps, coverage)
 
 
-def stages(text: str, n_agents: int, env_steps: int) -> list[Stage]:
+def stages(text: str, n_agents: int, env_steps: int, start: int = AUTO_START) -> list[Stage]:
     """Every stage of a run with ``n_agents`` agents and a budget of ``env_steps``: the listed
-    ones (or ``auto``'s), then the run's own N with the rest. A ValueError where the listed
-    stages leave the run's own N no budget."""
+    ones (or ``auto``'s, doubling from ``start``), then the run's own N with the rest. A
+    ValueError where the listed stages leave the run's own N no budget."""
     if text.strip() == AUTO:
         counts = []
-        n = AUTO_START
+        n = start
         while n < n_agents:
             counts.append(n)
             n *= 2

@@ -40,7 +40,7 @@ from spreadlab.common.checkpoint import (
     set_rng_states,
 )
 from spreadlab.common.errors import first_line
-from spreadlab.config import RunConfig
+from spreadlab.config import RunConfig, curriculum_start
 from spreadlab.envs import make_env
 from spreadlab.envs.spread import MAX_SEED, check_memory, resolve_device
 from spreadlab.eval.metrics import Episodes, compute_metrics
@@ -75,7 +75,9 @@ class Stages:
 
     def __init__(self, cfg: RunConfig) -> None:
         self.cfg = cfg
-        self.stages = curriculum.stages(cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps)
+        self.stages = curriculum.stages(
+            cfg.train.curriculum, cfg.env.n_agents, cfg.train.env_steps, curriculum_start(cfg)
+        )
         self.index = 0
         self.start_steps = 0
         # Each stage's config, built once (the loop asks for it every iteration).

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -169,18 +170,24 @@ def test_assignment_rewards_follow_the_nearest_one_to_one_matching():
     env_reward = weight * -4.0 + contacts
     got = assignment_rewards(env_reward, agents, landmarks, weight)
     torch.testing.assert_close(got, weight * -torch.tensor([[1.0, 1.0, 29**0.5]]) + contacts)
-    # A rollout's [T, E, N] at once; with fewer landmarks than agents the one left over gets 0.
+    # A rollout's [T, E, N] at once. One landmark (G = -1): agent 0 is matched to it; the two
+    # left over get minus their distance to it (sqrt 2, sqrt 41), not 0 for staying away.
     stacked = assignment_rewards(torch.zeros(2, 1, 3), agents.expand(2, 1, 3, 2),
                                  landmarks[:, :1].expand(2, 1, 1, 2), 1.0)  # fmt: skip
-    torch.testing.assert_close(stacked, torch.tensor([[[0.0, 1.0, 1.0]]] * 2))
+    expected = torch.tensor([[[0.0, 1 - 2**0.5, 1 - 41**0.5]]] * 2)
+    torch.testing.assert_close(stacked, expected)
 
 
 @pytest.mark.parametrize("credit", ["difference", "assignment"])
 def test_per_agent_credit_trains_and_needs_per_agent_values(credit):
-    cfg = resolve({}, [f"algo.credit={credit}", "algo.num_envs=8", "train.env_steps=400"])
-    trainer = build_trainer(cfg)
-    row = trainer.iterate()
-    assert torch.isfinite(torch.tensor(row["loss/value"]))
+    short = ["algo.num_envs=8", "train.env_steps=400", "env.compile=false"]
+    team = build_trainer(resolve({}, short)).iterate()
+    row = build_trainer(resolve({}, [f"algo.credit={credit}", *short])).iterate()
+    # The same seed plays the same first rollout: the logged returns are the env's, while the
+    # critics learned other returns.
+    returns = [k for k in row if k.startswith("train/agent_return")]
+    assert returns and all(row[k] == team[k] for k in returns)
+    assert row["loss/value"] != team["loss/value"] and math.isfinite(row["loss/value"])
     with pytest.raises(ValueError, match="one value"):
         IPPOConfig(credit=credit, agent_ids=False)
     with pytest.raises(ValueError, match="credit must be one of"):

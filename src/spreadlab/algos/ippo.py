@@ -16,7 +16,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
@@ -115,7 +114,8 @@ class IPPOConfig:
     lr: float = 1e-3
     """Adam learning rate (annealed linearly to 0 when ``anneal_lr``)."""
     anneal_lr: bool = True
-    """Linear learning-rate decay to 0 over the budget."""
+    """Linear learning-rate decay to 0 over the budget (under a curriculum, over its last stage;
+    the earlier ones hold the starting lr)."""
     epochs: int = 10
     """Passes over each rollout."""
     minibatches: int = 4
@@ -127,7 +127,8 @@ class IPPOConfig:
     entropy_coef: float = 0.01
     """Entropy bonus at the start (annealed linearly to ``entropy_coef_final``)."""
     entropy_coef_final: float = 0.0
-    """Entropy bonus at the end of the budget."""
+    """Entropy bonus at the end of the budget (under a curriculum, annealed over its last
+    stage)."""
     gamma: float = 0.99
     """Discount."""
     gae_lambda: float = 0.95
@@ -136,9 +137,9 @@ class IPPOConfig:
     """What each agent learns from: team (the env's reward, whose coverage term is the whole
     team's); difference (that term replaced by the agent's own share of it: the team's coverage
     minus the coverage without the agent, Wolpert and Tumer's difference reward); assignment
-    (that term replaced by minus the agent's distance to its landmark in the nearest one-to-one
-    matching of agents to landmarks, the matching that success is judged by). Both need
-    per-agent values. Training only: evaluation and the logged returns are the env's."""
+    (that term replaced by minus the agent's distance to its landmark in the one-to-one matching
+    of agents to landmarks of least total distance; success asks for a one-to-one matching).
+    Both need per-agent values. Training only: evaluation and the logged returns are the env's."""
     advantage: str = "gae"
     """gae, or mc: discounted Monte Carlo return minus V(s) (the paper's Eq. 9-10)."""
     bootstrap_truncation: bool = True
@@ -344,7 +345,11 @@ def difference_rewards(
     dist = (agent_pos.unsqueeze(2) - landmark_pos.unsqueeze(1)).norm(dim=-1)  # [E, N, L]
     two = dist.topk(2, dim=1, largest=False)  # nearest and second nearest agent per landmark
     nearest, second = two.values[:, 0], two.values[:, 1]  # [E, L]
-    own = torch.zeros_like(reward).scatter_add_(1, two.indices[:, 0], second - nearest)  # [E, N]
+    # Each agent's gaps summed densely (a scatter-add would add them in a different order on
+    # every CUDA run: same seed, different rewards).
+    agents = torch.arange(agent_pos.shape[1], device=agent_pos.device).view(1, -1, 1)
+    mine = two.indices[:, :1] == agents  # [E, N, L]: agent i is landmark l's nearest
+    own = (mine * (second - nearest).unsqueeze(1)).sum(dim=-1)  # [E, N]
     team = -nearest.sum(dim=1, keepdim=True)  # [E, 1]
     return reward + weight * (own - team)
 
@@ -354,12 +359,12 @@ def assignment_rewards(
 ) -> Tensor:
     """``reward [..., N]`` with its coverage term (``weight`` x ``-sum_l min_j d_lj``) replaced
     by minus each agent's distance to its landmark in the one-to-one matching of least total
-    distance (scipy's assignment solver, state by state; an agent left without a landmark,
-    where there are fewer landmarks than agents, gets 0). Positions ``[..., N, 2]`` and
-    ``[..., L, 2]``."""
+    distance (scipy's assignment solver, state by state). Where there are fewer landmarks than
+    agents, an agent the matching leaves out gets minus its distance to its nearest landmark
+    (0 would reward staying away). Positions ``[..., N, 2]`` and ``[..., L, 2]``."""
     dist = (agent_pos.unsqueeze(-2) - landmark_pos.unsqueeze(-3)).norm(dim=-1)  # [..., N, L]
     flat = dist.flatten(0, -3).cpu().double().numpy()
-    own = np.zeros(flat.shape[:2])
+    own = -flat.min(axis=2)
     for k, cost in enumerate(flat):
         rows, cols = linear_sum_assignment(cost)
         own[k, rows] = -cost[rows, cols]
