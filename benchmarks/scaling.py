@@ -5,6 +5,7 @@
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
         [--cases n3,n6,n12,n24,n100] [--steps-scale 1.0] [--zero-shot n24]
         [--zero-shot-agents 3,6,12,24,48,96]
+    python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
 
 Measures here, one part after the other (so no part slows another):
@@ -341,6 +342,33 @@ def workers(out: Path) -> list[dict]:
     return rows
 
 
+def print_tables(path: Path) -> int:
+    """The learning targets and the zero-shot rows of a ``scaling.json`` as Markdown tables."""
+    if not path.is_file():
+        raise SystemExit(f"{path}: no such file (run the benchmark with --cases first)")
+    data = json.loads(path.read_text())
+    print(f"{data.get('command')} (commit {data.get('commit')}, {data.get('date')}, "
+          f"{data.get('machine')})\n")  # fmt: skip
+    print("| case | env steps | training | limit | env steps/s | peak RSS | success / coverage "
+          "| scripted | random |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in data.get("learning", []):
+        rss = "-" if r.get("peak_rss_mb") is None else f"{r['peak_rss_mb']:,.0f} MB"
+        print(f"| {r['label']} | {r['env_steps']:,} | {r['train_s'] / 60:.1f} min | "
+              f"{r['limit_s'] / 60:.0f} min | {r['steps_per_s']:,.0f} | {rss} | "
+              f"{r['success']:.3f} / {r['coverage']:.3f} | "
+              f"{r['scripted_success']:.3f} / {r['scripted_coverage']:.3f} | "
+              f"{r['random_success']:.3f} / {r['random_coverage']:.3f} |")  # fmt: skip
+    if data.get("zero_shot"):
+        print("\n| N (scale_world) | policy | success / coverage | scripted | random |")
+        print("|---:|---|---:|---:|---:|")
+        for r in data["zero_shot"]:
+            print(f"| {r['n_agents']} | {r['policy']} | {r['success']:.3f} / {r['coverage']:.3f} "
+                  f"| {r['scripted_success']:.3f} / {r['scripted_coverage']:.3f} | "
+                  f"{r['random_success']:.3f} / {r['random_coverage']:.3f} |")  # fmt: skip
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ints = lambda text: [int(x) for x in text.split(",")]  # noqa: E731
@@ -372,7 +400,12 @@ def main() -> int:
         "--zero-shot", default="n24", help="the case whose policy is scored at --zero-shot-agents"
     )
     parser.add_argument("--zero-shot-agents", type=ints, default=[3, 6, 12, 24, 48, 96])
+    parser.add_argument(
+        "--table", action="store_true", help="print OUT/scaling.json's learning tables and stop"
+    )
     args = parser.parse_args()
+    if args.table:
+        return print_tables(Path(args.out) / "scaling.json")
     unknown = [c for c in args.cases if c not in CASES]
     if unknown:
         parser.error(f"unknown case {unknown[0]!r} (known: {', '.join(CASES)})")
@@ -409,6 +442,10 @@ def main() -> int:
     if args.cases:
         done = {r["case"]: r for r in data.get("learning", [])}
         for row in learning(out, [CASES[c] for c in args.cases], args.steps_scale):
+            before = done.get(row["case"], {})
+            if row["process_s"] is None and before.get("train_s") == row["train_s"]:
+                # Trained by an earlier invocation: keep what that one measured of the process.
+                row.update(process_s=before.get("process_s"), peak_rss_mb=before.get("peak_rss_mb"))
             done[row["case"]] = row
         data["learning"] = [done[c] for c in CASES if c in done]
         save()

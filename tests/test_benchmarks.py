@@ -1,0 +1,45 @@
+"""The scaling benchmark's tables are printed from its results file, never typed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "scaling.py"
+
+
+def table(out: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), "--out", str(out), "--table"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+
+
+def test_the_learning_tables_come_from_scaling_json(tmp_path):
+    learned = {
+        "case": "n6", "label": "N = 6, preset=many", "env_steps": 4_000_000, "train_s": 1_190.0,
+        "limit_s": 1_200.0, "steps_per_s": 3_361.3, "peak_rss_mb": 812.4, "success": 0.31,
+        "coverage": 0.7661, "scripted_success": 0.622, "scripted_coverage": 0.866,
+        "random_success": 0.0, "random_coverage": 0.05,
+    }  # fmt: skip
+    zero = {"policy": "n24", "n_agents": 48, "success": 0.0, "coverage": 0.4,
+            "scripted_success": 0.1, "scripted_coverage": 0.89, "random_success": 0.0,
+            "random_coverage": 0.02}  # fmt: skip
+    data = {"command": "python benchmarks/scaling.py --cases n6", "commit": "abc1234",
+            "learning": [learned], "zero_shot": [zero]}  # fmt: skip
+    (tmp_path / "scaling.json").write_text(json.dumps(data))
+    done = table(tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "commit abc1234" in done.stdout
+    assert ("| N = 6, preset=many | 4,000,000 | 19.8 min | 20 min | 3,361 | 812 MB | "
+            "0.310 / 0.766 | 0.622 / 0.866 | 0.000 / 0.050 |") in done.stdout  # fmt: skip
+    assert "| 48 | n24 | 0.000 / 0.400 | 0.100 / 0.890 | 0.000 / 0.020 |" in done.stdout
+
+
+def test_no_results_file_is_a_one_line_error(tmp_path):
+    done = table(tmp_path / "nothing")
+    assert done.returncode != 0
+    assert done.stderr.strip().endswith("no such file (run the benchmark with --cases first)")
+    assert done.stderr.count("\n") == 1
