@@ -331,6 +331,18 @@ def logits_policy(
     return act
 
 
+def _distances(agent_pos: Tensor, landmark_pos: Tensor) -> Tensor:
+    """``[..., N, 2]`` and ``[..., L, 2]`` -> agent-landmark distances ``[..., N, L]``."""
+    return (agent_pos.unsqueeze(-2) - landmark_pos.unsqueeze(-3)).norm(dim=-1)
+
+
+def _own_coverage(reward: Tensor, dist: Tensor, own: Tensor, weight: float) -> Tensor:
+    """``reward`` with its coverage term, ``weight`` x the team's ``-sum_l min_j d_lj``,
+    replaced by ``weight`` x each agent's ``own`` (same shape as ``reward``)."""
+    team = -dist.amin(dim=-2).sum(dim=-1, keepdim=True)
+    return reward + weight * (own - team)
+
+
 def difference_rewards(
     reward: Tensor, agent_pos: Tensor, landmark_pos: Tensor, weight: float
 ) -> Tensor:
@@ -342,16 +354,14 @@ def difference_rewards(
     contact penalty, a delivery bonus) stay. With one agent, ``D = G``."""
     if agent_pos.shape[1] < 2:
         return reward
-    dist = (agent_pos.unsqueeze(2) - landmark_pos.unsqueeze(1)).norm(dim=-1)  # [E, N, L]
+    dist = _distances(agent_pos, landmark_pos)  # [E, N, L]
     two = dist.topk(2, dim=1, largest=False)  # nearest and second nearest agent per landmark
-    nearest, second = two.values[:, 0], two.values[:, 1]  # [E, L]
+    gap = two.values[:, 1] - two.values[:, 0]  # [E, L]
     # Each agent's gaps summed densely (a scatter-add would add them in a different order on
     # every CUDA run: same seed, different rewards).
     agents = torch.arange(agent_pos.shape[1], device=agent_pos.device).view(1, -1, 1)
     mine = two.indices[:, :1] == agents  # [E, N, L]: agent i is landmark l's nearest
-    own = (mine * (second - nearest).unsqueeze(1)).sum(dim=-1)  # [E, N]
-    team = -nearest.sum(dim=1, keepdim=True)  # [E, 1]
-    return reward + weight * (own - team)
+    return _own_coverage(reward, dist, (mine * gap.unsqueeze(1)).sum(dim=-1), weight)
 
 
 def assignment_rewards(
@@ -362,15 +372,14 @@ def assignment_rewards(
     distance (scipy's assignment solver, state by state). Where there are fewer landmarks than
     agents, an agent the matching leaves out gets minus its distance to its nearest landmark
     (0 would reward staying away). Positions ``[..., N, 2]`` and ``[..., L, 2]``."""
-    dist = (agent_pos.unsqueeze(-2) - landmark_pos.unsqueeze(-3)).norm(dim=-1)  # [..., N, L]
+    dist = _distances(agent_pos, landmark_pos)  # [..., N, L]
     flat = dist.flatten(0, -3).cpu().double().numpy()
     own = -flat.min(axis=2)
     for k, cost in enumerate(flat):
         rows, cols = linear_sum_assignment(cost)
         own[k, rows] = -cost[rows, cols]
     own_t = torch.as_tensor(own, dtype=reward.dtype, device=reward.device).view_as(reward)
-    team = -dist.amin(dim=-2).sum(dim=-1, keepdim=True)
-    return reward + weight * (own_t - team)
+    return _own_coverage(reward, dist, own_t, weight)
 
 
 def collect(
