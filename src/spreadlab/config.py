@@ -475,8 +475,9 @@ def _check_curriculum(cfg: RunConfig) -> None:
     from spreadlab.algos.ippo import IPPOConfig, mlp_is_n_free
 
     algo = cfg.algo
-    attention = isinstance(algo, IPPOConfig) and algo.net == "attention"
-    if not (attention or (isinstance(algo, IPPOConfig) and mlp_is_n_free(cfg.env.task(), algo))):
+    if not isinstance(algo, IPPOConfig) or not (
+        algo.net == "attention" or mlp_is_n_free(cfg.env.task(), algo)
+    ):
         raise ConfigError(
             "train.curriculum: moving between N needs weights that fit every N: "
             "algo=ippo or algo=mappo with algo.net=attention, or algo=ippo with "
