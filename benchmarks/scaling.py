@@ -30,9 +30,9 @@ Measures here, one part after the other (so no part slows another):
    in worlds grown with N), trained alone in a child process (resumed if a previous benchmark
    was stopped), with its wall-clock against the target's limit, env steps/s of training, peak
    resident memory, and greedy success and coverage on 1,000 episodes beside the scripted
-   oracle's and random's in the same world; then the ``--zero-shot`` case's policy (a
-   curriculum over N) at every N of ``--zero-shot-agents`` in grown worlds, beside both
-   references. ``--steps-scale 0.01`` checks the whole part in minutes.
+   oracle's and random's in the same world (and the oracle's from the policy's own view, where
+   that is k-nearest); then the ``--zero-shot`` case's policy (a curriculum over N) at every N
+   of ``--zero-shot-agents`` in grown worlds, beside the same references. ``--steps-scale 0.01`` checks the whole part in minutes.
 
 ``OUT/scaling.json`` holds every figure; ``spreadlab report OUT`` draws them with the runs.
 """
@@ -53,6 +53,7 @@ import numpy as np
 import torch
 
 from spreadlab.analysis.runs import load_runs
+from spreadlab.analysis.tables import scaling_targets, scaling_zero_shot, source_line
 from spreadlab.bench import bench_spread_env
 from spreadlab.envs.spread import SpreadConfig
 from spreadlab.jobs import cpu_count
@@ -244,11 +245,13 @@ def final(run_dir: Path) -> dict:
     return json.loads((run_dir / "eval" / "final_greedy.json").read_text())
 
 
-def references(out: Path, world: list[str]) -> dict[str, dict]:
-    """Scripted and random, 1,000 episodes each, in the world of ``world`` (the full view: the
-    oracle at its best)."""
+def references(
+    out: Path, world: list[str], algos: tuple[str, ...] = ("scripted", "random")
+) -> dict[str, dict]:
+    """Scripted and random, 1,000 episodes each, in the world of ``world`` (with no view keys:
+    the full view, the oracle at its best)."""
     found = {}
-    for algo in ("scripted", "random"):
+    for algo in algos:
         tag = "_".join(a.split("=", 1)[1] for a in world)
         run_dir = out / "references" / f"{algo}-{tag}"
         if not (run_dir / "eval" / "final_greedy.json").is_file():
@@ -259,6 +262,18 @@ def references(out: Path, world: list[str]) -> dict[str, dict]:
                 raise SystemExit(f"the {algo} reference failed in {' '.join(world)}")
         found[algo] = final(run_dir)
     return found
+
+
+def view_reference(out: Path, world: list[str], env_cfg: dict, refs: dict[str, dict]) -> str:
+    """Add the scripted oracle seeing what a policy of ``env_cfg`` sees (what its view allows a
+    good planner) to ``refs`` as ``scripted_view``; the view as ``"K/M"``, or ``"full"``."""
+    keys = ("num_landmark_neighbors", "num_agent_neighbors")
+    view = [env_cfg.get(k) for k in keys]
+    if view == [None, None]:
+        return "full"
+    seen = [f"env.{k}={v}" for k, v in zip(keys, view, strict=True) if v is not None]
+    refs["scripted_view"] = references(out, [*world, *seen], ("scripted",))["scripted"]
+    return "/".join("all" if v is None else str(v) for v in view)
 
 
 def flat(refs: dict[str, dict]) -> dict[str, float]:
@@ -291,14 +306,16 @@ def learning(out: Path, cases: list[Case], steps_scale: float) -> list[dict]:
         measured = final(run_dir)
         world = [a for a in args if a.split("=", 1)[0] in WORLD_KEYS]
         refs = references(out, world)
+        view = view_reference(out, world, run.config["env"], refs)
         row = {
             "case": case.name, "label": case.label, "args": args,
             "n_agents": int(run.config["env"]["n_agents"]),
             "scale_world": bool(run.config["env"].get("scale_world", False)),
             "env_steps": run.env_steps, "train_s": run.wall_clock_s,
             "limit_s": case.limit_min * 60, "steps_per_s": run.env_steps / run.wall_clock_s,
-            "peak_rss_mb": rss, "process_s": wall,
+            "peak_rss_mb": rss, "process_s": wall, "commit": git_commit() if wall else None,
             "success": measured["success"], "coverage": measured["coverage"],
+            "view": view,
             **flat(refs),
         }  # fmt: skip
         rows.append(row)
@@ -311,13 +328,15 @@ def learning(out: Path, cases: list[Case], steps_scale: float) -> list[dict]:
 def zero_shot(out: Path, case: Case, agents: list[int]) -> list[dict]:
     """The policy of ``case`` (a curriculum run) at every N of ``agents``, in grown worlds."""
     run_dir = out / "learning" / case.name
+    (run,) = load_runs([run_dir])
     rows = []
     for n in agents:
         world = [f"env.n_agents={n}", "env.scale_world=true"]
         summary = evaluate_run(run_dir, EVAL_EPISODES, True, world)
         refs = references(out, world)
+        view = view_reference(out, world, run.config["env"], refs)
         rows.append({"policy": case.name, "n_agents": n, "success": summary["success"],
-                     "coverage": summary["coverage"], **flat(refs)})  # fmt: skip
+                     "coverage": summary["coverage"], "view": view, **flat(refs)})  # fmt: skip
         say(f"zero-shot {case.name} at N={n}: coverage {summary['coverage']:.3f} (scripted "
             f"{refs['scripted']['coverage']:.3f})")  # fmt: skip
     return rows
@@ -343,29 +362,15 @@ def workers(out: Path) -> list[dict]:
 
 
 def print_tables(path: Path) -> int:
-    """The learning targets and the zero-shot rows of a ``scaling.json`` as Markdown tables."""
+    """The learning targets and the zero-shot rows of a ``scaling.json`` as Markdown tables (the
+    renderers ``python scripts/tables.py`` writes into docs/scaling.md)."""
     if not path.is_file():
         raise SystemExit(f"{path}: no such file (run the benchmark with --cases first)")
     data = json.loads(path.read_text())
-    print(f"{data.get('command')} (commit {data.get('commit')}, {data.get('date')}, "
-          f"{data.get('machine')})\n")  # fmt: skip
-    print("| case | env steps | training | limit | env steps/s | peak RSS | success / coverage "
-          "| scripted | random |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for r in data.get("learning", []):
-        rss = "-" if r.get("peak_rss_mb") is None else f"{r['peak_rss_mb']:,.0f} MB"
-        print(f"| {r['label']} | {r['env_steps']:,} | {r['train_s'] / 60:.1f} min | "
-              f"{r['limit_s'] / 60:.0f} min | {r['steps_per_s']:,.0f} | {rss} | "
-              f"{r['success']:.3f} / {r['coverage']:.3f} | "
-              f"{r['scripted_success']:.3f} / {r['scripted_coverage']:.3f} | "
-              f"{r['random_success']:.3f} / {r['random_coverage']:.3f} |")  # fmt: skip
+    print(source_line(data, str(path)) + "\n")
+    print("\n".join(scaling_targets(data)))
     if data.get("zero_shot"):
-        print("\n| N (scale_world) | policy | success / coverage | scripted | random |")
-        print("|---:|---|---:|---:|---:|")
-        for r in data["zero_shot"]:
-            print(f"| {r['n_agents']} | {r['policy']} | {r['success']:.3f} / {r['coverage']:.3f} "
-                  f"| {r['scripted_success']:.3f} / {r['scripted_coverage']:.3f} | "
-                  f"{r['random_success']:.3f} / {r['random_coverage']:.3f} |")  # fmt: skip
+        print("\n" + "\n".join(scaling_zero_shot(data)))
     return 0
 
 
@@ -445,7 +450,7 @@ def main() -> int:
             before = done.get(row["case"], {})
             if row["process_s"] is None and before.get("train_s") == row["train_s"]:
                 # Trained by an earlier invocation: keep what that one measured of the process.
-                row.update(process_s=before.get("process_s"), peak_rss_mb=before.get("peak_rss_mb"))
+                row.update({k: before.get(k) for k in ("process_s", "peak_rss_mb", "commit")})
             done[row["case"]] = row
         data["learning"] = [done[c] for c in CASES if c in done]
         save()

@@ -26,16 +26,19 @@ def test_the_learning_tables_come_from_scaling_json(tmp_path):
     }  # fmt: skip
     zero = {"policy": "n24", "n_agents": 48, "success": 0.0, "coverage": 0.4,
             "scripted_success": 0.1, "scripted_coverage": 0.89, "random_success": 0.0,
-            "random_coverage": 0.02}  # fmt: skip
+            "random_coverage": 0.02, "view": "6/5", "scripted_view_success": 0.05,
+            "scripted_view_coverage": 0.7}  # fmt: skip
     data = {"command": "python benchmarks/scaling.py --cases n6", "commit": "abc1234",
             "learning": [learned], "zero_shot": [zero]}  # fmt: skip
     (tmp_path / "scaling.json").write_text(json.dumps(data))
     done = table(tmp_path)
     assert done.returncode == 0, done.stderr
     assert "commit abc1234" in done.stdout
-    assert ("| N = 6, preset=many | 4,000,000 | 19.8 min | 20 min | 3,361 | 812 MB | "
+    assert ("| N = 6, preset=many | - | 4,000,000 | 19.8 min | 20 min | 3,361 | 812 MB | "
             "0.310 / 0.766 | 0.622 / 0.866 | 0.000 / 0.050 |") in done.stdout  # fmt: skip
-    assert "| 48 | n24 | 0.000 / 0.400 | 0.100 / 0.890 | 0.000 / 0.020 |" in done.stdout
+    assert "| 48 | n24 | 0.000 / 0.400 | 0.100 / 0.890 | 0.050 / 0.700 (6/5) | 0.000 / 0.020 |" in (
+        done.stdout
+    )
 
 
 def test_no_results_file_is_a_one_line_error(tmp_path):

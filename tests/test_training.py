@@ -195,6 +195,30 @@ def test_eval_command_prints_design_metric_names(reference):
     assert missing.returncode == 2 and "not a run directory" in missing.stderr
 
 
+def test_eval_on_the_pettingzoo_backend_plays_mpe2(reference):
+    """``env.backend=pettingzoo`` scores the policy on mpe2 itself, not on the batched env."""
+    import numpy as np
+
+    from spreadlab.envs import SpreadConfig
+    from spreadlab.envs.pettingzoo import PettingZooSpreadEnv
+    from spreadlab.eval.rollout import EVAL_SEED_OFFSET
+    from spreadlab.rundir import load_episodes
+
+    ours = spreadlab("eval", str(reference), "--episodes", "20", "--json")
+    theirs = spreadlab(
+        "eval", str(reference), "--episodes", "20", "--json", "env.backend=pettingzoo"
+    )
+    assert ours.returncode == 0 and theirs.returncode == 0, theirs.stderr
+    played = load_episodes(reference / "eval" / "greedy_20_env.backend=pettingzoo.npz")
+    # The episodes are mpe2's: its landmarks, drawn by its own generators from the eval seed.
+    mpe2 = PettingZooSpreadEnv(SpreadConfig(), num_envs=20, seed=5 + EVAL_SEED_OFFSET)
+    np.testing.assert_allclose(played.landmark_pos, mpe2.state.landmark_pos.numpy(), rtol=1e-6)
+    batched = load_episodes(reference / "eval" / "greedy_20.npz")
+    assert not np.allclose(played.landmark_pos, batched.landmark_pos)
+    assert json.loads(theirs.stdout)["episodes"] == 20
+    assert json.loads(theirs.stdout) != json.loads(ours.stdout)
+
+
 def test_tensorboard_events_hold_the_rows(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

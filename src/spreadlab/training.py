@@ -134,7 +134,8 @@ class Stages:
 def evaluate(
     trainer: Trainer, cfg: RunConfig, episodes: int, greedy: bool, salt: int
 ) -> tuple[Episodes, dict[str, float]]:
-    """Score the trainer's current policy on fresh, seeded episodes (same every time for a seed).
+    """Score the trainer's current policy on fresh, seeded episodes (same every time for a seed)
+    of ``cfg.env.backend``: a run trained on mpe2 is scored on mpe2.
 
     Sampled evaluation draws from its own generator, seeded by (seed, salt), so evaluating never
     changes what training does next.
@@ -146,7 +147,12 @@ def evaluate(
         generator = torch.Generator(device=device).manual_seed(seed)
     policy = trainer.policy(greedy=greedy, generator=generator)
     recorded = rollout_episodes(
-        policy, cfg.env.task(), episodes, seed=cfg.seed, device=cfg.env.device
+        policy,
+        cfg.env.task(),
+        episodes,
+        seed=cfg.seed,
+        device=cfg.env.device,
+        backend=cfg.env.backend,
     )
     return recorded, compute_metrics(recorded).summary()
 
@@ -530,9 +536,10 @@ def build_env(cfg: RunConfig, seed: int) -> Any:
 def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Trainer, RunConfig]:
     """The trainer of a run directory at its latest valid checkpoint, and the run's config.
 
-    ``env_overrides`` (``env.*`` only, e.g. ``env.n_agents=10``) evaluate the policy on another
-    env: the trainer is built for it and only the policy's weights are loaded (the critics may
-    not fit another N); a policy whose inputs do not fit is a RunError saying why.
+    ``env_overrides`` (``env.*`` only, e.g. ``env.n_agents=10``, ``env.backend=pettingzoo``)
+    evaluate the policy on another env: the trainer is built for it (on the run's own backend:
+    only the evaluation plays the other one) and only the policy's weights are loaded (the
+    critics may not fit another N); a policy whose inputs do not fit is a RunError saying why.
     """
     from spreadlab.config import load_saved, resolve
 
@@ -549,7 +556,8 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     found = latest_valid(paths.checkpoints)
     if found is None:
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
-    trainer = build_trainer(target)
+    # The trainer's own env is never stepped here: keep the run's backend for it.
+    trainer = build_trainer(_with_backend(target, cfg.env.backend))
     # A checkpoint of an earlier curriculum stage holds another N's env: only its policy fits.
     stage = found[1].get("curriculum", {}).get("stage")
     in_last_stage = stage is None or stage == len(Stages(cfg).stages) - 1
@@ -571,6 +579,10 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
             f"({first_line(err)}); it was written by another version of spreadlab"
         ) from None
     return trainer, target
+
+
+def _with_backend(cfg: RunConfig, backend: str) -> RunConfig:
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
 
 
 def rollout_run(run_dir: Path, episodes: int, greedy: bool = True) -> Episodes:

@@ -87,6 +87,39 @@ def test_scripted_beats_random_by_a_wide_margin():
     assert rand["success"] < 0.05 and done["agent_return"] > rand["agent_return"] + 15
 
 
+@pytest.mark.parametrize("view", [(3, 2), (6, 5)])
+def test_scripted_with_a_view_of_everyone_plays_as_with_the_full_view(view):
+    """Nearest-first slots (and zero padding past the real count) change nothing when the view
+    holds every landmark and agent: the same episodes, step for step."""
+    full = SpreadConfig(n_agents=3)
+    seen = SpreadConfig(n_agents=3, num_landmark_neighbors=view[0], num_agent_neighbors=view[1])
+    played = []
+    for cfg in (full, seen):
+        policy = ReferenceTrainer(SpreadEnv(cfg, 1), ScriptedConfig(), seed=0).policy(greedy=True)
+        played.append(rollout_episodes(policy, cfg, 40, seed=3))
+    assert (played[0].actions == played[1].actions).all()
+
+
+def test_scripted_plans_from_a_k_nearest_view_in_a_grown_world():
+    cfg = SpreadConfig(
+        n_agents=12, scale_world=True, num_landmark_neighbors=6, num_agent_neighbors=5
+    )
+    policy = ReferenceTrainer(SpreadEnv(cfg, 1), ScriptedConfig(horizon=2), seed=0).policy(True)
+    done = compute_metrics(rollout_episodes(policy, cfg, 40, seed=0)).summary()
+    assert done["coverage"] > 0.6, done  # random covers about 0.02 here
+
+
+def test_the_lookahead_in_chunks_of_envs_plans_the_same_actions(monkeypatch):
+    from spreadlab.algos import references
+
+    gen = torch.Generator().manual_seed(0)
+    vel, target = torch.randn(7, 4, 2, generator=gen), torch.randn(7, 4, 2, generator=gen)
+    others = torch.randn(7, 4, 3, 2, generator=gen)
+    whole = references.lookahead_actions(vel, target, others, 0.5, 2)
+    monkeypatch.setattr(references, "LOOKAHEAD_ELEMENTS", 4 * 25 * 3 * 2 * 3)  # 3 envs a chunk
+    assert torch.equal(references.lookahead_actions(vel, target, others, 0.5, 2), whole)
+
+
 def test_train_writes_an_ordinary_run_directory_for_a_reference(tmp_path, capsys):
     run = tmp_path / "scripted"
     args = ["train", "--run-dir", str(run), "algo=scripted", "algo.horizon=2",

@@ -75,39 +75,50 @@ class ScriptedConfig:
             raise ValueError(f"horizon must be <= 4 (5**horizon sequences), got {self.horizon}")
 
 
-def parse_observation(obs: Tensor, n_landmarks: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def parse_observation(
+    obs: Tensor, n_landmarks: int, n_others: int | None = None
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """``obs [E, N, D]`` -> velocity ``[E, N, 2]``, position ``[E, N, 2]``, landmarks relative
-    to the observer ``[E, N, L, 2]``, other agents relative to it ``[E, N, N-1, 2]``."""
+    to the observer ``[E, N, L, 2]``, other agents relative to it ``[E, N, N-1, 2]``; under a
+    k-nearest view ``n_landmarks`` and ``n_others`` are its slots (nearest first)."""
     e, n, _ = obs.shape
+    m = n - 1 if n_others is None else n_others
     vel, pos = obs[..., 0:2], obs[..., 2:4]
     land = obs[..., 4 : 4 + 2 * n_landmarks].reshape(e, n, n_landmarks, 2)
     start = 4 + 2 * n_landmarks
-    others = obs[..., start : start + 2 * (n - 1)].reshape(e, n, n - 1, 2)
+    others = obs[..., start : start + 2 * m].reshape(e, n, m, 2)
     return vel, pos, land, others
 
 
-def assigned_targets(land_rel: Tensor, others_rel: Tensor) -> Tensor:
+def assigned_targets(land_rel: Tensor, others_rel: Tensor, index_order: bool = True) -> Tensor:
     """Each agent's own landmark (relative to itself) ``[E, N, 2]``, from its own view.
 
-    Agent i rebuilds everyone's position relative to itself (0 for itself, ``others_rel`` for the
-    others in index order), solves the minimum-total-distance assignment of agents to landmarks,
-    and keeps the landmark given to i. With fewer landmarks than agents, unassigned agents head
-    for their nearest landmark.
+    Agent i rebuilds everyone it sees relative to itself (0 for itself, ``others_rel`` for the
+    others), solves the minimum-total-distance assignment of those agents to the landmarks it
+    sees, and keeps the landmark given to i. With fewer landmarks than agents, unassigned agents
+    head for their nearest landmark. ``index_order``: ``others_rel`` holds every other agent in
+    index order (the full view), so agent i takes row i and every agent solves the same problem;
+    otherwise (a k-nearest view) it takes row 0 before its neighbours.
     """
     e, n = land_rel.shape[:2]
     rel = land_rel.detach().cpu().numpy().astype(np.float64)
     oth = others_rel.detach().cpu().numpy().astype(np.float64)
     target = np.zeros((e, n, 2))
     for i in range(n):
-        # Everyone relative to agent i: [E, N, 2], agent i at the origin.
-        everyone = np.insert(oth[:, i], i, 0.0, axis=1)
+        row = i if index_order else 0
+        # Everyone agent i sees, relative to it: [E, M + 1, 2], agent i at the origin.
+        everyone = np.insert(oth[:, i], row, 0.0, axis=1)
         for env in range(e):
             cost = np.linalg.norm(everyone[env, :, None, :] - rel[env, i, None, :, :], axis=-1)
             rows, cols = linear_sum_assignment(cost)
-            mine = cols[rows == i]
-            landmark = mine[0] if mine.size else int(np.argmin(cost[i]))
+            mine = cols[rows == row]
+            landmark = mine[0] if mine.size else int(np.argmin(cost[row]))
             target[env, i] = rel[env, i, landmark]
     return torch.as_tensor(target, dtype=land_rel.dtype, device=land_rel.device)
+
+
+LOOKAHEAD_ELEMENTS = 1 << 25
+"""Elements of the largest tensor one lookahead call builds (128 MB in float32)."""
 
 
 def action_sequences(horizon: int, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -132,6 +143,15 @@ def lookahead_actions(
     off the lattice takes alternating kicks, which only a lookahead of several steps finds.
     """
     seqs = action_sequences(horizon, vel.dtype, vel.device)  # [S, H, 2]
+    e, n = vel.shape[:2]
+    # Bound the [E, N, S, N-1, 2] collision term (GBs at E = 1,000, N = 100): envs in chunks.
+    chunk = max(1, LOOKAHEAD_ELEMENTS // (n * seqs.shape[0] * max(1, others_rel.shape[2]) * 2))
+    if e > chunk:
+        return torch.cat([
+            lookahead_actions(vel[a : a + chunk], target_rel[a : a + chunk],
+                              others_rel[a : a + chunk], weight, horizon)
+            for a in range(0, e, chunk)
+        ])  # fmt: skip
     v = vel.unsqueeze(2).expand(*vel.shape[:2], seqs.shape[0], 2)  # [E, N, S, 2]
     p = torch.zeros_like(v)
     cost = torch.zeros(v.shape[:3], dtype=vel.dtype, device=vel.device)  # [E, N, S]
@@ -159,12 +179,6 @@ class ReferenceTrainer:
     def __init__(self, env: BatchedEnv, cfg: RandomConfig | ScriptedConfig, seed: int) -> None:
         if env.config.continuous_actions:
             raise ValueError("env.continuous_actions must be false for the references (discrete)")
-        partial = env.config.view != (None, None)
-        if isinstance(cfg, ScriptedConfig) and partial:
-            raise ValueError(
-                "scripted reads every landmark and agent from its observation: leave "
-                "env.num_landmark_neighbors and env.num_agent_neighbors unset"
-            )
         self.cfg = cfg
         self.env_cfg = env.config
         self.iteration = 0
@@ -193,12 +207,17 @@ class ReferenceTrainer:
     def _scripted(self) -> Policy:
         assert isinstance(self.cfg, ScriptedConfig)
         weight, horizon = self.cfg.collision_weight, self.cfg.horizon
-        n_landmarks = self.env_cfg.num_landmarks
+        env_cfg = self.env_cfg
+        slots = (env_cfg.observed_landmarks, env_cfg.observed_agents)
+        # Slots past the real count (k > L, or k > N - 1) are zero padding, not entities.
+        real = (min(slots[0], env_cfg.num_landmarks), min(slots[1], env_cfg.n_agents - 1))
+        index_order = env_cfg.num_agent_neighbors is None  # every other agent, by index
 
         @torch.no_grad()
         def act(obs: Tensor) -> tuple[Tensor, Tensor]:
-            vel, _, land, others = parse_observation(obs, n_landmarks)
-            target = assigned_targets(land, others)
+            vel, _, land, others = parse_observation(obs, *slots)
+            land, others = land[:, :, : real[0]], others[:, :, : real[1]]
+            target = assigned_targets(land, others, index_order)
             actions = lookahead_actions(vel, target, others, weight, horizon)
             probs = torch.nn.functional.one_hot(actions, N_ACTIONS).to(obs.dtype)
             return actions, probs

@@ -3,6 +3,8 @@
 A policy here is any callable ``obs [E, N, D] -> (actions [E, N], probs [E, N, 5] | None)``, so
 learned agents, scripted planners and random play are scored the same way. Evaluation envs are
 seeded apart from training envs (same seed -> same evaluation episodes, whatever was trained).
+They run on the batched env (``backend="torch"``) or on mpe2 itself (``backend="pettingzoo"``, the
+reference: the same seed gives other episodes there, drawn by mpe2's own generators).
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.envs import make_env
+from spreadlab.envs.spread import SpreadConfig
 from spreadlab.eval.metrics import Episodes
 
 Policy = Callable[[Tensor], tuple[Tensor, Tensor | None]]
@@ -29,9 +32,11 @@ def rollout_episodes(
     episodes: int,
     seed: int = 0,
     device: str | torch.device = "cpu",
+    backend: str = "torch",
 ) -> Episodes:
-    """Play ``episodes`` whole episodes (``max_cycles`` steps each) in one batched env."""
-    env = SpreadEnv(env_cfg, num_envs=episodes, device=device, seed=seed + EVAL_SEED_OFFSET)
+    """Play ``episodes`` whole episodes (``max_cycles`` steps each) in one batched env of
+    ``backend`` (``make_env``'s)."""
+    env = make_env(env_cfg, backend, num_envs=episodes, device=device, seed=seed + EVAL_SEED_OFFSET)
     obs = env.reset()
     moving = bool(env_cfg.landmark_speed) or env_cfg.delivery_hold is not None
     fixed = env.state.landmark_pos.cpu().numpy().copy()

@@ -1,0 +1,185 @@
+"""Tables in README.md and docs/ generated from the results files the measuring commands wrote.
+
+A generated table sits between two comment lines in a Markdown file::
+
+    <!-- table: scaling-targets results/scaling_targets.json -->
+    ...written by this module, never by hand...
+    <!-- /table -->
+
+``python scripts/tables.py`` rewrites every such region from its results file (a JSON object with
+the figures and ``command``, ``commit``, ``date``, ``machine``), and ``--check`` lists the regions
+that differ from what their files give (a test runs it over the repository, so a table edited by
+hand, or a results file changed without its table, fails the suite). Each table opens with the
+line naming the command, commit, date and machine that measured it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+REGION = re.compile(
+    r"^<!-- table: (?P<name>\S+) (?P<source>\S+) -->\n(?P<body>.*?)^<!-- /table -->$",
+    re.MULTILINE | re.DOTALL,
+)
+DOCS = ("README.md", "docs/*.md")
+"""Where regions are looked for, relative to the repository root."""
+
+
+def source_line(data: dict[str, Any], source: str) -> str:
+    """Which command, commit, date and machine gave a results file's figures."""
+    machine = data.get("machine") or {}
+    where = ", ".join(
+        part
+        for part in (
+            f"{machine['cpus']} CPU cores" if "cpus" in machine else "",
+            f"torch {machine['torch']}" if "torch" in machine else "",
+            f"device {machine['device']}" if "device" in machine else "",
+        )
+        if part
+    )
+    commit = str(data.get("commit") or "unknown")[:7]
+    date = str(data.get("date") or "unknown")[:10]
+    return (
+        f"From `{source}`, written by `{data.get('command', '?')}` at commit {commit} on {date}"
+        + (f" ({where})." if where else ".")
+    )
+
+
+def _pair(success: float, coverage: float) -> str:
+    return f"{success:.3f} / {coverage:.3f}"
+
+
+def scaling_targets(data: dict[str, Any]) -> list[str]:
+    """The learning targets of ``benchmarks/scaling.py --cases``: one row per case, with the
+    commit it was trained at (a case trained by an earlier invocation keeps its own)."""
+    lines = [
+        "| case | trained at | env steps | training | limit | env steps/s | peak RSS "
+        "| success / coverage | scripted | scripted, same view | random |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in data.get("learning", []):
+        rss = "-" if r.get("peak_rss_mb") is None else f"{r['peak_rss_mb']:,.0f} MB"
+        commit = str(r["commit"])[:7] if r.get("commit") else "-"
+        lines.append(
+            f"| {r['label']} | {commit} | {r['env_steps']:,} | {r['train_s'] / 60:.1f} min | "
+            f"{r['limit_s'] / 60:.0f} min | {r['steps_per_s']:,.0f} | {rss} | "
+            f"{_pair(r['success'], r['coverage'])} | "
+            f"{_pair(r['scripted_success'], r['scripted_coverage'])} | {_seen(r)} | "
+            f"{_pair(r['random_success'], r['random_coverage'])} |"
+        )
+    return lines
+
+
+def scaling_zero_shot(data: dict[str, Any]) -> list[str]:
+    """One curriculum policy scored at every N of ``--zero-shot-agents`` (grown worlds)."""
+    lines = [
+        "| N (scale_world) | policy | success / coverage | scripted | scripted, same view "
+        "| random |",
+        "|---:|---|---:|---:|---:|---:|",
+    ]
+    for r in data.get("zero_shot", []):
+        lines.append(
+            f"| {r['n_agents']} | {r['policy']} | {_pair(r['success'], r['coverage'])} | "
+            f"{_pair(r['scripted_success'], r['scripted_coverage'])} | {_seen(r)} | "
+            f"{_pair(r['random_success'], r['random_coverage'])} |"
+        )
+    return lines
+
+
+def _seen(r: dict[str, Any]) -> str:
+    """The scripted oracle with the row's view, or "-" (a full view, or measured before it)."""
+    if "scripted_view_success" not in r:
+        return "-"
+    return f"{_pair(r['scripted_view_success'], r['scripted_view_coverage'])} ({r['view']})"
+
+
+def scaling_networks(data: dict[str, Any]) -> list[str]:
+    """ms per PPO minibatch and the activation MB autograd keeps, per N, net and view."""
+    rows = data.get("networks", [])
+    columns = list(dict.fromkeys((r["net"], r["view"]) for r in rows))
+    label = {"mlp": "MLP", "attention": "attention"}
+    lines = [
+        "| N | " + " | ".join(f"{label.get(n, n)}, {v}" for n, v in columns) + " |",
+        "|---:|" + "---:|" * len(columns),
+    ]
+    cells = {(r["n_agents"], r["net"], r["view"]): r for r in rows}
+    for n in sorted({r["n_agents"] for r in rows}):
+        out = []
+        for net, view in columns:
+            r = cells.get((n, net, view))
+            out.append(
+                "-" if r is None else f"{r['step_s'] * 1000:,.0f} ms, {r['saved_mb']:,.0f} MB"
+            )
+        lines.append(f"| {n} | " + " | ".join(out) + " |")
+    return lines
+
+
+RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
+    "scaling-targets": scaling_targets,
+    "scaling-zero-shot": scaling_zero_shot,
+    "scaling-networks": scaling_networks,
+}
+
+
+class TableError(ValueError):
+    """A region names an unknown table or a results file that is missing or not JSON."""
+
+
+def render(name: str, source: str, root: Path) -> str:
+    """The body of region ``name`` from ``root / source``: the source line, a blank line, the
+    table, each line ending in a newline."""
+    if name not in RENDERERS:
+        raise TableError(f"unknown table {name!r} (known: {', '.join(RENDERERS)})")
+    path = root / source
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise TableError(f"{source}: no such results file") from None
+    except json.JSONDecodeError as err:
+        raise TableError(f"{source}: not JSON ({err})") from None
+    return "\n".join([source_line(data, source), "", *RENDERERS[name](data)]) + "\n"
+
+
+def refreshed(text: str, root: Path, where: str = "") -> str:
+    """``text`` with every region's body rendered again (a TableError names ``where``)."""
+
+    def one(match: re.Match[str]) -> str:
+        try:
+            body = render(match["name"], match["source"], root)
+        except TableError as err:
+            raise TableError(f"{where}: {err}" if where else str(err)) from None
+        return f"<!-- table: {match['name']} {match['source']} -->\n{body}<!-- /table -->"
+
+    return REGION.sub(one, text)
+
+
+def documents(root: Path) -> list[Path]:
+    """The Markdown files that may hold regions."""
+    return sorted({p for pattern in DOCS for p in root.glob(pattern) if p.is_file()})
+
+
+def stale(root: Path) -> list[str]:
+    """``FILE: table NAME`` for every region whose body differs from its results file's."""
+    out = []
+    for doc in documents(root):
+        text = doc.read_text()
+        where = str(doc.relative_to(root))
+        for match in REGION.finditer(text):
+            if match["body"] != render(match["name"], match["source"], root):
+                out.append(f"{where}: table {match['name']} ({match['source']})")
+    return out
+
+
+def write_all(root: Path) -> list[str]:
+    """Rewrite every region under ``root``; the files that changed. Every region is rendered
+    before any file is written, so a bad region leaves every file as it was."""
+    texts = {doc: doc.read_text() for doc in documents(root)}
+    new = {doc: refreshed(text, root, str(doc.relative_to(root))) for doc, text in texts.items()}
+    changed = [doc for doc in texts if new[doc] != texts[doc]]
+    for doc in changed:
+        doc.write_text(new[doc])
+    return [str(doc.relative_to(root)) for doc in changed]

@@ -1,0 +1,93 @@
+"""Generated tables: the repository's docs match their results files, and a stale or broken
+region is found, named and never half-written."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from spreadlab.analysis.tables import TableError, render, stale, write_all
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = {
+    "command": "python benchmarks/scaling.py --cases n6",
+    "commit": "0123456789abcdef",
+    "date": "2026-12-17T10:00:00+0000",
+    "machine": {"cpus": 2, "torch_threads": 2, "torch": "2.13.0+cpu"},
+    "learning": [
+        {"label": "N = 6", "commit": "fedcba9876", "env_steps": 4_000_000, "train_s": 1_152.0,
+         "limit_s": 1_200.0, "steps_per_s": 3_465.4, "peak_rss_mb": None, "success": 0.372,
+         "coverage": 0.7931,
+         "scripted_success": 0.622, "scripted_coverage": 0.866, "random_success": 0.0,
+         "random_coverage": 0.0204},
+    ],
+}  # fmt: skip
+
+
+def repo(tmp_path: Path, doc: str) -> Path:
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "t.json").write_text(json.dumps(RESULTS))
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "a.md").write_text(doc)
+    return tmp_path
+
+
+def test_the_repository_docs_match_their_results_files():
+    assert stale(ROOT) == []
+    # Every region names a table this module knows and a results file in the repository.
+    regions = [p for p in (ROOT / "docs").glob("*.md") if "<!-- table: " in p.read_text()]
+    assert regions, "no generated table in docs/"
+
+
+def test_a_region_is_rendered_with_its_source_line(tmp_path):
+    root = repo(
+        tmp_path, "x\n<!-- table: scaling-targets results/t.json -->\nold\n<!-- /table -->\ny\n"
+    )
+    assert stale(root) == ["docs/a.md: table scaling-targets (results/t.json)"]
+    assert write_all(root) == ["docs/a.md"]
+    text = (root / "docs" / "a.md").read_text()
+    assert text.startswith(
+        "x\n<!-- table: scaling-targets results/t.json -->\nFrom `results/t.json`"
+    )
+    assert "at commit 0123456 on 2026-12-17 (2 CPU cores, torch 2.13.0+cpu)." in text
+    # The hand-computed row: 1,152 s is 19.2 min; no RSS recorded shows as "-".
+    row = ("| N = 6 | fedcba9 | 4,000,000 | 19.2 min | 20 min | 3,465 | - | 0.372 / 0.793 "
+           "| 0.622 / 0.866 | 0.000 / 0.020 |")  # fmt: skip
+    assert f"{row}\n<!-- /table -->\ny\n" in text
+    assert stale(root) == [] and write_all(root) == []
+
+
+def test_a_bad_region_is_named_and_nothing_is_written(tmp_path):
+    good = "<!-- table: scaling-targets results/t.json -->\nold\n<!-- /table -->\n"
+    root = repo(tmp_path, good)
+    (root / "docs" / "b.md").write_text("<!-- table: nope results/t.json -->\n<!-- /table -->\n")
+    with pytest.raises(TableError, match=r"docs/b.md: unknown table 'nope'"):
+        write_all(root)
+    assert (root / "docs" / "a.md").read_text() == good
+    with pytest.raises(TableError, match=r"results/missing\.json: no such results file"):
+        render("scaling-targets", "results/missing.json", root)
+
+
+def test_the_script_checks_then_rewrites(tmp_path):
+    root = repo(tmp_path, "<!-- table: scaling-targets results/t.json -->\n<!-- /table -->\n")
+
+    def script(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, str(ROOT / "scripts" / "tables.py"), "--root", str(root), *args],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+
+    check = script("--check")
+    assert check.returncode == 1 and "stale: docs/a.md: table scaling-targets" in check.stdout
+    assert script().stdout == "rewrote docs/a.md\n"
+    assert script("--check").returncode == 0
+    (root / "results" / "t.json").write_text("{")
+    broken = script()
+    assert broken.returncode == 2 and broken.stderr.startswith(
+        "tables: error: docs/a.md: results/t.json: not JSON"
+    )
+    assert broken.stderr.count("\n") == 1
