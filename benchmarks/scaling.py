@@ -32,7 +32,8 @@ Measures here, one part after the other (so no part slows another):
    resident memory, and greedy success and coverage on 1,000 episodes beside the scripted
    oracle's and random's in the same world (and the oracle's from the policy's own view, where
    that is k-nearest); then the ``--zero-shot`` case's policy (a curriculum over N) at every N
-   of ``--zero-shot-agents`` in grown worlds, beside the same references. ``--steps-scale 0.01`` checks the whole part in minutes.
+   of ``--zero-shot-agents`` in grown worlds, beside the same references. ``--steps-scale
+   0.01`` checks the whole part in minutes.
 
 ``OUT/scaling.json`` holds every figure; ``spreadlab report OUT`` draws them with the runs.
 """
@@ -46,6 +47,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -281,9 +283,9 @@ def flat(refs: dict[str, dict]) -> dict[str, float]:
     return {f"{algo}_{k}": refs[algo][k] for algo in refs for k in ("success", "coverage")}
 
 
-def learning(out: Path, cases: list[Case], steps_scale: float) -> list[dict]:
-    """Train each case alone (resuming a stopped one), then score it beside the references."""
-    rows = []
+def learning(out: Path, cases: list[Case], steps_scale: float) -> Iterator[dict]:
+    """Train each case alone (resuming a stopped one), then score it beside the references;
+    each row as soon as it is measured (so a benchmark stopped later keeps it)."""
     for case in cases:
         run_dir = out / "learning" / case.name
         args = list(case.args)
@@ -318,11 +320,10 @@ def learning(out: Path, cases: list[Case], steps_scale: float) -> list[dict]:
             "view": view,
             **flat(refs),
         }  # fmt: skip
-        rows.append(row)
         say(f"{case.label}: success {row['success']:.3f} / coverage {row['coverage']:.3f} in "
             f"{row['train_s'] / 60:.1f} min ({row['steps_per_s']:,.0f} env steps/s); scripted "
             f"{row['scripted_success']:.3f} / {row['scripted_coverage']:.3f}")  # fmt: skip
-    return rows
+        yield row
 
 
 def zero_shot(out: Path, case: Case, agents: list[int]) -> list[dict]:
@@ -452,8 +453,8 @@ def main() -> int:
                 # Trained by an earlier invocation: keep what that one measured of the process.
                 row.update({k: before.get(k) for k in ("process_s", "peak_rss_mb", "commit")})
             done[row["case"]] = row
-        data["learning"] = [done[c] for c in CASES if c in done]
-        save()
+            data["learning"] = [done[c] for c in CASES if c in done]
+            save()
         if args.zero_shot in args.cases:
             data["zero_shot"] = zero_shot(out, CASES[args.zero_shot], args.zero_shot_agents)
             save()
