@@ -103,9 +103,17 @@ def test_compare_end_to_end_json_report_and_rerun(tmp_path):
     for algo in ("ippo", "random"):
         final = json.loads((out / algo / "s1" / "eval" / "final_greedy.json").read_text())
         assert final["episodes"] == 50
+        # Every run is scored on mpe2 too, on as many episodes, and the table carries it.
+        mpe2 = json.loads(
+            (out / algo / "s1" / "eval" / "greedy_50_env.backend=pettingzoo.json").read_text()
+        )
+        assert mpe2["episodes"] == 50 and result[algo]["success_mpe2"]["n"] == 2
+    assert result["random"]["success_mpe2"]["mean"] == 0.0
+    assert "success on mpe2" in page and done.stderr.count("on mpe2 (50 episodes)") == 4
     # A rerun trains nothing and gives the same table; other settings are refused untouched.
     again = spreadlab(*args)
     assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 4
+    assert "on mpe2 (" not in again.stderr  # scored once, kept on disk
     assert json.loads(again.stdout) == result
     before = (out / "ippo" / "s0" / "metrics.jsonl").read_text()
     other = spreadlab(*[a if a != "6400" else "12800" for a in args])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import json
 import math
 import time
 from collections.abc import Callable
@@ -27,10 +28,12 @@ from spreadlab.algos import ALGOS, VARIANTS
 from spreadlab.analysis.aggregate import Stats, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
+from spreadlab.common.errors import first_line
 from spreadlab.config import ConfigError, RunConfig, resolve
 from spreadlab.jobs import Job, run_jobs
-from spreadlab.rundir import write_json
+from spreadlab.rundir import RunPaths, write_json
 
+MPE2 = "env.backend=pettingzoo"
 REFERENCES = ("scripted", "random")
 """Algorithms that train nothing (no budget, no learning curve)."""
 DEFAULT_ALGOS = ("ippo", "mappo", "qmix", "vdn", "iql", "maddpg", "scripted", "random")
@@ -62,10 +65,16 @@ TRAINING_METRICS = (
 """From each run's training log: env steps and training seconds (rollouts and updates) until a
 greedy evaluation first reached the success level (over the seeds that reached it), and training
 throughput."""
+MPE2_METRICS = ("success_mpe2", "coverage_mpe2")
+"""The same policy's greedy success and coverage on mpe2 itself (``env.backend=pettingzoo``, the
+same number of episodes), beside its batched-env scores: the check that the fast env taught
+nothing the reference env would not. NaN where mpe2 cannot run the env (a torch-only scenario)."""
 COLUMNS = (
     ("success", "success", 3),
+    ("success_mpe2", "success on mpe2", 3),
     ("success_any", "success (any step)", 3),
     ("coverage", "coverage", 3),
+    ("coverage_mpe2", "coverage on mpe2", 3),
     ("agent_return", "agent return", 2),
     ("team_return", "team return", 2),
     ("collisions", "collisions", 2),
@@ -144,7 +153,35 @@ def run_metrics(run: Run) -> dict[str, float]:
         out[f"env_steps_to_{level:g}"], out[f"seconds_to_{level:g}"] = steps, seconds
     clock = run.wall_clock_s
     out["env_steps_per_s"] = run.env_steps / clock if run.env_steps and clock > 0 else math.nan
+    on_mpe2 = _mpe2_file(run.root, run.config)
+    scored = json.loads(on_mpe2.read_text()) if on_mpe2.is_file() else {}
+    for key in MPE2_METRICS:
+        out[key] = scored.get(key.removesuffix("_mpe2"), math.nan)
     return out
+
+
+def _mpe2_file(run_dir: Path, config: dict[str, Any]) -> Path:
+    episodes = int(config.get("train", {}).get("final_eval_episodes", 1000))
+    return RunPaths(run_dir).eval / f"greedy_{episodes}_{MPE2}.json"
+
+
+def score_on_mpe2(jobs: list[Job], say: Callable[[str], None]) -> None:
+    """Evaluate every finished run trained on the batched env on mpe2 too (once: kept on disk
+    as ``eval/greedy_<episodes>_env.backend=pettingzoo.json``), unless mpe2 cannot run its env."""
+    from spreadlab.envs.pettingzoo import make_reference_env
+    from spreadlab.training import evaluate_run
+
+    for job in jobs:
+        cfg = job.cfg
+        if cfg.env.backend != "torch" or _mpe2_file(job.run_dir, cfg.to_dict()).is_file():
+            continue
+        try:
+            make_reference_env(cfg.env.task())
+        except ValueError as err:
+            say(f"not scored on mpe2: {first_line(err)}")
+            return
+        say(f"scoring {job.run_dir} on mpe2 ({cfg.train.final_eval_episodes:,} episodes)")
+        evaluate_run(job.run_dir, cfg.train.final_eval_episodes, True, [MPE2])
 
 
 def table(groups: dict[str, list[Run]]) -> dict[str, dict[str, Stats]]:
@@ -154,7 +191,8 @@ def table(groups: dict[str, list[Run]]) -> dict[str, dict[str, Stats]]:
     for name, runs in groups.items():
         per_run = [run_metrics(r) for r in runs]
         out[name] = {
-            k: summarize([m[k] for m in per_run]) for k in (*FINAL_METRICS, *TRAINING_METRICS)
+            k: summarize([m[k] for m in per_run])
+            for k in (*FINAL_METRICS, *MPE2_METRICS, *TRAINING_METRICS)
         }
     return out
 
@@ -246,6 +284,7 @@ def compare(
     jobs = plan(out, algos, seeds, budget, overrides or [])
     started = time.perf_counter()
     run_jobs(jobs, say, workers)
+    score_on_mpe2(jobs, say)
     groups: dict[str, list[Run]] = {}
     for job in jobs:
         groups.setdefault(job.group, []).append(
