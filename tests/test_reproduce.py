@@ -40,6 +40,17 @@ def test_claims_are_computed_from_the_runs(tiny):
     mean = 100 * sum(success) / 2
     assert claims["success rate"]["paper_preset"].startswith(f"{mean:.1f}%")
     assert claims["success rate"]["paper"] == "91% ± 3.5% (5 seeds)"
+    # Scored on mpe2: the paper preset's own final evaluation (it trained and was scored there),
+    # the fast preset's from the extra mpe2 evaluation written beside its batched one.
+    on_mpe2 = claims["success rate, scored on mpe2"]
+    assert on_mpe2["paper_preset"] == claims["success rate"]["paper_preset"]
+    scored = [
+        json.loads(
+            (out / f"fast-s{s}" / "eval" / "greedy_1000_env.backend=pettingzoo.json").read_text()
+        )
+        for s in (0, 1)
+    ]
+    assert on_mpe2["fast_preset"].startswith(f"{100 * sum(x['success'] for x in scored) / 2:.1f}%")
     # A random policy's team return over 25 steps is about -81 (-27 per agent; see docs/metrics.md).
     assert -90 < float(claims["reward plateau (team return per episode)"]["random"]) < -72
     runs = [load_run(out / f"fast-s{s}") for s in (0, 1)]

@@ -25,6 +25,7 @@ from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
+from spreadlab.compare import run_metrics, score_on_mpe2
 from spreadlab.config import RunConfig, resolve
 from spreadlab.envs.spread import SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
@@ -52,6 +53,10 @@ class Claim:
 CLAIMS = (
     Claim("success rate", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
           "final greedy evaluation, 1,000 episodes per seed; docs/metrics.md success (final step)"),
+    Claim("success rate, scored on mpe2", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
+          "the same policies on mpe2 itself (env.backend=pettingzoo), 1,000 greedy episodes per "
+          "seed: a run trained on mpe2 is scored there already, a run trained on the batched env "
+          "is scored there once more"),
     Claim("final policy entropy (nats)", "0.406 ± 0.025, from 1.58", "Figure 9",
           "training-rollout entropy of the last iteration (first iteration in brackets)"),
     Claim("inter-agent distance", "0.651 ± 0.005", "Figure 7",
@@ -102,6 +107,9 @@ def _claim_value(name: str, runs: list[Run]) -> str:
     if name == "success rate":
         s = summarize([r.final_eval.get("success", math.nan) for r in runs])
         return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
+    if name == "success rate, scored on mpe2":
+        s = summarize([_on_mpe2(r) for r in runs])
+        return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
     if name.startswith("final policy entropy"):
         last = summarize([r.series("loss/entropy")[1][-1] for r in runs])
         first = summarize([r.series("loss/entropy")[1][0] for r in runs])
@@ -119,6 +127,14 @@ def _claim_value(name: str, runs: list[Run]) -> str:
     if name.startswith("coordination"):
         return summarize([_half_improvement_episodes(r) for r in runs]).mean_std(0) + " episodes"
     raise ValueError(f"no measurement for claim {name!r}")
+
+
+def _on_mpe2(run: Run) -> float:
+    """A run's final greedy success on mpe2: its final evaluation if it was trained there, else
+    the one ``score_on_mpe2`` wrote."""
+    if run.config.get("env", {}).get("backend") == "pettingzoo":
+        return float(run.final_eval.get("success", math.nan))
+    return float(run_metrics(run)["success_mpe2"])
 
 
 def _half_improvement_episodes(run: Run) -> float:
@@ -176,6 +192,7 @@ def reproduce(
     started = time.perf_counter()
     jobs = [Job(f"{c.preset} seed {c.seed}", c.preset, c, run_dir(out, c)) for c in configs]
     run_jobs(jobs, say)
+    score_on_mpe2(jobs, say)
     runs = [load_run(run_dir(out, cfg)) for cfg in configs]
     rows = _measured(runs, random_team_return(configs[0]))
     budgets = {p: _budget(next(c for c in configs if c.preset == p)) for p in PRESETS}
