@@ -254,7 +254,9 @@ def references(
     the full view, the oracle at its best)."""
     found = {}
     for algo in algos:
-        tag = "_".join(a.split("=", 1)[1] for a in world)
+        # World keys by value (the names earlier benchmarks wrote), view keys by name too.
+        tag = "_".join(value if key in WORLD_KEYS else f"{key.rsplit('.', 1)[1]}{value}"
+                       for key, value in (a.split("=", 1) for a in world))  # fmt: skip
         run_dir = out / "references" / f"{algo}-{tag}"
         if not (run_dir / "eval" / "final_greedy.json").is_file():
             shutil.rmtree(run_dir, ignore_errors=True)

@@ -35,7 +35,7 @@ def test_the_learning_tables_come_from_scaling_json(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "commit abc1234" in done.stdout
     assert ("| N = 6, preset=many | - | 4,000,000 | 19.8 min | 20 min | 3,361 | 812 MB | "
-            "0.310 / 0.766 | 0.622 / 0.866 | 0.000 / 0.050 |") in done.stdout  # fmt: skip
+            "0.310 / 0.766 | 0.622 / 0.866 | - | 0.000 / 0.050 |") in done.stdout  # fmt: skip
     assert "| 48 | n24 | 0.000 / 0.400 | 0.100 / 0.890 | 0.050 / 0.700 (6/5) | 0.000 / 0.020 |" in (
         done.stdout
     )

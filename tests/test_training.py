@@ -212,11 +212,35 @@ def test_eval_on_the_pettingzoo_backend_plays_mpe2(reference):
     played = load_episodes(reference / "eval" / "greedy_20_env.backend=pettingzoo.npz")
     # The episodes are mpe2's: its landmarks, drawn by its own generators from the eval seed.
     mpe2 = PettingZooSpreadEnv(SpreadConfig(), num_envs=20, seed=5 + EVAL_SEED_OFFSET)
+    mpe2.reset()  # as the rollout does: the episodes after the seeded one
     np.testing.assert_allclose(played.landmark_pos, mpe2.state.landmark_pos.numpy(), rtol=1e-6)
     batched = load_episodes(reference / "eval" / "greedy_20.npz")
     assert not np.allclose(played.landmark_pos, batched.landmark_pos)
     assert json.loads(theirs.stdout)["episodes"] == 20
     assert json.loads(theirs.stdout) != json.loads(ours.stdout)
+
+
+def test_a_run_trained_on_mpe2_is_scored_on_mpe2(tmp_path):
+    import numpy as np
+
+    from spreadlab.envs import SpreadConfig
+    from spreadlab.envs.pettingzoo import PettingZooSpreadEnv
+    from spreadlab.eval.rollout import EVAL_SEED_OFFSET
+    from spreadlab.rundir import load_episodes
+
+    run = tmp_path / "paper"
+    args = ["preset=paper", "seed=2", "train.env_steps=75", "train.final_eval_episodes=10"]
+    done = spreadlab("train", "--run-dir", str(run), *args, "log.progress=off")
+    assert done.returncode == 0, done.stderr
+    played = load_episodes(run / "eval" / "final_greedy.npz")
+    mpe2 = PettingZooSpreadEnv(SpreadConfig(), num_envs=10, seed=2 + EVAL_SEED_OFFSET)
+    mpe2.reset()
+    np.testing.assert_allclose(played.landmark_pos, mpe2.state.landmark_pos.numpy(), rtol=1e-6)
+    # Scored on the batched env instead when asked, without building mpe2 for the trainer.
+    batched = spreadlab("eval", str(run), "--episodes", "10", "--json", "env.backend=torch")
+    assert batched.returncode == 0, batched.stderr
+    on_torch = load_episodes(run / "eval" / "greedy_10_env.backend=torch.npz")
+    assert not np.allclose(on_torch.landmark_pos, played.landmark_pos)
 
 
 def test_tensorboard_events_hold_the_rows(tmp_path):

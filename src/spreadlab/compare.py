@@ -31,7 +31,8 @@ from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.errors import first_line
 from spreadlab.config import ConfigError, RunConfig, resolve
 from spreadlab.jobs import Job, run_jobs
-from spreadlab.rundir import RunPaths, write_json
+from spreadlab.rundir import write_json
+from spreadlab.training import RunError, eval_path, evaluate_run
 
 MPE2 = "env.backend=pettingzoo"
 REFERENCES = ("scripted", "random")
@@ -153,35 +154,43 @@ def run_metrics(run: Run) -> dict[str, float]:
         out[f"env_steps_to_{level:g}"], out[f"seconds_to_{level:g}"] = steps, seconds
     clock = run.wall_clock_s
     out["env_steps_per_s"] = run.env_steps / clock if run.env_steps and clock > 0 else math.nan
-    on_mpe2 = _mpe2_file(run.root, run.config)
-    scored = json.loads(on_mpe2.read_text()) if on_mpe2.is_file() else {}
-    for key in MPE2_METRICS:
-        out[key] = scored.get(key.removesuffix("_mpe2"), math.nan)
+    out.update(mpe2_scores(run))
     return out
 
 
-def _mpe2_file(run_dir: Path, config: dict[str, Any]) -> Path:
+def mpe2_scores(run: Run) -> dict[str, float]:
+    """``success_mpe2`` and ``coverage_mpe2`` of a run: its final evaluation if it trained on
+    mpe2, else what ``score_on_mpe2`` wrote (NaN before that, or where mpe2 cannot run it)."""
+    if run.config.get("env", {}).get("backend") == "pettingzoo":
+        scored = run.final_eval
+    else:
+        path = _mpe2_path(run.root, run.config)
+        scored = json.loads(path.read_text()) if path.is_file() else {}
+    return {key: scored.get(key.removesuffix("_mpe2"), math.nan) for key in MPE2_METRICS}
+
+
+def _mpe2_path(run_dir: Path, config: dict[str, Any]) -> Path:
     episodes = int(config.get("train", {}).get("final_eval_episodes", 1000))
-    return RunPaths(run_dir).eval / f"greedy_{episodes}_{MPE2}.json"
+    return eval_path(run_dir, episodes, True, [MPE2])
 
 
 def score_on_mpe2(jobs: list[Job], say: Callable[[str], None]) -> None:
-    """Evaluate every finished run trained on the batched env on mpe2 too (once: kept on disk
-    as ``eval/greedy_<episodes>_env.backend=pettingzoo.json``), unless mpe2 cannot run its env."""
+    """Evaluate every finished run trained on the batched env on mpe2 too, once (kept on disk
+    as ``eval/greedy_<episodes>_env.backend=pettingzoo.json``). A run mpe2 cannot play (a
+    torch-only scenario) or whose evaluation fails is said in one line and left out (NaN): the
+    finished comparison is never lost to it."""
     from spreadlab.envs.pettingzoo import make_reference_env
-    from spreadlab.training import evaluate_run
 
     for job in jobs:
         cfg = job.cfg
-        if cfg.env.backend != "torch" or _mpe2_file(job.run_dir, cfg.to_dict()).is_file():
+        if cfg.env.backend != "torch" or _mpe2_path(job.run_dir, cfg.to_dict()).is_file():
             continue
         try:
             make_reference_env(cfg.env.task())
-        except ValueError as err:
-            say(f"not scored on mpe2: {first_line(err)}")
-            return
-        say(f"scoring {job.run_dir} on mpe2 ({cfg.train.final_eval_episodes:,} episodes)")
-        evaluate_run(job.run_dir, cfg.train.final_eval_episodes, True, [MPE2])
+            say(f"scoring {job.run_dir} on mpe2 ({cfg.train.final_eval_episodes:,} episodes)")
+            evaluate_run(job.run_dir, cfg.train.final_eval_episodes, True, [MPE2])
+        except (RunError, ValueError, RuntimeError, MemoryError) as err:
+            say(f"{job.run_dir}: not scored on mpe2 ({first_line(err)})")
 
 
 def table(groups: dict[str, list[Run]]) -> dict[str, dict[str, Stats]]:

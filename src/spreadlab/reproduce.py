@@ -25,7 +25,7 @@ from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
-from spreadlab.compare import run_metrics, score_on_mpe2
+from spreadlab.compare import mpe2_scores, score_on_mpe2
 from spreadlab.config import RunConfig, resolve
 from spreadlab.envs.spread import SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
@@ -108,7 +108,7 @@ def _claim_value(name: str, runs: list[Run]) -> str:
         s = summarize([r.final_eval.get("success", math.nan) for r in runs])
         return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
     if name == "success rate, scored on mpe2":
-        s = summarize([_on_mpe2(r) for r in runs])
+        s = summarize([mpe2_scores(r)["success_mpe2"] for r in runs])
         return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
     if name.startswith("final policy entropy"):
         last = summarize([r.series("loss/entropy")[1][-1] for r in runs])
@@ -127,14 +127,6 @@ def _claim_value(name: str, runs: list[Run]) -> str:
     if name.startswith("coordination"):
         return summarize([_half_improvement_episodes(r) for r in runs]).mean_std(0) + " episodes"
     raise ValueError(f"no measurement for claim {name!r}")
-
-
-def _on_mpe2(run: Run) -> float:
-    """A run's final greedy success on mpe2: its final evaluation if it was trained there, else
-    the one ``score_on_mpe2`` wrote."""
-    if run.config.get("env", {}).get("backend") == "pettingzoo":
-        return float(run.final_eval.get("success", math.nan))
-    return float(run_metrics(run)["success_mpe2"])
 
 
 def _half_improvement_episodes(run: Run) -> float:

@@ -537,9 +537,10 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     """The trainer of a run directory at its latest valid checkpoint, and the run's config.
 
     ``env_overrides`` (``env.*`` only, e.g. ``env.n_agents=10``, ``env.backend=pettingzoo``)
-    evaluate the policy on another env: the trainer is built for it (on the run's own backend:
-    only the evaluation plays the other one) and only the policy's weights are loaded (the
-    critics may not fit another N); a policy whose inputs do not fit is a RunError saying why.
+    evaluate the policy on another env: the trainer is built for it on the batched env (its own
+    env is never stepped: the evaluation plays ``env.backend``) and only the policy's weights are
+    loaded (the critics may not fit another N); a policy whose inputs do not fit is a RunError
+    saying why.
     """
     from spreadlab.config import load_saved, resolve
 
@@ -556,18 +557,17 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     found = latest_valid(paths.checkpoints)
     if found is None:
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
-    # The trainer's own env is never stepped here: keep the run's backend for it.
-    trainer = build_trainer(_with_backend(target, cfg.env.backend))
+    trainer = build_trainer(_on_torch(target) if overrides else cfg)
     # A checkpoint of an earlier curriculum stage holds another N's env: only its policy fits.
     stage = found[1].get("curriculum", {}).get("stage")
     in_last_stage = stage is None or stage == len(Stages(cfg).stages) - 1
     try:
-        if target == cfg and in_last_stage:
+        if not overrides and in_last_stage:
             trainer.load_state_dict(found[1]["trainer"])
         else:
             trainer.load_policy_state(found[1]["trainer"])
     except (KeyError, ValueError, RuntimeError) as err:
-        if target != cfg:
+        if overrides:
             raise RunError(
                 f"the policy of {run_dir} does not run with {' '.join(overrides)} "
                 f"({first_line(err)}); to transfer across N, train with algo.net=attention "
@@ -581,8 +581,11 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     return trainer, target
 
 
-def _with_backend(cfg: RunConfig, backend: str) -> RunConfig:
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
+def _on_torch(cfg: RunConfig) -> RunConfig:
+    """``cfg`` on the batched env, uncompiled: for a trainer whose env is never stepped (any
+    config runs there, where mpe2 refuses some)."""
+    env = dataclasses.replace(cfg.env, backend="torch", compile=False)
+    return dataclasses.replace(cfg, env=env)
 
 
 def rollout_run(run_dir: Path, episodes: int, greedy: bool = True) -> Episodes:
@@ -600,11 +603,20 @@ def evaluate_run(
     trainer, cfg = _restored(run_dir, env_overrides)
     recorded, summary = evaluate(trainer, cfg, episodes, greedy, salt=0)
     paths.eval.mkdir(exist_ok=True)
+    path = eval_path(run_dir, episodes, greedy, env_overrides)
+    save_episodes(path.with_suffix(".npz"), recorded)
+    write_json(path, summary)
+    return summary
+
+
+def eval_path(
+    run_dir: Path, episodes: int, greedy: bool = True, env_overrides: list[str] | None = None
+) -> Path:
+    """Where ``evaluate_run`` writes its summary: ``eval/<greedy|sampled>_<episodes>[_<key>=<value>
+    ...].json`` (the episodes beside it, ``.npz``)."""
     name = f"{'greedy' if greedy else 'sampled'}_{episodes}"
     name += "".join(f"_{pair.replace(' ', '')}" for pair in sorted(env_overrides or []))
-    save_episodes(paths.eval / f"{name}.npz", recorded)
-    write_json(paths.eval / f"{name}.json", summary)
-    return summary
+    return RunPaths(run_dir).eval / f"{name}.json"
 
 
 def _checkpoint(paths: RunPaths, trainer: Trainer, cfg: RunConfig, stages: Stages) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from spreadlab.analysis.tables import TableError, render, stale, write_all
+from spreadlab.analysis.tables import TableError, render, short, stale, write_all
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = {
@@ -56,7 +56,7 @@ def test_a_region_is_rendered_with_its_source_line(tmp_path):
     assert "at commit 0123456 on 2026-12-17 (2 CPU cores, torch 2.13.0+cpu)." in text
     # The hand-computed row: 1,152 s is 19.2 min; no RSS recorded shows as "-".
     row = ("| N = 6 | fedcba9 | 4,000,000 | 19.2 min | 20 min | 3,465 | - | 0.372 / 0.793 "
-           "| 0.622 / 0.866 | 0.000 / 0.020 |")  # fmt: skip
+           "| 0.622 / 0.866 | - | 0.000 / 0.020 |")  # fmt: skip
     assert f"{row}\n<!-- /table -->\ny\n" in text
     assert stale(root) == [] and write_all(root) == []
 
@@ -70,6 +70,31 @@ def test_a_bad_region_is_named_and_nothing_is_written(tmp_path):
     assert (root / "docs" / "a.md").read_text() == good
     with pytest.raises(TableError, match=r"results/missing\.json: no such results file"):
         render("scaling-targets", "results/missing.json", root)
+    # A results file of another kind is refused, not drawn as an empty table.
+    with pytest.raises(TableError, match="no 'zero_shot' figures for table scaling-zero-shot"):
+        render("scaling-zero-shot", "results/t.json", root)
+
+
+@pytest.mark.parametrize(
+    "doc",
+    [
+        "<!-- table: scaling-targets results/t.json -->\nkeep me\n",  # never closed
+        "<!-- table: scaling-targets results/t.json -->\na\n<!-- table: scaling-targets "
+        "results/t.json -->\nb\n<!-- /table -->\n",  # a rewrite would swallow "a"
+        "text\n<!-- /table -->\n",
+    ],
+)
+def test_unmatched_markers_are_refused_before_anything_is_rewritten(tmp_path, doc):
+    root = repo(tmp_path, doc)
+    with pytest.raises(TableError, match=r"docs/a\.md"):
+        write_all(root)
+    with pytest.raises(TableError, match=r"docs/a\.md"):
+        stale(root)
+    assert (root / "docs" / "a.md").read_text() == doc
+
+
+def test_a_dirty_tree_keeps_its_mark():
+    assert short("0123456789abcdef+dirty") == "0123456+dirty" and short(None) == ""
 
 
 def test_the_script_checks_then_rewrites(tmp_path):

@@ -41,12 +41,20 @@ def source_line(data: dict[str, Any], source: str) -> str:
         )
         if part
     )
-    commit = str(data.get("commit") or "unknown")[:7]
+    commit = short(data.get("commit")) or "unknown"
     date = str(data.get("date") or "unknown")[:10]
     return (
         f"From `{source}`, written by `{data.get('command', '?')}` at commit {commit} on {date}"
         + (f" ({where})." if where else ".")
     )
+
+
+def short(commit: str | None) -> str:
+    """A commit as 7 hex digits, keeping the ``+dirty`` mark of an uncommitted tree."""
+    if not commit:
+        return ""
+    sha, plus, rest = str(commit).partition("+")
+    return sha[:7] + plus + rest
 
 
 def _pair(success: float, coverage: float) -> str:
@@ -63,7 +71,7 @@ def scaling_targets(data: dict[str, Any]) -> list[str]:
     ]
     for r in data.get("learning", []):
         rss = "-" if r.get("peak_rss_mb") is None else f"{r['peak_rss_mb']:,.0f} MB"
-        commit = str(r["commit"])[:7] if r.get("commit") else "-"
+        commit = short(r.get("commit")) or "-"
         lines.append(
             f"| {r['label']} | {commit} | {r['env_steps']:,} | {r['train_s'] / 60:.1f} min | "
             f"{r['limit_s'] / 60:.0f} min | {r['steps_per_s']:,.0f} | {rss} | "
@@ -118,11 +126,13 @@ def scaling_networks(data: dict[str, Any]) -> list[str]:
     return lines
 
 
-RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
-    "scaling-targets": scaling_targets,
-    "scaling-zero-shot": scaling_zero_shot,
-    "scaling-networks": scaling_networks,
+RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
+    "scaling-targets": ("learning", scaling_targets),
+    "scaling-zero-shot": ("zero_shot", scaling_zero_shot),
+    "scaling-networks": ("networks", scaling_networks),
 }
+"""Table name -> (the results file's key it needs, its renderer)."""
+OPEN, CLOSE = "<!-- table: ", "<!-- /table -->"
 
 
 class TableError(ValueError):
@@ -141,11 +151,38 @@ def render(name: str, source: str, root: Path) -> str:
         raise TableError(f"{source}: no such results file") from None
     except json.JSONDecodeError as err:
         raise TableError(f"{source}: not JSON ({err})") from None
-    return "\n".join([source_line(data, source), "", *RENDERERS[name](data)]) + "\n"
+    section, renderer = RENDERERS[name]
+    if not isinstance(data, dict) or not data.get(section):
+        raise TableError(f"{source}: no {section!r} figures for table {name}")
+    try:
+        lines = renderer(data)
+    except (KeyError, TypeError, ValueError) as err:
+        raise TableError(
+            f"{source}: a {section!r} row lacks or mistypes a figure ({err})"
+        ) from None
+    return "\n".join([source_line(data, source), "", *lines]) + "\n"
+
+
+def _check_markers(text: str, where: str) -> None:
+    """Every opening marker has its own closing one before the next opening (else a rewrite
+    could swallow the text between two tables)."""
+    depth = 0
+    for number, line in enumerate(text.splitlines(), start=1):
+        if line.startswith(OPEN):
+            if depth or not REGION.match(line + "\n" + CLOSE):
+                raise TableError(f"{where}:{number}: a table marker is not closed or malformed")
+            depth = 1
+        elif line == CLOSE:
+            if not depth:
+                raise TableError(f"{where}:{number}: {CLOSE} without its opening marker")
+            depth = 0
+    if depth:
+        raise TableError(f"{where}: the last table marker is not closed")
 
 
 def refreshed(text: str, root: Path, where: str = "") -> str:
     """``text`` with every region's body rendered again (a TableError names ``where``)."""
+    _check_markers(text, where)
 
     def one(match: re.Match[str]) -> str:
         try:
@@ -168,6 +205,8 @@ def stale(root: Path) -> list[str]:
     for doc in documents(root):
         text = doc.read_text()
         where = str(doc.relative_to(root))
+        if refreshed(text, root, where) == text:
+            continue
         for match in REGION.finditer(text):
             if match["body"] != render(match["name"], match["source"], root):
                 out.append(f"{where}: table {match['name']} ({match['source']})")

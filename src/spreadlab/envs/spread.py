@@ -547,6 +547,12 @@ class BatchedEnv:
         """The current observations ``[E, N, D]`` (those the last reset or step returned)."""
         raise NotImplementedError
 
+    @property
+    def state(self) -> SpreadState:
+        """Positions and velocities: ``agent_pos``, ``agent_vel`` ``[E, N, 2]``, ``landmark_pos``
+        ``[E, L, 2]``."""
+        raise NotImplementedError
+
     def global_state(self) -> Tensor:
         """What a centralized critic sees, ``[E, N * D]``: all observations concatenated (the
         same as mpe2's ``state()``)."""
