@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -243,7 +245,8 @@ LEARNING = {
         {"case": "n12", "label": "N = 12", "n_agents": 12, "train_s": 1500.0, "limit_s": 1800.0,
          "steps_per_s": 900.0, "peak_rss_mb": 800.0, "success": 0.4, "coverage": 0.85,
          "scripted_success": 0.5, "scripted_coverage": 0.91, "random_success": 0.0,
-         "random_coverage": 0.05},
+         "random_coverage": 0.05, "view": "6/5", "scripted_view_success": 0.45,
+         "scripted_view_coverage": 0.88},
         {"case": "n3", "label": "N = 3", "n_agents": 3, "train_s": 600.0, "limit_s": 600.0,
          "steps_per_s": 9000.0, "peak_rss_mb": None, "success": 0.9, "coverage": 0.95,
          "scripted_success": 0.91, "scripted_coverage": 0.95, "random_success": 0.0,
@@ -261,9 +264,13 @@ def test_learning_figures_put_the_learned_policy_beside_both_references():
     learning, zero_shot = plots.scaling(LEARNING)
     success, coverage = learning.panels
     names = [t.name for t in success.traces if t.legend]
-    assert names == ["learned", "scripted", "random"]
+    assert names == ["learned", "scripted", "scripted, same view", "random"]
     assert success.traces[0].x.tolist() == [3.0, 12.0]  # sorted by N
     assert success.traces[0].y.tolist() == [0.9, 0.4]
+    seen = success.traces[4].y  # the oracle with the policy's view: only where it was measured
+    assert math.isnan(seen[0]) and seen[1] == 0.45
+    zero_names = [t.name for t in zero_shot.panels[0].traces if t.legend]
+    assert zero_names == ["learned", "scripted", "random"]
     assert coverage.traces[2].y.tolist() == [0.95, 0.91]  # scripted's coverage, by N
     assert "N = 12 (N = 12): 25.0 min of 30 allowed, 900 env steps/s, peak RSS 800 MB" in (
         learning.caption

@@ -320,19 +320,27 @@ def _against_n(
     ns = np.array([r["n_agents"] for r in rows], dtype=float)
     traces = []
     for i, (prefix, name) in enumerate(series):
-        ys = np.array([r[f"{prefix}{key}"] for r in rows], dtype=float)
+        ys = np.array([r.get(f"{prefix}{key}", np.nan) for r in rows], dtype=float)
         traces.append(Trace("line", ns, ys, name, color(i), width=2.0))
         traces.append(Trace("scatter", ns, ys, name, color(i), legend=False))
     return Panel(traces, label, "agents N", label, ylim=(0.0, 1.0))
 
 
+def _series(rows: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """Learned, scripted, scripted with the policy's view (where measured), random."""
+    series = [("", "learned"), ("scripted_", "scripted")]
+    if any("scripted_view_success" in r for r in rows):
+        series.append(("scripted_view_", "scripted, same view"))
+    return [*series, ("random_", "random")]
+
+
 def _learning_figures(data: dict[str, Any]) -> list[FigureSpec]:
     """``scaling.json``'s learning targets and zero-shot scores: success and coverage against
     N, the learned policy beside the scripted oracle and random actions in the same world."""
-    series = [("", "learned"), ("scripted_", "scripted"), ("random_", "random")]
     specs = []
     learned = data.get("learning") or []
     if learned:
+        series = _series(learned)
         panels = [_against_n(learned, series, k, label) for k, label in METRICS_AGAINST_N]
         cases = "; ".join(
             f"N = {r['n_agents']} ({r['label']}): {r['train_s'] / 60:.1f} min of "
@@ -342,12 +350,14 @@ def _learning_figures(data: dict[str, Any]) -> list[FigureSpec]:
         )
         caption = (
             "Each target trained alone on this machine, greedy final evaluation over 1,000 "
-            "episodes; scripted and random in the same world (full view). " + cases + "."
+            "episodes; scripted and random in the same world (full view), and scripted with "
+            "the policy's own view where that is k-nearest. " + cases + "."
         )
         specs.append(FigureSpec("scaling_learning", "Learning against N", panels, cols=2,
                                 caption=caption))  # fmt: skip
     shots = data.get("zero_shot") or []
     if shots:
+        series = _series(shots)
         panels = [_against_n(shots, series, k, label) for k, label in METRICS_AGAINST_N]
         caption = (
             f"One policy (the {shots[0]['policy']} run's, a curriculum over N) evaluated "
