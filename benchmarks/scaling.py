@@ -280,6 +280,25 @@ def view_reference(out: Path, world: list[str], env_cfg: dict, refs: dict[str, d
     return "/".join("all" if v is None else str(v) for v in view)
 
 
+def stage_curve(run: Any) -> list[dict]:
+    """The greedy coverage of a run's training evaluations, stage by stage (N changes between
+    stages of a curriculum): at each stage's first and last evaluation, and its best."""
+    stages: list[dict] = []
+    default_n = int(run.config["env"]["n_agents"])
+    for row in run.rows:
+        if row.get("eval/coverage") is None:
+            continue
+        n, steps = int(row.get("train/n_agents", default_n)), int(row["train/env_steps"])
+        if not stages or stages[-1]["n_agents"] != n:
+            stages.append({"n_agents": n, "first_steps": steps, "coverage": []})
+        stages[-1]["last_steps"] = steps
+        stages[-1]["coverage"].append(float(row["eval/coverage"]))
+    return [{"n_agents": st["n_agents"], "first_steps": st["first_steps"],
+             "last_steps": st["last_steps"], "evaluations": len(st["coverage"]),
+             "first": st["coverage"][0], "best": max(st["coverage"]),
+             "last": st["coverage"][-1]} for st in stages]  # fmt: skip
+
+
 def flat(refs: dict[str, dict]) -> dict[str, float]:
     """``{"scripted": {"success": ...}}`` -> ``{"scripted_success": ...}`` (and coverage)."""
     return {f"{algo}_{k}": refs[algo][k] for algo in refs for k in ("success", "coverage")}
@@ -319,7 +338,7 @@ def learning(out: Path, cases: list[Case], steps_scale: float) -> Iterator[dict]
             "limit_s": case.limit_min * 60, "steps_per_s": run.env_steps / run.wall_clock_s,
             "peak_rss_mb": rss, "process_s": wall, "commit": git_commit() if wall else None,
             "success": measured["success"], "coverage": measured["coverage"],
-            "view": view,
+            "view": view, "stages": stage_curve(run),
             **flat(refs),
         }  # fmt: skip
         say(f"{case.label}: success {row['success']:.3f} / coverage {row['coverage']:.3f} in "

@@ -46,3 +46,28 @@ def test_no_results_file_is_a_one_line_error(tmp_path):
     assert done.returncode != 0
     assert done.stderr.strip().endswith("no such file (run the benchmark with --cases first)")
     assert done.stderr.count("\n") == 1
+
+
+def test_the_stage_curve_splits_the_training_evaluations_where_n_changes():
+    import importlib.util
+    from types import SimpleNamespace
+
+    spec = importlib.util.spec_from_file_location("scaling_bench", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rows = [
+        {"train/env_steps": 100, "train/n_agents": 6},  # no evaluation in this row
+        {"train/env_steps": 200, "train/n_agents": 6, "eval/coverage": 0.3},
+        {"train/env_steps": 300, "train/n_agents": 6, "eval/coverage": 0.5},
+        {"train/env_steps": 400, "train/n_agents": 12, "eval/coverage": 0.45},
+        {"train/env_steps": 500, "train/n_agents": 12, "eval/coverage": 0.48},
+        {"train/env_steps": 600, "train/n_agents": 12, "eval/coverage": 0.4},
+    ]
+    run = SimpleNamespace(config={"env": {"n_agents": 12}}, rows=rows)
+    assert bench.stage_curve(run) == [
+        {"n_agents": 6, "first_steps": 200, "last_steps": 300, "evaluations": 2, "first": 0.3,
+         "best": 0.5, "last": 0.5},
+        {"n_agents": 12, "first_steps": 400, "last_steps": 600, "evaluations": 3,
+         "first": 0.45, "best": 0.48, "last": 0.4},
+    ]  # fmt: skip

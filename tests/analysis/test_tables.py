@@ -93,6 +93,22 @@ def test_unmatched_markers_are_refused_before_anything_is_rewritten(tmp_path, do
     assert (root / "docs" / "a.md").read_text() == doc
 
 
+def test_the_stage_table_has_a_row_per_stage_of_each_case(tmp_path):
+    stages = [
+        {"n_agents": 6, "first_steps": 128_000, "last_steps": 384_000, "evaluations": 3,
+         "first": 0.2, "best": 0.495, "last": 0.495},
+        {"n_agents": 12, "first_steps": 512_000, "last_steps": 896_000, "evaluations": 4,
+         "first": 0.492, "best": 0.4921, "last": 0.425},
+    ]  # fmt: skip
+    data = {**RESULTS, "learning": [{**RESULTS["learning"][0], "stages": stages}]}
+    (tmp_path / "s.json").write_text(json.dumps(data))
+    body = render("scaling-stages", "s.json", tmp_path)
+    assert body.endswith(
+        "| N = 6 | 6 | 128,000 - 384,000 | 0.200 | 0.495 | 0.495 |\n"
+        "| N = 6 | 12 | 512,000 - 896,000 | 0.492 | 0.492 | 0.425 |\n"
+    )
+
+
 def test_a_dirty_tree_keeps_its_mark():
     assert short("0123456789abcdef+dirty") == "0123456+dirty" and short(None) == ""
 

@@ -82,6 +82,22 @@ def scaling_targets(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def scaling_stages(data: dict[str, Any]) -> list[str]:
+    """Each learning case's training evaluations, stage by stage (greedy coverage on the
+    training checks' episodes): at the stage's first and last evaluation, and its best."""
+    lines = [
+        "| case | N | evaluated from - to (env steps) | coverage: first | best | last |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in data.get("learning", []):
+        for st in r.get("stages", []):
+            lines.append(
+                f"| {r['label']} | {st['n_agents']} | {st['first_steps']:,} - "
+                f"{st['last_steps']:,} | {st['first']:.3f} | {st['best']:.3f} | {st['last']:.3f} |"
+            )
+    return lines
+
+
 def scaling_zero_shot(data: dict[str, Any]) -> list[str]:
     """One curriculum policy scored at every N of ``--zero-shot-agents`` (grown worlds)."""
     lines = [
@@ -128,6 +144,7 @@ def scaling_networks(data: dict[str, Any]) -> list[str]:
 
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-targets": ("learning", scaling_targets),
+    "scaling-stages": ("learning", scaling_stages),
     "scaling-zero-shot": ("zero_shot", scaling_zero_shot),
     "scaling-networks": ("networks", scaling_networks),
 }
