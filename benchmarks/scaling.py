@@ -339,6 +339,8 @@ def learning(out: Path, cases: list[Case], steps_scale: float) -> Iterator[dict]
             "peak_rss_mb": rss, "process_s": wall, "commit": git_commit() if wall else None,
             "success": measured["success"], "coverage": measured["coverage"],
             "view": view, "stages": stage_curve(run),
+            "failures": {k.split("/", 1)[1]: v for k, v in measured.items()
+                         if k.startswith("failure/")},
             **flat(refs),
         }  # fmt: skip
         say(f"{case.label}: success {row['success']:.3f} / coverage {row['coverage']:.3f} in "

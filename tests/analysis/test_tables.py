@@ -107,6 +107,11 @@ def test_the_stage_table_has_a_row_per_stage_of_each_case(tmp_path):
         "| N = 6 | 6 | 128,000 - 384,000 | 0.200 | 0.495 | 0.495 |\n"
         "| N = 6 | 12 | 512,000 - 896,000 | 0.492 | 0.492 | 0.425 |\n"
     )
+    failures = {"far": 0.544, "contention": 0.338, "indecision": 0.1175}
+    data["learning"][0]["failures"] = failures
+    (tmp_path / "s.json").write_text(json.dumps(data))
+    body = render("scaling-failures", "s.json", tmp_path)
+    assert body.endswith("| N = 6 | 0.372 | 0.54 | 0.34 | 0.12 |\n")
 
 
 def test_a_dirty_tree_keeps_its_mark():

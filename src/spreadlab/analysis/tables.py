@@ -98,6 +98,23 @@ def scaling_stages(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def scaling_failures(data: dict[str, Any]) -> list[str]:
+    """How each learning case's failed final evaluation episodes failed (docs/metrics.md
+    failure classes: shares of the failed episodes)."""
+    lines = [
+        "| case | success | far | contention | indecision |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in data.get("learning", []):
+        f = r.get("failures")
+        if f:
+            lines.append(
+                f"| {r['label']} | {r['success']:.3f} | {f.get('far', 0.0):.2f} | "
+                f"{f.get('contention', 0.0):.2f} | {f.get('indecision', 0.0):.2f} |"
+            )
+    return lines
+
+
 def scaling_zero_shot(data: dict[str, Any]) -> list[str]:
     """One curriculum policy scored at every N of ``--zero-shot-agents`` (grown worlds)."""
     lines = [
@@ -145,6 +162,7 @@ def scaling_networks(data: dict[str, Any]) -> list[str]:
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-targets": ("learning", scaling_targets),
     "scaling-stages": ("learning", scaling_stages),
+    "scaling-failures": ("learning", scaling_failures),
     "scaling-zero-shot": ("zero_shot", scaling_zero_shot),
     "scaling-networks": ("networks", scaling_networks),
 }
