@@ -12,7 +12,15 @@ from pathlib import Path
 import pytest
 
 from spreadlab.analysis.runs import Run
-from spreadlab.compare import FINAL_METRICS, TRAINING_METRICS, parse_algos, plan, reached, table
+from spreadlab.compare import (
+    FINAL_METRICS,
+    MPE2_METRICS,
+    TRAINING_METRICS,
+    parse_algos,
+    plan,
+    reached,
+    table,
+)
 from spreadlab.config import ConfigError
 
 TINY = ["env.compile=false", "train.eval_episodes=20", "train.final_eval_episodes=50"]
@@ -51,7 +59,7 @@ def test_table_aggregates_the_final_evaluations_over_seeds():
         fake_run([0.1], {"success": 0.6, "agent_return": -12.0}),
     ]
     stats = table({"ippo": runs})["ippo"]
-    assert set(stats) == {*FINAL_METRICS, *TRAINING_METRICS}
+    assert set(stats) == {*FINAL_METRICS, *MPE2_METRICS, *TRAINING_METRICS}
     assert stats["success"].mean == pytest.approx(0.7)
     assert stats["success"].std == pytest.approx(math.sqrt(0.02))  # sample std (ddof 1)
     assert stats["agent_return"].mean == pytest.approx(-11.0)

@@ -18,7 +18,7 @@ from spreadlab.reproduce import CLAIMS, _half_improvement_episodes, reproduce
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     messages: list[str] = []
-    reproduce(out, seeds=2, paper_steps=75, fast_steps=6400, say=messages.append)
+    reproduce(out, seeds=2, paper_steps=75, fast_steps=6400, say=messages.append, episodes=100)
     return out, messages
 
 
@@ -27,7 +27,7 @@ def test_every_seed_of_both_presets_is_a_finished_run(tiny):
     for name in ("paper-s0", "paper-s1", "fast-s0", "fast-s1"):
         run = load_run(out / name)
         assert run.status["status"] == "finished"
-        assert run.final_eval["episodes"] == 1000
+        assert run.final_eval["episodes"] == 100
     assert load_run(out / "paper-s0").env_steps == 75  # 3 episodes of 25 steps
     assert any("left plus the fast runs" in m for m in messages)  # an ETA once it can tell
 
@@ -46,7 +46,7 @@ def test_claims_are_computed_from_the_runs(tiny):
     assert on_mpe2["paper_preset"] == claims["success rate"]["paper_preset"]
     scored = [
         json.loads(
-            (out / f"fast-s{s}" / "eval" / "greedy_1000_env.backend=pettingzoo.json").read_text()
+            (out / f"fast-s{s}" / "eval" / "greedy_100_env.backend=pettingzoo.json").read_text()
         )
         for s in (0, 1)
     ]
@@ -98,7 +98,7 @@ def test_rerun_keeps_finished_runs(tiny, capsys):
     out, _ = tiny
     before = (out / "fast-s0" / "metrics.jsonl").read_text()
     assert main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75",
-                 "--fast-env-steps", "6400"]) == 0  # fmt: skip
+                 "--fast-env-steps", "6400", "--episodes", "100"]) == 0  # fmt: skip
     err = capsys.readouterr().err
     assert err.count("finished earlier, kept") == 4
     assert (out / "fast-s0" / "metrics.jsonl").read_text() == before

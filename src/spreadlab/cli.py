@@ -298,6 +298,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="budget of the fast preset (5,000,000: the whole protocol in about half an hour)",
     )
+    repro.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=1000,
+        help="episodes of each final evaluation and of its mpe2 score (1,000, as the claims "
+        "are stated; fewer for a quick check)",
+    )
     repro.set_defaults(handler=_reproduce)
 
     from spreadlab.compare import DEFAULT_ALGOS, DEFAULT_BUDGET, VARIANTS
@@ -482,7 +489,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     from spreadlab.reproduce import FAST_ENV_STEPS, reproduce
 
     fast = args.fast_env_steps or FAST_ENV_STEPS
-    page = reproduce(Path(args.out), args.seeds, args.paper_env_steps, fast, say=_say)
+    page = reproduce(
+        Path(args.out), args.seeds, args.paper_env_steps, fast, say=_say, episodes=args.episodes
+    )
     print(page)
     return 0
 

@@ -70,12 +70,18 @@ CLAIMS = (
 )  # fmt: skip
 
 
-def plan(seeds: int, paper_steps: int | None, fast_steps: int) -> list[RunConfig]:
+def plan(
+    seeds: int, paper_steps: int | None, fast_steps: int, episodes: int = 1000
+) -> list[RunConfig]:
     """The configs of every run, paper seeds first (they are quick)."""
     configs = []
     for preset in PRESETS:
         for seed in range(seeds):
-            overrides = [f"preset={preset}", f"seed={seed}"]
+            overrides = [
+                f"preset={preset}",
+                f"seed={seed}",
+                f"train.final_eval_episodes={episodes}",
+            ]
             if preset == "paper" and paper_steps is not None:
                 overrides.append(f"train.env_steps={paper_steps}")
             if preset == "fast":
@@ -178,9 +184,12 @@ def reproduce(
     paper_steps: int | None = None,
     fast_steps: int = FAST_ENV_STEPS,
     say: Callable[[str], None] = print,
+    episodes: int = 1000,
 ) -> Path:
-    """Train what is missing, then write ``out/report.html`` and ``out/claims.json``."""
-    configs = plan(seeds, paper_steps, fast_steps)
+    """Train what is missing, then write ``out/report.html`` and ``out/claims.json``.
+    ``episodes``: of each final evaluation (and of its mpe2 score); the claims are stated for
+    1,000, fewer are for quick checks."""
+    configs = plan(seeds, paper_steps, fast_steps, episodes)
     started = time.perf_counter()
     jobs = [Job(f"{c.preset} seed {c.seed}", c.preset, c, run_dir(out, c)) for c in configs]
     run_jobs(jobs, say)
