@@ -109,6 +109,16 @@ def test_scripted_plans_from_a_k_nearest_view_in_a_grown_world():
     assert done["coverage"] > 0.6, done  # random covers about 0.02 here
 
 
+@pytest.mark.parametrize("landmarks", [5, 3])
+def test_under_the_full_view_one_assignment_per_env_is_what_each_agent_solves(landmarks):
+    cfg = SpreadConfig(n_agents=5, n_landmarks=landmarks)
+    env = SpreadEnv(cfg, 64, seed=4, dtype="float64")
+    _, _, land, others = parse_observation(env.observations(), landmarks)
+    each = assigned_targets(land, others)
+    once = assigned_targets(land, others, shared=True)
+    torch.testing.assert_close(once, each)
+
+
 def test_the_lookahead_in_chunks_of_envs_plans_the_same_actions(monkeypatch):
     from spreadlab.algos import references
 

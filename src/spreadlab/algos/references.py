@@ -90,7 +90,9 @@ def parse_observation(
     return vel, pos, land, others
 
 
-def assigned_targets(land_rel: Tensor, others_rel: Tensor, index_order: bool = True) -> Tensor:
+def assigned_targets(
+    land_rel: Tensor, others_rel: Tensor, index_order: bool = True, shared: bool = False
+) -> Tensor:
     """Each agent's own landmark (relative to itself) ``[E, N, 2]``, from its own view.
 
     Agent i rebuilds everyone it sees relative to itself (0 for itself, ``others_rel`` for the
@@ -99,11 +101,25 @@ def assigned_targets(land_rel: Tensor, others_rel: Tensor, index_order: bool = T
     head for their nearest landmark. ``index_order``: ``others_rel`` holds every other agent in
     index order (the full view), so agent i takes row i and every agent solves the same problem;
     otherwise (a k-nearest view) it takes row 0 before its neighbours.
+
+    ``shared`` (the full view of both): every agent's problem is then the same one, since the
+    distances between agents and landmarks do not depend on who observes them, so it is solved
+    once per env from agent 0's view and each agent takes its own row (what each would compute,
+    up to float rounding; N times fewer assignments, which is what makes N = 100 affordable).
     """
     e, n = land_rel.shape[:2]
     rel = land_rel.detach().cpu().numpy().astype(np.float64)
     oth = others_rel.detach().cpu().numpy().astype(np.float64)
     target = np.zeros((e, n, 2))
+    if shared:
+        everyone = np.insert(oth[:, 0], 0, 0.0, axis=1)  # [E, N, 2], relative to agent 0
+        for env in range(e):
+            cost = np.linalg.norm(everyone[env, :, None, :] - rel[env, 0, None, :, :], axis=-1)
+            rows, cols = linear_sum_assignment(cost)
+            landmark = cost.argmin(axis=1)  # agents the matching leaves out: their nearest
+            landmark[rows] = cols
+            target[env] = rel[env, np.arange(n), landmark]
+        return torch.as_tensor(target, dtype=land_rel.dtype, device=land_rel.device)
     for i in range(n):
         row = i if index_order else 0
         # Everyone agent i sees, relative to it: [E, M + 1, 2], agent i at the origin.
@@ -212,12 +228,13 @@ class ReferenceTrainer:
         # Slots past the real count (k > L, or k > N - 1) are zero padding, not entities.
         real = (min(slots[0], env_cfg.num_landmarks), min(slots[1], env_cfg.n_agents - 1))
         index_order = env_cfg.num_agent_neighbors is None  # every other agent, by index
+        shared = env_cfg.view == (None, None)  # everyone sees everything: one problem per env
 
         @torch.no_grad()
         def act(obs: Tensor) -> tuple[Tensor, Tensor]:
             vel, _, land, others = parse_observation(obs, *slots)
             land, others = land[:, :, : real[0]], others[:, :, : real[1]]
-            target = assigned_targets(land, others, index_order)
+            target = assigned_targets(land, others, index_order, shared)
             actions = lookahead_actions(vel, target, others, weight, horizon)
             probs = torch.nn.functional.one_hot(actions, N_ACTIONS).to(obs.dtype)
             return actions, probs
