@@ -87,7 +87,8 @@ def test_half_improvement_is_counted_in_episodes(tmp_path):
 def test_rerun_with_other_budgets_is_refused_and_keeps_the_runs(tiny, capsys):
     out, _ = tiny
     before = (out / "fast-s0" / "metrics.jsonl").read_text()
-    code = main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75"])
+    code = main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75",
+                 "--episodes", "100"])  # fmt: skip
     assert code == 2
     err = capsys.readouterr().err
     assert "holds a run with other settings (train.env_steps)" in err
