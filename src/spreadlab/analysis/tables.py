@@ -220,13 +220,18 @@ def refreshed(text: str, root: Path, where: str = "") -> str:
     _check_markers(text, where)
 
     def one(match: re.Match[str]) -> str:
-        try:
-            body = render(match["name"], match["source"], root)
-        except TableError as err:
-            raise TableError(f"{where}: {err}" if where else str(err)) from None
+        body = _render_in(match, root, where)
         return f"<!-- table: {match['name']} {match['source']} -->\n{body}<!-- /table -->"
 
     return REGION.sub(one, text)
+
+
+def _render_in(match: re.Match[str], root: Path, where: str) -> str:
+    """``render`` for one region of the document ``where`` (named in any TableError)."""
+    try:
+        return render(match["name"], match["source"], root)
+    except TableError as err:
+        raise TableError(f"{where}: {err}" if where else str(err)) from None
 
 
 def documents(root: Path) -> list[Path]:
@@ -240,10 +245,9 @@ def stale(root: Path) -> list[str]:
     for doc in documents(root):
         text = doc.read_text()
         where = str(doc.relative_to(root))
-        if refreshed(text, root, where) == text:
-            continue
+        _check_markers(text, where)
         for match in REGION.finditer(text):
-            if match["body"] != render(match["name"], match["source"], root):
+            if match["body"] != _render_in(match, root, where):
                 out.append(f"{where}: table {match['name']} ({match['source']})")
     return out
 
