@@ -114,7 +114,7 @@ def assigned_targets(
     if shared:
         everyone = np.insert(oth[:, 0], 0, 0.0, axis=1)  # [E, N, 2], relative to agent 0
         for env in range(e):
-            cost = np.linalg.norm(everyone[env, :, None, :] - rel[env, 0, None, :, :], axis=-1)
+            cost = _distances(everyone[env], rel[env, 0])
             rows, cols = linear_sum_assignment(cost)
             landmark = cost.argmin(axis=1)  # agents the matching leaves out: their nearest
             landmark[rows] = cols
@@ -125,12 +125,17 @@ def assigned_targets(
         # Everyone agent i sees, relative to it: [E, M + 1, 2], agent i at the origin.
         everyone = np.insert(oth[:, i], row, 0.0, axis=1)
         for env in range(e):
-            cost = np.linalg.norm(everyone[env, :, None, :] - rel[env, i, None, :, :], axis=-1)
+            cost = _distances(everyone[env], rel[env, i])
             rows, cols = linear_sum_assignment(cost)
             mine = cols[rows == row]
             landmark = mine[0] if mine.size else int(np.argmin(cost[row]))
             target[env, i] = rel[env, i, landmark]
     return torch.as_tensor(target, dtype=land_rel.dtype, device=land_rel.device)
+
+
+def _distances(agents: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    """``[M, 2]`` agents and ``[L, 2]`` landmarks (relative to one observer) -> ``[M, L]``."""
+    return np.linalg.norm(agents[:, None, :] - landmarks[None, :, :], axis=-1)
 
 
 LOOKAHEAD_ELEMENTS = 1 << 25
