@@ -130,6 +130,29 @@ def test_the_lookahead_in_chunks_of_envs_plans_the_same_actions(monkeypatch):
     assert torch.equal(references.lookahead_actions(vel, target, others, 0.5, 2), whole)
 
 
+def test_only_agents_within_reach_are_scored_for_collisions_and_the_plan_is_the_same(monkeypatch):
+    from spreadlab.algos import references
+
+    # Reach at rest over 2 steps: 0.1 x (0 + 5 x 0.1 x 1) = 0.05, so touching needs < 0.35.
+    others = torch.tensor([[[[0.0, 0.36], [0.34, 0.0], [5.0, 5.0], [0.0, -0.2]]]])
+    near = references.within_reach(torch.zeros(1, 1, 2), others, 2)
+    assert near.tolist() == [[[False, True, False, True]]]
+    # A crowd in a grown world (N = 24): planning against the neighbours in reach only gives
+    # the actions that planning against all 23 others gives.
+    env = SpreadEnv(SpreadConfig(n_agents=24, scale_world=True), 200, seed=3, dtype="float64")
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(5):
+        env.step(torch.randint(0, 5, (200, 24), generator=gen))
+    vel, _, land, others = parse_observation(env.observations(), 24)
+    target = assigned_targets(land, others, shared=True)
+    near = references.within_reach(vel, others, 3)
+    assert 0 < near.sum(-1).float().mean() < 5  # a few neighbours in reach, not 23
+    pruned = references.lookahead_actions(vel, target, others, 0.5, 3)
+    everyone = lambda vel, others, horizon: torch.ones(others.shape[:3], dtype=torch.bool)  # noqa: E731
+    monkeypatch.setattr(references, "within_reach", everyone)
+    assert torch.equal(references.lookahead_actions(vel, target, others, 0.5, 3), pruned)
+
+
 def test_train_writes_an_ordinary_run_directory_for_a_reference(tmp_path, capsys):
     run = tmp_path / "scripted"
     args = ["train", "--run-dir", str(run), "algo=scripted", "algo.horizon=2",

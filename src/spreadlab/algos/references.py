@@ -162,18 +162,32 @@ def lookahead_actions(
     ``SENSITIVITY dt^2 / damping = 0.2``: an agent at rest can only stop on a 0.2 lattice, and a
     landmark within 0.1 of a lattice point is a matter of luck (about pi/4 per agent). Hovering
     off the lattice takes alternating kicks, which only a lookahead of several steps finds.
+
+    The collision penalty is scored only for the pairs of agents ``within_reach`` (the others add
+    exactly 0), so its cost follows the crowding, not N^2: at N = 100 in a grown world an agent
+    has a few neighbours in reach, not 99.
     """
     seqs = action_sequences(horizon, vel.dtype, vel.device)  # [S, H, 2]
     e, n = vel.shape[:2]
-    # Bound the [E, N, S, N-1, 2] collision term (GBs at E = 1,000, N = 100): envs in chunks.
-    chunk = max(1, LOOKAHEAD_ELEMENTS // (n * seqs.shape[0] * max(1, others_rel.shape[2]) * 2))
+    s = seqs.shape[0]
+    scored = weight > 0 and others_rel.shape[2] > 0
+    near = (
+        within_reach(vel, others_rel, horizon)
+        if scored
+        else others_rel.new_zeros(others_rel.shape[:3], dtype=torch.bool)
+    )
+    pairs = int(near.sum())  # one host sync per step (a reference, not a trainer)
+    # Bound the largest tensors ([E, N, S, 2] and the [pairs, S, 2] gaps): envs in chunks.
+    chunk = max(1, LOOKAHEAD_ELEMENTS // (n * s * 2 + pairs * s * 2 // e))
     if e > chunk:
         return torch.cat([
             lookahead_actions(vel[a : a + chunk], target_rel[a : a + chunk],
                               others_rel[a : a + chunk], weight, horizon)
             for a in range(0, e, chunk)
         ])  # fmt: skip
-    v = vel.unsqueeze(2).expand(*vel.shape[:2], seqs.shape[0], 2)  # [E, N, S, 2]
+    agent, other = near.reshape(e * n, -1).nonzero().unbind(1)  # the pairs, agent-major
+    other_rel = others_rel.reshape(e * n, -1, 2)[agent, other].unsqueeze(1)  # [P, 1, 2]
+    v = vel.unsqueeze(2).expand(e, n, s, 2)  # [E, N, S, 2]
     p = torch.zeros_like(v)
     cost = torch.zeros(v.shape[:3], dtype=vel.dtype, device=vel.device)  # [E, N, S]
     target = target_rel.unsqueeze(2)
@@ -181,13 +195,29 @@ def lookahead_actions(
         p = p + v * DT
         v = (1.0 - DAMPING) * v + SENSITIVITY * DT * seqs[:, k]
         cost = cost + (p - target).norm(dim=-1)
-        if weight > 0 and others_rel.shape[2] > 0:
-            gap = (p.unsqueeze(3) - others_rel.unsqueeze(2)).norm(dim=-1)  # [E, N, S, N-1]
-            cost = cost + weight * (2 * AGENT_SIZE - gap).clamp(min=0).sum(-1)
+        if pairs:
+            gap = (p.reshape(e * n, s, 2)[agent] - other_rel).norm(dim=-1)  # [P, S]
+            overlap = (2 * AGENT_SIZE - gap).clamp(min=0)
+            penalty = torch.zeros(e * n, s, dtype=vel.dtype, device=vel.device)
+            cost = cost + weight * penalty.index_add_(0, agent, overlap).reshape(e, n, s)
     # And where it would come to rest afterwards, so the plan does not trade the future away.
     cost = cost + ((p + v * (DT / DAMPING)) - target).norm(dim=-1)
     first = cost.argmin(-1) // N_ACTIONS ** (horizon - 1)  # the sequence's first action
     return first
+
+
+def within_reach(vel: Tensor, others_rel: Tensor, horizon: int) -> Tensor:
+    """Which other agents ``[E, N, M]`` (bool) could come within touching distance of each agent
+    over the next ``horizon`` predicted steps; the rest add exactly 0 to the collision penalty.
+
+    Under the lookahead's integrator every speed is at most ``|v| + k SENSITIVITY DT`` after k
+    kicks, so no predicted position is farther than ``DT (H |v| + SENSITIVITY DT H (H - 1) / 2)``
+    from the agent (its reach), and another agent farther than reach + 2 x 0.15 cannot overlap
+    it.
+    """
+    steps = horizon * vel.norm(dim=-1) + SENSITIVITY * DT * horizon * (horizon - 1) / 2
+    reach = DT * steps + 2 * AGENT_SIZE  # [E, N]
+    return others_rel.norm(dim=-1) < reach.unsqueeze(-1)
 
 
 class ReferenceTrainer:
