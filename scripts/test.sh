@@ -14,5 +14,7 @@ fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
-if [ "$#" -eq 0 ]; then set -- -m "not slow"; fi
+# One pytest-xdist worker per core (tests/conftest.py gives each one thread), a test file per
+# worker at a time (loadfile), so a module's fixture (the reproduce runs) is built once.
+if [ "$#" -eq 0 ]; then set -- -m "not slow" -n auto --dist loadfile; fi
 .venv/bin/python -m pytest "$@"

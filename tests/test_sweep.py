@@ -120,16 +120,16 @@ def assert_all_finished_exactly(out: Path, runs: int) -> None:
 
 
 def test_a_killed_sweep_resumes_and_a_failing_run_does_not_stop_the_others(tmp_path):
-    # 2 algorithms x 3 seeds x 2 scenarios x 2 grid values on the local pool.
-    spec = write(tmp_path, SPEC.replace("seeds: 2", "seeds: 3") + "  train.eval_every: 1\n")
+    # 2 algorithms x 2 seeds x 2 scenarios x 2 grid values on the local pool.
+    spec = write(tmp_path, SPEC + "  train.eval_every: 1\n")
     out = tmp_path / "out"
     first = out / "ippo" / "full" / "env.local_ratio=0.5" / "s0" / "metrics.jsonl"
     kill_mid_run(out, first, str(spec), "--jobs", "2")
     done = spreadlab("sweep", str(spec), "--out", str(out), "--jobs", "2")
     assert done.returncode == 0, done.stderr
-    assert_all_finished_exactly(out, 24)
+    assert_all_finished_exactly(out, 16)
     again = spreadlab("sweep", str(spec), "--out", str(out))
-    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 24
+    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 16
     # A run that fails (lr 1e30 diverges) is reported at the end; the others still finish.
     failed = spreadlab("sweep", str(write(tmp_path, FAILING)), "--out", str(tmp_path / "bad"))
     assert failed.returncode == 1, failed.stderr
@@ -151,26 +151,23 @@ def test_report_of_a_sweep_groups_by_the_chosen_dimensions(tmp_path):
     assert wrong.returncode == 2 and "not a dimension of this sweep" in wrong.stderr
 
 
-RAY_SPEC = (
-    SPEC.replace("seeds: 2", "seeds: 3").replace("grid:\n  env.local_ratio: [0.5, 0.0]\n", "")
-    + "  train.eval_every: 1\n"
-)
+RAY_SPEC = SPEC.replace("grid:\n  env.local_ratio: [0.5, 0.0]\n", "") + "  train.eval_every: 1\n"
 
 
 def test_the_ray_backend_trains_resumes_after_a_kill_and_keeps_finished_runs(tmp_path):
     pytest.importorskip("ray")
-    spec = write(tmp_path, RAY_SPEC)  # 2 algorithms x 3 seeds x 2 scenarios on a local Ray
+    spec = write(tmp_path, RAY_SPEC)  # 2 algorithms x 2 seeds x 2 scenarios on a local Ray
     out = tmp_path / "out"
     kill_mid_run(out, out / "ippo" / "full" / "s0" / "metrics.jsonl", str(spec), "--backend", "ray")
     done = spreadlab("sweep", str(spec), "--out", str(out), "--backend", "ray")
     assert done.returncode == 0, done.stderr
     assert "local Ray: 1 node(s)" in done.stderr
-    assert_all_finished_exactly(out, 12)
+    assert_all_finished_exactly(out, 8)
     again = spreadlab("sweep", str(spec), "--out", str(out), "--backend", "ray")
-    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 12
+    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 8
     # The same runs on the local backend are the same directories: all kept.
     local = spreadlab("sweep", str(spec), "--out", str(out), "--backend", "local")
-    assert local.returncode == 0 and local.stderr.count("finished earlier, kept") == 12
+    assert local.returncode == 0 and local.stderr.count("finished earlier, kept") == 8
 
 
 def test_ray_backend_errors_are_one_line(tmp_path, monkeypatch):

@@ -84,7 +84,13 @@ def test_collection_refuses_envs_that_are_not_at_the_start_of_an_episode():
     assert trainer.replay.size == 0  # nothing of the broken episodes was stored
 
 
-@pytest.mark.parametrize(("algo", "n_agents"), [("iql", 1), ("vdn", 2), ("qmix", 2)])
+# IQL runs by default (the Q-learning machinery the mixers share; the mixers have their own
+# tests above); the N = 2 learners take minutes on 2 cores, so they run with -m slow.
+@pytest.mark.parametrize(
+    ("algo", "n_agents"),
+    [("iql", 1), pytest.param("vdn", 2, marks=pytest.mark.slow),
+     pytest.param("qmix", 2, marks=pytest.mark.slow)],
+)  # fmt: skip
 def test_q_learners_beat_random(algo, n_agents):
     env_cfg = SpreadConfig(n_agents=n_agents)
     cfg = ALGOS[algo].config(num_envs=32, learning_starts=64)
