@@ -57,26 +57,14 @@ import torch
 from spreadlab.analysis.runs import load_runs
 from spreadlab.analysis.tables import scaling_targets, scaling_zero_shot, source_line
 from spreadlab.bench import bench_spread_env
+from spreadlab.common.provenance import git_commit, provenance
 from spreadlab.envs.spread import SpreadConfig
-from spreadlab.jobs import cpu_count
 from spreadlab.sweep import SweepSpec, run_sweep
 from spreadlab.training import evaluate_run
 
 ALGOS = ("ippo", "mappo")
 EVAL_EPISODES = 1000
 WORKER_RUNS, WORKER_BUDGET = 4, 150_000
-
-
-def git_commit() -> str | None:
-    """The checked-out commit (with ``+dirty`` for uncommitted changes), or None outside git."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()  # fmt: skip
-        status = ["git", "status", "--porcelain", "--untracked-files=no"]
-        dirty = subprocess.run(status, capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return head + ("+dirty" if dirty else "")
 
 
 def say(message: str) -> None:
@@ -442,11 +430,7 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scaling.json"
     data = json.loads(path.read_text()) if path.is_file() else {}
-    data["command"] = " ".join(["python", *sys.argv])
-    data["commit"] = git_commit()
-    data["date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    data["machine"] = {"cpus": cpu_count(), "torch_threads": torch.get_num_threads(),
-                       "torch": torch.__version__}  # fmt: skip
+    data.update(provenance())
 
     def save() -> None:
         path.write_text(json.dumps(data, indent=2) + "\n")

@@ -345,6 +345,56 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="env/train/log settings")
     comp.set_defaults(handler=_compare)
 
+    from spreadlab import tune
+
+    tun = commands.add_parser(
+        "tune",
+        help="the same hyperparameter search for any learner: its settings for a fair comparison",
+        description="Train CONFIGS points of ALGO's search space (its defaults first, then points "
+        "drawn at random without repeats; the same draw every time) on each selection seed for "
+        "--budget env steps, into OUT/c<k>/s<seed>, and write OUT/tune.json: every point's "
+        "settings, mean final greedy success and coverage over the seeds, and the chosen point "
+        "(highest success, then coverage). The selection seeds default to 100 and 101, which "
+        "'spreadlab compare' (seeds 0..4) never uses. Finished runs are kept and interrupted ones "
+        "resumed; a point whose run fails scores nothing and the others go on. KEY=VALUE settings "
+        "(env.*, train.*, log.*) apply to every run.",
+    )
+    tun.add_argument("algo", metavar="ALGO", help=f"the learner ({', '.join(tune.SPACES)})")
+    tun.add_argument(
+        "--configs",
+        type=_positive_int,
+        default=tune.DEFAULT_CONFIGS,
+        help=f"points of the search space, the defaults included ({tune.DEFAULT_CONFIGS})",
+    )
+    tun.add_argument(
+        "--seeds",
+        type=_int_list,
+        default=list(tune.DEFAULT_SEEDS),
+        help=f"selection seeds, separated by commas ({','.join(map(str, tune.DEFAULT_SEEDS))})",
+    )
+    tun.add_argument(
+        "--budget",
+        type=_positive_int,
+        default=tune.DEFAULT_BUDGET,
+        help=f"env steps per run ({tune.DEFAULT_BUDGET:,})",
+    )
+    tun.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=tune.DEFAULT_EPISODES,
+        help=f"greedy episodes of each run's final evaluation ({tune.DEFAULT_EPISODES})",
+    )
+    tun.add_argument("--out", help="folder (default: runs/tune/ALGO)")
+    tun.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="runs trained at once, each on its share of the CPU threads (1)",
+    )
+    tun.add_argument("--json", action="store_true", help="print OUT/tune.json on stdout")
+    tun.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="env/train/log settings")
+    tun.set_defaults(handler=_tune)
+
     sweep = commands.add_parser(
         "sweep",
         help="a grid of algorithms x seeds x scenarios x settings, as ordinary run directories",
@@ -511,6 +561,32 @@ def _compare(args: argparse.Namespace) -> int:
     else:
         print("\n".join(summary_lines(result)))
         print(page)
+    return 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spreadlab.rundir import to_json
+    from spreadlab.tune import tune
+
+    out = Path(args.out) if args.out else Path("runs") / "tune" / args.algo
+    result = tune(out, args.algo, args.configs, tuple(args.seeds), args.budget, args.episodes,
+                  args.overrides, args.jobs, say=_say)  # fmt: skip
+    if args.json:
+        print(to_json(result))
+    else:
+        for row in result["points"]:
+            settings = " ".join(f"{k}={v}" for k, v in row["settings"].items()) or "(defaults)"
+            mark = "*" if row["point"] == result["chosen"] else " "
+            print(f"{mark} {row['point']:<4} success {row['success']:.3f}  coverage "
+                  f"{row['coverage']:.3f}  {settings}")  # fmt: skip
+        print(out / "tune.json")
+    if result["failures"]:
+        print(f"{len(result['failures'])} run(s) failed:", file=sys.stderr)
+        for line in result["failures"]:
+            print(f"  {line}", file=sys.stderr)
+        return EXIT_FAILURE
     return 0
 
 

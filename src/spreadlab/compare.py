@@ -107,26 +107,36 @@ def parse_algos(text: str) -> list[str]:
 
 def plan(out: Path, algos: list[str], seeds: int, budget: int, overrides: list[str]) -> list[Job]:
     """The runs: every algorithm x seeds 0..seeds-1, with the same env and budget."""
-    for pair in overrides:
-        key = pair.partition("=")[0].strip()
-        if not key.startswith(("env.", "train.", "log.")) or key == "train.env_steps":
-            raise ConfigError(
-                f"{key}: compare takes env.*, train.* and log.* settings (the same for every "
-                "algorithm); the budget is --budget and seeds are --seeds"
-            )
+    check_overrides(overrides, "compare")
     jobs = []
     for name in algos:
         algo, extra, _ = VARIANTS.get(name, (name, (), ""))
         for seed in range(seeds):
             args = [f"algo={algo}", *extra, f"seed={seed}", f"train.env_steps={budget}"]
-            cfg = resolve({}, [*args, *overrides])
-            if not any(o.partition("=")[0].strip() == "train.eval_every" for o in overrides):
-                every = max(1, round(EVAL_EVERY_STEPS / steps_per_iteration(cfg)))
-                cfg = dataclasses.replace(
-                    cfg, train=dataclasses.replace(cfg.train, eval_every=every)
-                )
+            cfg = eval_cadence(resolve({}, [*args, *overrides]), overrides)
             jobs.append(Job(f"{name} seed {seed}", name, cfg, out / name / f"s{seed}"))
     return jobs
+
+
+def check_overrides(overrides: list[str], command: str) -> None:
+    """``compare`` and ``tune`` take env.*, train.* and log.* settings, the same for every run;
+    the budget and seeds are their own options."""
+    for pair in overrides:
+        key = pair.partition("=")[0].strip()
+        if not key.startswith(("env.", "train.", "log.")) or key == "train.env_steps":
+            raise ConfigError(
+                f"{key}: {command} takes env.*, train.* and log.* settings (the same for every "
+                "run); the budget is --budget and seeds are --seeds"
+            )
+
+
+def eval_cadence(cfg: RunConfig, overrides: list[str]) -> RunConfig:
+    """A greedy evaluation about every ``EVAL_EVERY_STEPS`` env steps (for the learning curves
+    and the time to a success level), unless ``overrides`` set ``train.eval_every``."""
+    if any(o.partition("=")[0].strip() == "train.eval_every" for o in overrides):
+        return cfg
+    every = max(1, round(EVAL_EVERY_STEPS / steps_per_iteration(cfg)))
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_every=every))
 
 
 def steps_per_iteration(cfg: RunConfig) -> int:

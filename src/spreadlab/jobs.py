@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from spreadlab.common.errors import first_line
+from spreadlab.common.provenance import cpu_count
 from spreadlab.config import ConfigError, RunConfig, load_saved, resolve, same_run_changes
 from spreadlab.rundir import RunDirError, RunPaths, read_status, write_status
 from spreadlab.training import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunError, train_run
@@ -185,14 +186,6 @@ def _failure(label: str, job: Job, err: Exception) -> str:
     if isinstance(err, RunDirError):  # a RunError, or a directory in use: its own one line
         return str(err)
     return f"{label} crashed ({first_line(err)}); see {job.run_dir}/status.json"
-
-
-def cpu_count() -> int:
-    """CPUs this process may use (its affinity, e.g. a container's share), not the machine's."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def _parallel(

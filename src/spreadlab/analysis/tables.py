@@ -159,12 +159,52 @@ def scaling_networks(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def matched_in_view(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/matched_in_view.py``: the share of agent-steps whose landmark in the
+    least-total-distance matching is outside the agent's k nearest, per N and policy."""
+    lines = [
+        "| N (scale_world) | played by | outside the k nearest: first step | middle | last "
+        "| episode mean | mean rank of the matched landmark |",
+        "|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in data["matched"]:
+        lines.append(
+            f"| {r['n_agents']} | {r['policy']} (k = {r['k']}) | {r['outside_first']:.3f} | "
+            f"{r['outside_middle']:.3f} | {r['outside_last']:.3f} | {r['outside_mean']:.3f} | "
+            f"{r['mean_rank']:.2f} |"
+        )
+    return lines
+
+
+def tune_points(data: dict[str, Any]) -> list[str]:
+    """``spreadlab tune``'s search: every point's settings (what differs from the defaults),
+    its mean final greedy success and coverage over the selection seeds and its training env
+    steps/s; the chosen point in bold, a failed one "failed"."""
+    seeds = ", ".join(str(s) for s in data["seeds"])
+    lines = [
+        f"| point | settings | success (seeds {seeds}) | coverage | env steps/s |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for r in data["points"]:
+        settings = ", ".join(f"`{k}={v}`" for k, v in r["settings"].items()) or "the defaults"
+        if r["success"] is None:  # a run of the point failed (NaN, saved as null)
+            figures = "failed | - | -"
+        else:
+            figures = (f"{r['success']:.3f} | {r['coverage']:.3f} | "
+                       f"{r['env_steps_per_s']:,.0f}")  # fmt: skip
+        name = f"**{r['point']}**" if r["point"] == data.get("chosen") else r["point"]
+        lines.append(f"| {name} | {settings} | {figures} |")
+    return lines
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-targets": ("learning", scaling_targets),
     "scaling-stages": ("learning", scaling_stages),
     "scaling-failures": ("learning", scaling_failures),
     "scaling-zero-shot": ("zero_shot", scaling_zero_shot),
     "scaling-networks": ("networks", scaling_networks),
+    "matched-in-view": ("matched", matched_in_view),
+    "tune": ("points", tune_points),
 }
 """Table name -> (the results file's key it needs, its renderer)."""
 OPEN, CLOSE = "<!-- table: ", "<!-- /table -->"

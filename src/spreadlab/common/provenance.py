@@ -1,0 +1,72 @@
+"""Where a measured figure comes from: the command line, the commit, the date and the machine,
+written beside the figures in every results file (``docs/`` tables name them)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+SOURCE = Path(__file__).resolve().parents[3]
+"""The checkout spreadlab runs from (a git repository for an editable install)."""
+
+
+def git_commit(where: Path = SOURCE) -> str | None:
+    """The commit checked out at ``where`` (with ``+dirty`` for uncommitted changes to tracked
+    files), or None outside a git checkout."""
+    try:
+        head = _git(where, "rev-parse", "HEAD")
+        dirty = _git(where, "status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def _git(where: Path, *args: str) -> str:
+    done = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True,
+                          check=True)  # fmt: skip
+    return done.stdout.strip()
+
+
+def cpu_count() -> int:
+    """CPUs this process may use (its affinity, e.g. a container's share), not the machine's."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def machine(device: str = "cpu") -> dict[str, Any]:
+    """CPU count (the cores this process may use), torch threads and version, the device."""
+    return {
+        "cpus": cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "device": device,
+        "platform": platform.machine(),
+    }
+
+
+def command_line(argv: list[str] | None = None) -> str:
+    """The command as a user would type it: ``spreadlab tune qmix ...`` (also when run as
+    ``python -m spreadlab.cli``), ``python benchmarks/scaling.py ...`` for a script."""
+    args = list(sys.argv if argv is None else argv) or ["python"]
+    program = Path(args[0]).name
+    if program in ("spreadlab", "cli.py", "__main__.py"):
+        head = ["spreadlab"]
+    else:
+        head = ["python", args[0]] if program.endswith(".py") else [args[0]]
+    return " ".join([*head, *args[1:]])
+
+
+def provenance(argv: list[str] | None = None, device: str = "cpu") -> dict[str, Any]:
+    """``command``, ``commit``, ``date`` and ``machine`` of a results file; ``argv``: the
+    command as typed (default: this process's, program first)."""
+    return {"command": command_line(argv), "commit": git_commit(),
+            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(device)}  # fmt: skip

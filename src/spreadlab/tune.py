@@ -1,0 +1,195 @@
+"""``spreadlab tune ALGO``: the same search for every learner, so that a comparison of
+algorithms is not a comparison of how much each was tuned.
+
+Every algorithm gets the same budget: ``configs`` points of its own search space (``SPACES``:
+each key's candidate values, the algorithm's default among them), the first being its defaults
+and the others drawn at random without repeats, each trained on the same selection ``seeds``
+for the same env steps. The seeds are not the comparison's (``spreadlab compare`` uses 0..4;
+tuning uses 100 and up), so the settings are chosen on seeds the final figures never see. The
+chosen point is the one of highest mean final greedy success over the seeds, coverage breaking
+ties (a diverged run scores nothing). Each point's runs are ordinary run directories
+``OUT/c<k>/s<seed>``, kept when finished and resumed when stopped, and ``OUT/tune.json`` (a
+results file: every point's settings and scores, the chosen one, the command, commit, date and
+machine) is what docs/algorithms.md's tuning tables are generated from.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spreadlab.algos import ALGOS
+from spreadlab.analysis.runs import load_run
+from spreadlab.common.provenance import provenance
+from spreadlab.compare import check_overrides, eval_cadence
+from spreadlab.config import ConfigError, resolve
+from spreadlab.jobs import Job, run_jobs
+from spreadlab.rundir import write_json
+
+_PPO: dict[str, tuple[Any, ...]] = {
+    "lr": (3e-4, 1e-3, 2e-3),
+    "num_envs": (128, 256, 512),
+    "epochs": (5, 10, 15),
+    "minibatches": (2, 4, 8),
+    "clip": (0.1, 0.2, 0.3),
+    "entropy_coef": (0.0, 0.01, 0.03),
+    "gae_lambda": (0.9, 0.95, 0.98),
+    "hidden": (64, 128),
+}
+_Q: dict[str, tuple[Any, ...]] = {
+    "lr": (2.5e-4, 5e-4, 1e-3),
+    "batch_size": (256, 512, 1024),
+    "updates_per_iteration": (4, 8, 16),
+    "target_tau": (0.001, 0.005, 0.01, 0.05),
+    "epsilon_fraction": (0.1, 0.3, 0.5),
+    "n_step": (1, 3, 5),
+    "buffer_episodes": (1000, 4000, 10000),
+    "hidden": (64, 128),
+}
+SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
+    "ippo": _PPO,
+    "mappo": _PPO,
+    "iql": _Q,
+    "vdn": _Q,
+    "qmix": {**_Q, "mixing_embed": (32, 64)},
+    "maddpg": {
+        "actor_lr": (1e-4, 5e-4, 1e-3),
+        "critic_lr": (5e-4, 1e-3, 3e-3),
+        "batch_size": (256, 512, 1024),
+        "updates_per_iteration": (4, 8, 16),
+        "target_tau": (0.005, 0.01, 0.05),
+        "temperature": (0.5, 1.0, 2.0),
+        "n_step": (1, 3, 5),
+        "hidden": (64, 128),
+    },
+}
+"""Each learner's search space: ``algo.*`` keys and their candidate values (learning rates,
+batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
+PPO's epochs, minibatches, clip and entropy bonus), each holding the algorithm's default."""
+DEFAULT_CONFIGS = 8
+DEFAULT_SEEDS = (100, 101)
+DEFAULT_BUDGET = 2_000_000
+DEFAULT_EPISODES = 500
+SAMPLE_SEED = 0
+"""The draw of points is fixed: the same command always searches the same points."""
+
+
+def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[str, Any]]:
+    """``count`` distinct points of ``algo``'s space: its defaults first (``{}``), then points
+    drawn uniformly without repeats (fewer if the space holds fewer)."""
+    if algo not in SPACES:
+        raise ConfigError(f"tune: no search space for {algo!r} (tunable: {', '.join(SPACES)})")
+    if count < 1:
+        raise ConfigError(f"--configs must be >= 1, got {count}")
+    space = SPACES[algo]
+    defaults = ALGOS[algo].config()
+    default = tuple(getattr(defaults, key) for key in space)
+    grid = [p for p in itertools.product(*space.values()) if p != default]
+    rng = np.random.default_rng(seed)
+    drawn = rng.choice(len(grid), size=min(count - 1, len(grid)), replace=False)
+    return [{}] + [dict(zip(space, grid[i], strict=True)) for i in sorted(drawn)]
+
+
+def plan(
+    out: Path,
+    algo: str,
+    points: list[dict[str, Any]],
+    seeds: tuple[int, ...],
+    budget: int,
+    episodes: int,
+    overrides: list[str],
+) -> list[Job]:
+    """One run per point and seed: ``OUT/c<k>/s<seed>``."""
+    check_overrides(overrides, "tune")
+    jobs = []
+    for k, point in enumerate(points):
+        settings = [f"algo.{key}={value}" for key, value in point.items()]
+        for seed in seeds:
+            args = [f"algo={algo}", f"seed={seed}", f"train.env_steps={budget}",
+                    f"train.final_eval_episodes={episodes}", *settings, *overrides]  # fmt: skip
+            try:
+                cfg = eval_cadence(resolve({}, args), overrides)
+            except ConfigError as err:
+                raise ConfigError(f"tune {algo} point c{k}: {err}") from None
+            jobs.append(
+                Job(f"{algo} c{k} seed {seed}", f"{algo} c{k}", cfg, out / f"c{k}" / f"s{seed}")
+            )
+    return jobs
+
+
+def score(run_dir: Path) -> dict[str, float]:
+    """A finished run's final greedy success and coverage, env steps/s; NaN for a failed one."""
+    try:
+        run = load_run(run_dir)
+    except (OSError, ValueError):
+        run = None
+    if run is None or run.status.get("status") != "finished":
+        return {"success": math.nan, "coverage": math.nan, "env_steps_per_s": math.nan}
+    clock = run.wall_clock_s
+    return {
+        "success": float(run.final_eval.get("success", math.nan)),
+        "coverage": float(run.final_eval.get("coverage", math.nan)),
+        "env_steps_per_s": run.env_steps / clock if clock > 0 else math.nan,
+    }
+
+
+def _mean(values: list[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if len(finite) == len(values) and finite else math.nan
+
+
+def tune(
+    out: Path,
+    algo: str,
+    configs: int = DEFAULT_CONFIGS,
+    seeds: tuple[int, ...] = DEFAULT_SEEDS,
+    budget: int = DEFAULT_BUDGET,
+    episodes: int = DEFAULT_EPISODES,
+    overrides: list[str] | None = None,
+    workers: int = 1,
+    say: Callable[[str], None] = print,
+    argv: list[str] | None = None,
+) -> dict[str, Any]:
+    """Train what is missing, then write and return ``OUT/tune.json``."""
+    if budget < 1 or workers < 1 or episodes < 1 or not seeds:
+        raise ConfigError("--budget, --jobs, --episodes and --seeds must be >= 1")
+    points = sample_points(algo, configs)
+    jobs = plan(out, algo, points, seeds, budget, episodes, overrides or [])
+    started = time.perf_counter()
+    failures = run_jobs(jobs, say, workers, keep_going=True)
+    rows: list[dict[str, Any]] = []
+    for k, point in enumerate(points):
+        scores = [score(out / f"c{k}" / f"s{seed}") for seed in seeds]
+        rows.append({
+            "point": f"c{k}", "settings": point,
+            "success": _mean([s["success"] for s in scores]),
+            "coverage": _mean([s["coverage"] for s in scores]),
+            "env_steps_per_s": _mean([s["env_steps_per_s"] for s in scores]),
+            "per_seed": dict(zip((str(s) for s in seeds), scores, strict=True)),
+        })  # fmt: skip
+    ranked = [r for r in rows if math.isfinite(r["success"])]
+    best = max(ranked, key=lambda r: (r["success"], r["coverage"])) if ranked else None
+    result = {
+        "algo": algo,
+        "space": {key: list(values) for key, values in SPACES[algo].items()},
+        "defaults": {key: getattr(ALGOS[algo].config(), key) for key in SPACES[algo]},
+        "configs": configs, "seeds": list(seeds), "budget": budget, "episodes": episodes,
+        "overrides": list(overrides or []), "points": rows,
+        "chosen": None if best is None else best["point"],
+        "chosen_settings": None if best is None else best["settings"],
+        "failures": failures,
+        **provenance(argv),
+    }  # fmt: skip
+    write_json(out / "tune.json", result)
+    if best is not None:
+        gain = best["success"] - rows[0]["success"]
+        say(f"tune {algo}: chose {best['point']} (success {best['success']:.3f}, coverage "
+            f"{best['coverage']:.3f}; the defaults {rows[0]['success']:.3f}, {gain:+.3f}) in "
+            f"{(time.perf_counter() - started) / 60:.1f} min")  # fmt: skip
+    return result

@@ -1,0 +1,106 @@
+"""spreadlab tune: the same search for every learner, on seeds the comparison never uses."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from spreadlab import tune
+from spreadlab.algos import ALGOS
+from spreadlab.config import ConfigError
+
+TINY = ["env.compile=false", "train.eval_episodes=10"]
+
+
+def spreadlab(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "spreadlab.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+
+
+@pytest.mark.parametrize("algo", list(tune.SPACES))
+def test_every_space_holds_its_defaults_and_every_point_is_a_valid_run(algo, tmp_path):
+    defaults = ALGOS[algo].config()
+    for key, values in tune.SPACES[algo].items():
+        assert getattr(defaults, key) in values, key  # a key of the algorithm, default included
+    points = tune.sample_points(algo, 8)
+    assert points[0] == {} and len(points) == 8
+    drawn = [tuple(p.values()) for p in points[1:]]
+    assert len(set(drawn)) == 7  # no point twice
+    default = tuple(getattr(defaults, key) for key in tune.SPACES[algo])
+    assert default not in drawn  # the defaults are point c0 only
+    assert tune.sample_points(algo, 8) == points  # the same draw every time
+    jobs = tune.plan(tmp_path, algo, points, (100, 101), 6400, 20, [])  # every point resolves
+    assert [j.run_dir.relative_to(tmp_path).as_posix() for j in jobs[:3]] == [
+        "c0/s100", "c0/s101", "c1/s100"]  # fmt: skip
+    assert {j.cfg.seed for j in jobs} == {100, 101}
+    assert {j.cfg.train.final_eval_episodes for j in jobs} == {20}
+
+
+def test_a_space_smaller_than_the_count_gives_every_point_once(monkeypatch):
+    monkeypatch.setitem(tune.SPACES, "ippo", {"lr": (3e-4, 1e-3, 2e-3)})
+    points = tune.sample_points("ippo", 10)
+    assert points == [{}, {"lr": 3e-4}, {"lr": 2e-3}]
+
+
+def test_tune_chooses_by_success_and_a_failing_point_scores_nothing(tmp_path, monkeypatch):
+    # Two points: the defaults, and lr 1e30 (diverges: the run fails as non-finite).
+    monkeypatch.setitem(tune.SPACES, "ippo", {"lr": (1e-3, 1e30)})
+    messages: list[str] = []
+    result = tune.tune(tmp_path, "ippo", 2, (100,), 3200, 20, TINY, say=messages.append)
+    c0, c1 = result["points"]
+    assert c1["settings"] == {"lr": 1e30} and math.isnan(c1["success"])
+    assert result["chosen"] == "c0" and result["chosen_settings"] == {}
+    assert len(result["failures"]) == 1 and "non-finite" in result["failures"][0]
+    saved = json.loads((tmp_path / "tune.json").read_text())
+    assert saved["chosen"] == "c0" and saved["budget"] == 3200 and saved["seeds"] == [100]
+    for key in ("command", "commit", "date", "machine"):
+        assert key in saved  # a results file says where its figures come from
+    assert math.isfinite(c0["success"]) and c0["per_seed"]["100"]["coverage"] >= 0
+
+
+def test_tune_end_to_end_writes_its_results_and_a_rerun_trains_nothing(tmp_path):
+    out = tmp_path / "tune"
+    args = ["tune", "iql", "--configs", "2", "--seeds", "100,101", "--budget", "1600",
+            "--episodes", "20", "--out", str(out), "--json", *TINY]  # fmt: skip
+    done = spreadlab(*args)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert [p["point"] for p in result["points"]] == ["c0", "c1"]
+    assert result["chosen"] in ("c0", "c1") and result["command"].startswith("spreadlab tune iql")
+    for point in ("c0", "c1"):
+        for seed in ("s100", "s101"):
+            final = json.loads((out / point / seed / "eval" / "final_greedy.json").read_text())
+            assert final["episodes"] == 20
+    again = spreadlab(*args)
+    assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 4
+    assert json.loads(again.stdout)["points"] == result["points"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["random"], "no search space for 'random'"),
+        (["ippo", "algo.lr=1"], "algo.lr: tune takes env.*, train.* and log.* settings"),
+        (["ippo", "--seeds", "x"], "expected integers separated by commas"),
+        (["ippo", "env.n_agents=0"], "env.n_agents"),
+    ],
+)
+def test_bad_tune_input_is_one_line_and_writes_nothing(tmp_path, args, message):
+    out = tmp_path / "t"
+    done = spreadlab("tune", *args, "--out", str(out))
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert message in done.stderr
+    assert not out.exists()
+
+
+def test_sample_points_refuses_what_it_cannot_search():
+    with pytest.raises(ConfigError, match="no search space"):
+        tune.sample_points("scripted", 3)
+    with pytest.raises(ConfigError, match="--configs must be >= 1"):
+        tune.sample_points("ippo", 0)
