@@ -106,6 +106,14 @@ def test_compare_end_to_end_json_report_and_rerun(tmp_path):
     assert result["random"]["entropy"]["mean"] == pytest.approx(math.log(5))
     assert result["ippo"]["env_steps_per_s"]["n"] == 2
     assert json.loads((out / "compare.json").read_text()) == result
+    results = json.loads((out / "results.json").read_text())  # what docs tables come from
+    assert results["table"] == result and results["budget"] == 6400 and results["seeds"] == 2
+    assert results["command"].startswith("spreadlab compare --algos ippo,random")
+    assert {"commit", "date", "machine"} <= set(results)
+    better = results["improvement"]
+    assert better["reference"] == "ippo" and list(better["rows"]) == ["random"]
+    assert set(better["rows"]["random"]) == {"success", "coverage", "agent_return"}
+    assert 0.0 <= better["rows"]["random"]["success"]["p"] <= 1.0
     page = (out / "report.html").read_text()
     assert "Comparison" in page and "6,400 env steps" in page and "learning run" in page
     for algo in ("ippo", "random"):

@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from spreadlab.algos import ALGOS, VARIANTS
-from spreadlab.analysis.aggregate import Stats, summarize
+from spreadlab.analysis.aggregate import Stats, probability_of_improvement, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.errors import first_line
+from spreadlab.common.provenance import provenance
 from spreadlab.config import ConfigError, RunConfig, resolve
 from spreadlab.jobs import Job, run_jobs
 from spreadlab.rundir import write_json
@@ -288,6 +289,55 @@ def _iqm_rows(stats: dict[str, dict[str, Stats]]) -> list[list[str]]:
     ]
 
 
+IMPROVEMENT_METRICS = ("success", "coverage", "agent_return")
+
+
+def improvement(groups: dict[str, list[Run]]) -> dict[str, Any]:
+    """P(reference > algorithm) over seeds for each other algorithm and each of
+    ``IMPROVEMENT_METRICS``, the reference being IPPO when compared (else the first
+    algorithm): ``{"reference": name, "rows": {algo: {metric: {"p", "ci_low", ...}}}}``."""
+    names = list(groups)
+    reference = "ippo" if "ippo" in groups else names[0]
+    per_run = {name: [run_metrics(r) for r in runs] for name, runs in groups.items()}
+    rows = {
+        name: {
+            metric: probability_of_improvement(
+                [m[metric] for m in per_run[reference]], [m[metric] for m in per_run[name]]
+            )
+            for metric in IMPROVEMENT_METRICS
+        }
+        for name in names
+        if name != reference
+    }
+    return {"reference": reference, "rows": rows}
+
+
+def improvement_html(better: dict[str, Any]) -> str:
+    if not better["rows"]:
+        return ""
+    ref = better["reference"]
+    head = "".join(f"<th>P({html.escape(ref)} &gt; algorithm): {html.escape(m)}</th>"
+                   for m in IMPROVEMENT_METRICS)  # fmt: skip
+
+    def cell(p: dict[str, float]) -> str:
+        if not math.isfinite(p["p"]):
+            return "n/a"
+        return f"{p['p']:.2f} [{p['ci_low']:.2f}, {p['ci_high']:.2f}]"
+
+    body = "".join(
+        f"<tr><td>{html.escape(name)}</td>"
+        + "".join(f"<td>{cell(row[m])}</td>" for m in IMPROVEMENT_METRICS)
+        + "</tr>"
+        for name, row in better["rows"].items()
+    )
+    return (
+        "<h3>Probability of improvement over seeds [bootstrap 95% CI]</h3>"
+        f'<p class="caption">The chance that a seed of {html.escape(ref)} scores above a seed '
+        "of the algorithm (ties count one half; Agarwal et al. 2021).</p>"
+        f"<table><thead><tr><th>algorithm</th>{head}</tr></thead><tbody>{body}</tbody></table>"
+    )
+
+
 def compare(
     out: Path,
     algos: list[str],
@@ -296,8 +346,11 @@ def compare(
     overrides: list[str] | None = None,
     workers: int = 1,
     say: Callable[[str], None] = print,
+    argv: list[str] | None = None,
 ) -> tuple[dict[str, Any], Path]:
-    """Train what is missing, then write ``OUT/compare.json`` and ``OUT/report.html``."""
+    """Train what is missing, then write ``OUT/compare.json`` (the table), ``OUT/results.json``
+    (the table, the probabilities of improvement and where they come from: command, commit,
+    date, machine; what docs tables are generated from) and ``OUT/report.html``."""
     if seeds < 1 or budget < 1 or workers < 1:
         raise ValueError(f"seeds, budget and jobs must be >= 1, got {seeds}, {budget}, {workers}")
     jobs = plan(out, algos, seeds, budget, overrides or [])
@@ -314,7 +367,13 @@ def compare(
     write_json(out / "compare.json", result)
     counts = {name: len(runs) for name, runs in groups.items()}
     text = caption(jobs, budget, seeds, workers)
-    intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats))
+    better = improvement(groups)
+    write_json(out / "results.json", {
+        "algos": algos, "seeds": seeds, "budget": budget, "overrides": list(overrides or []),
+        "jobs": workers, "caption": text, "table": result, "improvement": better,
+        "invocation_s": time.perf_counter() - started, **provenance(argv),
+    })  # fmt: skip
+    intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats)) + improvement_html(better)
     page = build_report(
         [],
         out / "report.html",

@@ -56,3 +56,17 @@ def test_band_interpolates_seeds_onto_the_steps_all_of_them_cover():
     assert at5 == pytest.approx(6.0, abs=1e-9)
     np.testing.assert_allclose(high - mean, mean - low)
     assert np.interp(5.0, x, high - mean) == pytest.approx(math.sqrt(2), rel=1e-6)
+
+
+def test_probability_of_improvement_counts_every_pair_and_ties_as_half():
+    from spreadlab.analysis.aggregate import probability_of_improvement
+
+    # 0.8 and 0.85 beat all three; 0.1 ties 0.1 (a half) and loses to 0.2 and 0.3: 6.5 / 9.
+    found = probability_of_improvement([0.8, 0.85, 0.1], [0.1, 0.2, 0.3])
+    assert found["p"] == pytest.approx(6.5 / 9)
+    assert 0.0 <= found["ci_low"] <= found["p"] <= found["ci_high"] <= 1.0
+    assert probability_of_improvement([0.9, 0.8], [0.1, 0.2]) == {
+        "p": 1.0, "ci_low": 1.0, "ci_high": 1.0, "n_x": 2, "n_y": 2}  # fmt: skip
+    assert probability_of_improvement([0.5, 0.5], [0.5])["p"] == 0.5
+    none = probability_of_improvement([math.nan], [0.1])
+    assert math.isnan(none["p"]) and none["n_x"] == 0

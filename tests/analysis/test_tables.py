@@ -157,3 +157,29 @@ def test_the_tune_table_marks_the_chosen_point_and_a_failed_one(tmp_path):
         "| **c1** | `lr=0.002`, `n_step=5` | 0.623 | 0.800 | 12,346 |\n"
         "| c2 | `lr=1e+30` | failed | - | - |\n"
     )
+
+
+def test_the_compare_tables_from_a_compare_results_file(tmp_path):
+    def stats(mean, std, n=2, iqm=None):
+        return {"mean": mean, "std": std, "iqm": mean if iqm is None else iqm,
+                "ci_low": mean - 0.1, "ci_high": mean + 0.1, "n": n}  # fmt: skip
+
+    none = {"mean": None, "std": None, "iqm": None, "ci_low": None, "ci_high": None, "n": 0}
+    ippo = {"success": stats(0.8554, 0.011), "success_mpe2": stats(0.85, 0.01),
+            "coverage": stats(0.937, 0.005), "agent_return": stats(-7.861, 0.16),
+            "env_steps_to_0.8": stats(614400, 102400, n=1), "seconds_to_0.8": stats(55, 8, n=1),
+            "env_steps_per_s": stats(11516.4, 502)}  # fmt: skip
+    rand = {**{k: stats(0.0, 0.0) for k in ippo}, "env_steps_to_0.8": none}
+    p = {"p": 1.0, "ci_low": 0.75, "ci_high": 1.0}
+    data = {**RESULTS, "seeds": 2, "table": {"ippo": ippo, "random": rand},
+            "improvement": {"reference": "ippo", "rows": {"random": {"success": p}}}}  # fmt: skip
+    (tmp_path / "c.json").write_text(json.dumps(data))
+    body = render("compare", "c.json", tmp_path)
+    assert (
+        "| ippo | 0.855 ± 0.011 | 0.850 ± 0.010 | 0.937 ± 0.005 | -7.86 ± 0.16 | "
+        "614,400 ± 102,400 (1/2) | 55 ± 8 (1/2) | 11,516 ± 502 | 0.855 [0.755, 0.955] |\n"
+    ) in body
+    assert "| random | 0.000 ± 0.000 |" in body and "| n/a |" in body
+    body = render("compare-improvement", "c.json", tmp_path)
+    assert body.endswith("| algorithm | P(ippo > it): success |\n|---|---:|\n"
+                         "| random | 1.00 [0.75, 1.00] |\n")  # fmt: skip

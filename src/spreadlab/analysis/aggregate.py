@@ -70,6 +70,37 @@ def summarize(values: list[float] | np.ndarray) -> Stats:
     return Stats(mean, std, center, float(low), float(high), n)
 
 
+def probability_of_improvement(x: list[float], y: list[float]) -> dict[str, float]:
+    """P(X > Y): the chance that a run of X scores above a run of Y, over every pair of their
+    finite values (ties count one half; Agarwal et al. 2021), with a percentile-bootstrap 95%
+    CI over the runs of each (resampled apart: the seeds are not paired). NaN without data."""
+    a = np.asarray(x, dtype=float)
+    b = np.asarray(y, dtype=float)
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size == 0 or b.size == 0:
+        return {"p": math.nan, "ci_low": math.nan, "ci_high": math.nan,
+                "n_x": int(a.size), "n_y": int(b.size)}  # fmt: skip
+
+    def p_better(u: np.ndarray, v: np.ndarray, axis: int = -1) -> np.ndarray:
+        diff = np.expand_dims(u, -1) - np.expand_dims(v, -2)  # every pair, resample by resample
+        return np.mean((diff > 0) + 0.5 * (diff == 0), axis=(-2, -1))
+
+    p = float(p_better(a, b))
+    if (a.size == 1 and b.size == 1) or np.all(np.concatenate([a, b]) == a[0]):
+        low = high = p
+    else:
+        result = stats.bootstrap(
+            (a, b),
+            p_better,
+            n_resamples=BOOTSTRAP_RESAMPLES,
+            confidence_level=0.95,
+            method="percentile",
+            rng=np.random.default_rng(BOOTSTRAP_SEED),
+        )
+        low, high = (float(v) for v in result.confidence_interval)
+    return {"p": p, "ci_low": low, "ci_high": high, "n_x": int(a.size), "n_y": int(b.size)}
+
+
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     """Trailing mean over the last ``window`` points (fewer at the start), NaNs skipped."""
     if window < 1:

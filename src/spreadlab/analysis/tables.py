@@ -176,6 +176,64 @@ def matched_in_view(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+COMPARE_COLUMNS = (
+    ("success", "success", 3),
+    ("success_mpe2", "success on mpe2", 3),
+    ("coverage", "coverage", 3),
+    ("agent_return", "agent return", 2),
+    ("env_steps_to_0.8", "env steps to 0.8", 0),
+    ("seconds_to_0.8", "s to 0.8", 0),
+    ("env_steps_per_s", "train env steps/s", 0),
+)
+
+
+def _mean_std(s: dict[str, Any] | None, digits: int, seeds: int) -> str:
+    """A ``spreadlab compare`` cell: mean ± std over the seeds that have the value."""
+    if not s or not s.get("n"):
+        return "n/a"
+    text = f"{s['mean']:,.{digits}f} ± {s['std']:,.{digits}f}"
+    return text + (f" ({s['n']}/{seeds})" if s["n"] < seeds else "")
+
+
+def _interval(center: float | None, low: float | None, high: float | None, digits: int) -> str:
+    if center is None:
+        return "n/a"
+    return f"{center:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def compare_table(data: dict[str, Any]) -> list[str]:
+    """``spreadlab compare``'s table (its ``results.json``): mean ± std over seeds per metric,
+    and the success IQM with its bootstrap 95% CI."""
+    lines = [
+        "| algo | " + " | ".join(label for _, label, _ in COMPARE_COLUMNS)
+        + " | success IQM [95% CI] |",
+        "|---|" + "---:|" * (len(COMPARE_COLUMNS) + 1),
+    ]  # fmt: skip
+    for algo, metrics in data["table"].items():
+        cells = [_mean_std(metrics.get(k), d, data["seeds"]) for k, _, d in COMPARE_COLUMNS]
+        s = metrics["success"]
+        cells.append(_interval(s.get("iqm"), s.get("ci_low"), s.get("ci_high"), 3))
+        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def compare_improvement(data: dict[str, Any]) -> list[str]:
+    """P(reference > algorithm) over seeds, per metric, with bootstrap 95% CIs."""
+    better = data["improvement"]
+    if not better["rows"]:
+        raise ValueError("one algorithm only: nothing to compare it with")
+    metrics = list(next(iter(better["rows"].values())))
+    ref = better["reference"]
+    lines = [
+        "| algorithm | " + " | ".join(f"P({ref} > it): {m}" for m in metrics) + " |",
+        "|---|" + "---:|" * len(metrics),
+    ]
+    for algo, row in better["rows"].items():
+        cells = [_interval(row[m]["p"], row[m]["ci_low"], row[m]["ci_high"], 2) for m in metrics]
+        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def tune_points(data: dict[str, Any]) -> list[str]:
     """``spreadlab tune``'s search: every point's settings (what differs from the defaults),
     its mean final greedy success and coverage over the selection seeds and its training env
@@ -205,6 +263,8 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-networks": ("networks", scaling_networks),
     "matched-in-view": ("matched", matched_in_view),
     "tune": ("points", tune_points),
+    "compare": ("table", compare_table),
+    "compare-improvement": ("improvement", compare_improvement),
 }
 """Table name -> (the results file's key it needs, its renderer)."""
 OPEN, CLOSE = "<!-- table: ", "<!-- /table -->"
