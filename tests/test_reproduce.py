@@ -18,18 +18,24 @@ from spreadlab.reproduce import CLAIMS, _half_improvement_episodes, reproduce
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     messages: list[str] = []
-    reproduce(out, seeds=2, paper_steps=75, fast_steps=6400, say=messages.append, episodes=100)
+    reproduce(out, seeds=2, paper_steps=75, fast_steps=6400, say=messages.append, episodes=100,
+              long_paper_steps=150)  # fmt: skip
     return out, messages
 
 
-def test_every_seed_of_both_presets_is_a_finished_run(tiny):
+def test_every_seed_of_every_column_is_a_finished_run(tiny):
     out, messages = tiny
-    for name in ("paper-s0", "paper-s1", "fast-s0", "fast-s1"):
-        run = load_run(out / name)
-        assert run.status["status"] == "finished"
-        assert run.final_eval["episodes"] == 100
+    for arm in ("paper", "paper-long", "fast"):
+        for seed in (0, 1):
+            run = load_run(out / f"{arm}-s{seed}")
+            assert run.status["status"] == "finished"
+            assert run.final_eval["episodes"] == 100
     assert load_run(out / "paper-s0").env_steps == 75  # 3 episodes of 25 steps
-    assert any("left plus the fast runs" in m for m in messages)  # an ETA once it can tell
+    # The paper's IPPO, unchanged, on the batched env for its own (here 2x) budget.
+    long = load_run(out / "paper-long-s0")
+    assert long.env_steps == 150 and long.config["env"]["backend"] == "torch"
+    assert long.config["algo"] == load_run(out / "paper-s0").config["algo"]
+    assert any("left plus the fast, paper-long runs" in m for m in messages)  # an ETA
 
 
 def test_claims_are_computed_from_the_runs(tiny):
@@ -66,6 +72,24 @@ def test_claims_are_computed_from_the_runs(tiny):
     half = [_half_improvement_episodes(load_run(out / f"paper-s{s}")) for s in (0, 1)]
     expected = summarize(half).mean_std(0) + " episodes"
     assert claims["coordination emerges within"]["paper_preset"] == expected
+    # The other readings of the claims, from the same runs.
+    any_step = [r.final_eval["success_any"] for r in runs]
+    assert claims["success rate, any step"]["fast_preset"].startswith(
+        f"{100 * sum(any_step) / 2:.1f}%"
+    )
+    cover = [r.final_eval["coverage"] for r in runs]
+    assert claims["coverage"]["fast_preset"].startswith(f"{100 * sum(cover) / 2:.1f}%")
+    per_agent = claims["reward plateau, per agent"]
+    assert per_agent["fast_preset"].startswith(f"{sum(plateau) / 2 / 3:.1f} ± ")
+    team = float(claims["reward plateau (team return per episode)"]["random"])
+    assert float(claims["reward plateau, N x team return"]["random"]) == pytest.approx(
+        3 * team, abs=0.2
+    )
+    assert set(claims["success rate"]) == {"paper", "paper_preset", "paper_preset_long",
+                                           "fast_preset", "random"}  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    assert results["claims"] == claims and {"command", "commit", "date"} <= set(results)
+    assert "150 env steps" in results["columns"]["paper_preset_long"]
     page = (out / "report.html").read_text()
     assert page.index("claims beside what we measured") < page.index("Final evaluation, aggregated")
 
@@ -88,7 +112,7 @@ def test_rerun_with_other_budgets_is_refused_and_keeps_the_runs(tiny, capsys):
     out, _ = tiny
     before = (out / "fast-s0" / "metrics.jsonl").read_text()
     code = main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75",
-                 "--episodes", "100"])  # fmt: skip
+                 "--long-paper-env-steps", "150", "--episodes", "100"])  # fmt: skip
     assert code == 2
     err = capsys.readouterr().err
     assert "holds a run with other settings (train.env_steps)" in err
@@ -99,7 +123,8 @@ def test_rerun_keeps_finished_runs(tiny, capsys):
     out, _ = tiny
     before = (out / "fast-s0" / "metrics.jsonl").read_text()
     assert main(["reproduce", "--out", str(out), "--seeds", "2", "--paper-env-steps", "75",
-                 "--fast-env-steps", "6400", "--episodes", "100"]) == 0  # fmt: skip
+                 "--long-paper-env-steps", "150", "--fast-env-steps", "6400",
+                 "--episodes", "100"]) == 0  # fmt: skip
     err = capsys.readouterr().err
-    assert err.count("finished earlier, kept") == 4
+    assert err.count("finished earlier, kept") == 6
     assert (out / "fast-s0" / "metrics.jsonl").read_text() == before

@@ -3,8 +3,8 @@
 Commands: ``train`` (a run directory from a config), ``eval`` (score a run's policy),
 ``report`` (one offline page for run directories), ``render`` (an animation of episodes),
 ``reproduce`` (the paper's protocol end to end), ``bench env`` (environment throughput beside
-mpe2 and VMAS), ``compare`` (every algorithm on the same env, budget and seeds). Sweeps arrive with
-their issue; each is a subcommand here.
+mpe2 and VMAS), ``compare`` (every algorithm on the same env, budget and seeds), ``tune`` (the
+same hyperparameter search for any learner) and ``sweep`` (a grid of runs from one YAML).
 
 Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
 traceback.
@@ -50,6 +50,16 @@ def _int_list(text: str) -> list[int]:
     if not values or min(values) < 1:
         raise argparse.ArgumentTypeError(f"expected integers >= 1, got {text!r}")
     return values
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -278,11 +288,12 @@ def build_parser() -> argparse.ArgumentParser:
     repro = commands.add_parser(
         "reproduce",
         help="the paper's protocol end to end: 5 seeds of preset=paper and preset=fast, a report",
-        description="Train 5 seeds of preset=paper (1,500 episodes on mpe2) and 5 of preset=fast "
-        "into OUT/<preset>-s<seed>, evaluate each on 1,000 episodes, and write OUT/report.html "
-        "whose first table puts the paper's claims beside the measured values, plus "
-        "OUT/claims.json. Finished runs are kept and interrupted ones resumed, so it can be "
-        "rerun after a stop.",
+        description="Train 5 seeds of preset=paper (1,500 episodes on mpe2), 5 of the same "
+        "preset on the batched env for 100x its budget, and 5 of preset=fast into "
+        "OUT/<paper|paper-long|fast>-s<seed>, evaluate each on 1,000 episodes (and on mpe2), and "
+        "write OUT/report.html whose first table puts the paper's claims, read several ways, "
+        "beside the measured values, plus OUT/claims.json and OUT/results.json. Finished runs "
+        "are kept and interrupted ones resumed, so it can be rerun after a stop.",
     )
     repro.add_argument("--out", default="runs/reproduce", help="folder (runs/reproduce)")
     repro.add_argument("--seeds", type=_positive_int, default=5, help="seeds per preset (5)")
@@ -297,6 +308,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=None,
         help="budget of the fast preset (5,000,000: the whole protocol in about half an hour)",
+    )
+    repro.add_argument(
+        "--long-paper-env-steps",
+        type=_non_negative_int,
+        default=None,
+        help="budget of the paper preset on the batched env (default: 100 x the paper preset's "
+        "budget, 3,750,000; 0 leaves that column out)",
     )
     repro.add_argument(
         "--episodes",
@@ -540,7 +558,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     fast = args.fast_env_steps or FAST_ENV_STEPS
     page = reproduce(
-        Path(args.out), args.seeds, args.paper_env_steps, fast, say=_say, episodes=args.episodes
+        Path(args.out),
+        args.seeds,
+        args.paper_env_steps,
+        fast,
+        say=_say,
+        episodes=args.episodes,
+        long_paper_steps=args.long_paper_env_steps,
     )
     print(page)
     return 0

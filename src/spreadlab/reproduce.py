@@ -1,11 +1,15 @@
 """``spreadlab reproduce``: the paper's protocol end to end, and its claims beside what we measure.
 
-Five seeds of ``preset=paper`` (the paper's IPPO, 1,500 episodes on mpe2) and five of
-``preset=fast``, each an ordinary run directory under one folder; their final evaluations (1,000
-greedy episodes) feed the metric table, the first 25 of them the trajectory figure and the first
+Five seeds of ``preset=paper`` (the paper's IPPO, 1,500 episodes on mpe2), five of the same
+preset on the batched env for 100x that budget (the same algorithm: is it the budget or the
+algorithm that fails?) and five of ``preset=fast``, each an ordinary run directory under one
+folder; their final evaluations (1,000 greedy episodes, and once more on mpe2 for runs trained on
+the batched env) feed the metric table, the first 25 of them the trajectory figure and the first
 100 the heatmap, as in the paper. A random policy, scored on the same evaluation episodes, frames
-the rewards. The report's first table puts each of the paper's claims beside the measured value;
-every measured number is computed here from the run directories, never written in.
+the rewards. The report's first table puts each of the paper's claims beside the measured value,
+read the ways a reader might (success at the last step or at any step, coverage; team, per-agent
+or N-times team return); every measured number is computed here from the run directories, never
+written in.
 
 Runs that already finished are kept; interrupted ones are resumed, so the command can be rerun.
 """
@@ -25,6 +29,7 @@ from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
+from spreadlab.common.provenance import provenance
 from spreadlab.compare import mpe2_scores, score_on_mpe2
 from spreadlab.config import RunConfig, resolve
 from spreadlab.envs.spread import SpreadEnv
@@ -33,10 +38,32 @@ from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.jobs import Job, run_jobs
 from spreadlab.rundir import write_json
 
-PRESETS = ("paper", "fast")
 FAST_ENV_STEPS = 5_000_000
 """reproduce's budget for the fast preset: half of ``spreadlab train``'s, so the whole protocol
 fits in about half an hour on 2 cores (pass ``--fast-env-steps 10000000`` for the full one)."""
+LONG_PAPER_FACTOR = 100
+"""The paper's own IPPO is also trained for this many times its budget on the batched env (the
+same algorithm and settings), so the table shows whether the budget or the algorithm fails."""
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One column of measured values: a preset, with settings of its own, over the seeds."""
+
+    name: str
+    """Run directories ``OUT/<name>-s<seed>``."""
+    key: str
+    """Its column in claims.json."""
+    label: str
+    settings: tuple[str, ...]
+
+
+ARMS = (
+    Arm("paper", "paper_preset", "paper preset", ("preset=paper",)),
+    Arm("paper-long", "paper_preset_long", "paper preset on the batched env, longer",
+        ("preset=paper", "env.backend=torch")),
+    Arm("fast", "fast_preset", "fast preset", ("preset=fast",)),
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -53,6 +80,11 @@ class Claim:
 CLAIMS = (
     Claim("success rate", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
           "final greedy evaluation, 1,000 episodes per seed; docs/metrics.md success (final step)"),
+    Claim("success rate, any step", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
+          "another reading of the claim: the share of evaluation episodes in which every "
+          "landmark was covered at some step (docs/metrics.md success_any)"),
+    Claim("coverage", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
+          "another reading: the mean share of landmarks covered at the final step"),
     Claim("success rate, scored on mpe2", "91% ± 3.5% (5 seeds)", "Table 6, section 5",
           "the same policies on mpe2 itself (env.backend=pettingzoo), 1,000 greedy episodes per "
           "seed: a run trained on mpe2 is scored there already, a run trained on the batched env "
@@ -64,6 +96,11 @@ CLAIMS = (
     Claim("reward plateau (team return per episode)", "about -110", "Figure 3",
           "training team return (sum over agents and 25 steps), mean of the last 10% of "
           "iterations; a random policy's team return in the last column"),
+    Claim("reward plateau, per agent", "about -110", "Figure 3",
+          "another reading: the training agent return (team return / N), as the same window"),
+    Claim("reward plateau, N x team return", "about -110", "Figure 3",
+          "another reading: the team return times N, the scale of a log that sums every "
+          "agent's copy of a shared team reward"),
     Claim("coordination emerges within", "30-40 episodes", "section 5",
           "training episodes (env steps / 25, all parallel envs) until the 20-iteration "
           "moving average of the team return has made half of its total improvement"),
@@ -71,39 +108,55 @@ CLAIMS = (
 
 
 def plan(
-    seeds: int, paper_steps: int | None, fast_steps: int, episodes: int = 1000
-) -> list[RunConfig]:
-    """The configs of every run, paper seeds first (they are quick)."""
+    seeds: int,
+    paper_steps: int | None,
+    fast_steps: int,
+    episodes: int = 1000,
+    long_paper_steps: int | None = None,
+) -> list[tuple[Arm, RunConfig]]:
+    """The configs of every run, paper seeds first (they are quick). ``long_paper_steps``: the
+    budget of the paper preset on the batched env (default ``LONG_PAPER_FACTOR`` x the paper
+    preset's; 0 leaves that column out)."""
     configs = []
-    for preset in PRESETS:
+    for arm in ARMS:
         for seed in range(seeds):
-            overrides = [
-                f"preset={preset}",
-                f"seed={seed}",
-                f"train.final_eval_episodes={episodes}",
-            ]
-            if preset == "paper" and paper_steps is not None:
+            overrides = [*arm.settings, f"seed={seed}", f"train.final_eval_episodes={episodes}"]
+            if arm.name == "paper" and paper_steps is not None:
                 overrides.append(f"train.env_steps={paper_steps}")
-            if preset == "fast":
+            if arm.name == "paper-long":
+                if long_paper_steps == 0:
+                    continue
+                if long_paper_steps is None:
+                    base = paper_steps or resolve({}, ["preset=paper"]).train.env_steps
+                    long_paper_steps = LONG_PAPER_FACTOR * base
+                overrides.append(f"train.env_steps={long_paper_steps}")
+            if arm.name == "fast":
                 overrides.append(f"train.env_steps={fast_steps}")
-            configs.append(resolve({}, overrides))
+            configs.append((arm, resolve({}, overrides)))
     return configs
 
 
-def run_dir(out: Path, cfg: RunConfig) -> Path:
-    return out / f"{cfg.preset}-s{cfg.seed}"
+def run_dir(out: Path, arm: Arm, cfg: RunConfig) -> Path:
+    return out / f"{arm.name}-s{cfg.seed}"
 
 
-def _measured(runs: list[Run], random_team_return: float) -> list[list[str]]:
-    """One row per claim: the paper preset's and the fast preset's measured values."""
-    by_preset = {p: [r for r in runs if r.preset == p] for p in PRESETS}
+def _measured(
+    runs: dict[Arm, list[Run]], random_team_return: float, n_agents: int
+) -> list[list[str]]:
+    """One row per claim: each arm's measured value, then the random policy's (rewards)."""
     rows = []
     for claim in CLAIMS:
         row = [claim.name, claim.paper]
-        for preset in PRESETS:
-            row.append(_claim_value(claim.name, by_preset[preset]))
-        row.append(f"{random_team_return:.1f}" if claim.name.startswith("reward") else "")
-        rows.append(row)
+        for arm_runs in runs.values():
+            row.append(_claim_value(claim.name, arm_runs))
+        random = ""
+        if claim.name == "reward plateau, per agent":
+            random = f"{random_team_return / n_agents:.1f}"
+        elif claim.name == "reward plateau, N x team return":
+            random = f"{random_team_return * n_agents:.1f}"
+        elif claim.name.startswith("reward"):
+            random = f"{random_team_return:.1f}"
+        rows.append([*row, random])
     return rows
 
 
@@ -112,6 +165,10 @@ def _claim_value(name: str, runs: list[Run]) -> str:
         return "not run"
     if name == "success rate":
         s = summarize([r.final_eval.get("success", math.nan) for r in runs])
+        return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
+    if name in ("success rate, any step", "coverage"):
+        key = "success_any" if name.endswith("any step") else "coverage"
+        s = summarize([r.final_eval.get(key, math.nan) for r in runs])
         return f"{100 * s.mean:.1f}% ± {100 * s.std:.1f}%"
     if name == "success rate, scored on mpe2":
         s = summarize([mpe2_scores(r)["success_mpe2"] for r in runs])
@@ -128,7 +185,13 @@ def _claim_value(name: str, runs: list[Run]) -> str:
         values = []
         for run in runs:
             _, team = run.series("train/team_return")
-            values.append(float(np.nanmean(team[-max(1, len(team) // 10) :])))
+            plateau = float(np.nanmean(team[-max(1, len(team) // 10) :]))
+            n = int(run.config.get("env", {}).get("n_agents", 3))
+            if name.endswith("per agent"):
+                plateau /= n
+            elif name.endswith("N x team return"):
+                plateau *= n
+            values.append(plateau)
         return summarize(values).mean_std(1)
     if name.startswith("coordination"):
         return summarize([_half_improvement_episodes(r) for r in runs]).mean_std(0) + " episodes"
@@ -156,10 +219,8 @@ def random_team_return(cfg: RunConfig, episodes: int = 1000) -> float:
     return compute_metrics(recorded).summary()["team_return"]
 
 
-def claims_html(rows: list[list[str]], seeds: dict[str, int], budgets: dict[str, str]) -> str:
-    header = ["claim", "paper says", f"measured: paper preset ({seeds['paper']} seeds, "
-              f"{budgets['paper']})", f"measured: fast preset ({seeds['fast']} seeds, "
-              f"{budgets['fast']})", "random policy"]  # fmt: skip
+def claims_html(rows: list[list[str]], columns: list[str]) -> str:
+    header = ["claim", "paper says", *(f"measured: {c}" for c in columns), "random policy"]
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
@@ -185,24 +246,35 @@ def reproduce(
     fast_steps: int = FAST_ENV_STEPS,
     say: Callable[[str], None] = print,
     episodes: int = 1000,
+    long_paper_steps: int | None = None,
 ) -> Path:
-    """Train what is missing, then write ``out/report.html`` and ``out/claims.json``.
+    """Train what is missing, then write ``out/report.html``, ``out/claims.json`` and
+    ``out/results.json`` (the claims with the command, commit, date and machine).
     ``episodes``: of each final evaluation (and of its mpe2 score); the claims are stated for
-    1,000, fewer are for quick checks."""
-    configs = plan(seeds, paper_steps, fast_steps, episodes)
+    1,000, fewer are for quick checks. ``long_paper_steps``: see ``plan``."""
+    planned = plan(seeds, paper_steps, fast_steps, episodes, long_paper_steps)
     started = time.perf_counter()
-    jobs = [Job(f"{c.preset} seed {c.seed}", c.preset, c, run_dir(out, c)) for c in configs]
+    jobs = [Job(f"{arm.name} seed {c.seed}", arm.name, c, run_dir(out, arm, c))
+            for arm, c in planned]  # fmt: skip
     run_jobs(jobs, say)
     score_on_mpe2(jobs, say)
-    runs = [load_run(run_dir(out, cfg)) for cfg in configs]
-    rows = _measured(runs, random_team_return(configs[0]))
-    budgets = {p: _budget(next(c for c in configs if c.preset == p)) for p in PRESETS}
-    intro = claims_html(rows, {p: seeds for p in PRESETS}, budgets)
-    claims = {row[0]: {"paper": row[1], "paper_preset": row[2], "fast_preset": row[3],
-                       "random": row[4]} for row in rows}  # fmt: skip
+    arms = list(dict.fromkeys(arm for arm, _ in planned))
+    runs = {arm: [load_run(run_dir(out, a, c)) for a, c in planned if a == arm] for arm in arms}
+    first = planned[0][1]
+    rows = _measured(runs, random_team_return(first), first.env.n_agents)
+    columns = [f"{arm.label} ({len(runs[arm])} seeds, "
+               f"{_budget(next(c for a, c in planned if a == arm))})" for arm in arms]  # fmt: skip
+    intro = claims_html(rows, columns)
+    keys = [arm.key for arm in arms]
+    claims = {row[0]: {"paper": row[1], **dict(zip(keys, row[2:-1], strict=True)),
+                       "random": row[-1]} for row in rows}  # fmt: skip
     write_json(out / "claims.json", claims)
+    write_json(out / "results.json", {
+        "claims": claims, "columns": dict(zip(keys, columns, strict=True)), "seeds": seeds,
+        "episodes": episodes, "invocation_s": time.perf_counter() - started, **provenance(),
+    })  # fmt: skip
     page = build_report(
-        [run_dir(out, c) for c in configs],
+        [run_dir(out, arm, c) for arm, c in planned],
         out / "report.html",
         title="spreadlab reproduce: the paper's IPPO protocol",
         intro_html=intro,

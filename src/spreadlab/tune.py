@@ -117,9 +117,8 @@ def plan(
                 cfg = eval_cadence(resolve({}, args), overrides)
             except ConfigError as err:
                 raise ConfigError(f"tune {algo} point c{k}: {err}") from None
-            jobs.append(
-                Job(f"{algo} c{k} seed {seed}", f"{algo} c{k}", cfg, out / f"c{k}" / f"s{seed}")
-            )
+            # One group for every point: the ETA averages over all finished runs.
+            jobs.append(Job(f"{algo} c{k} seed {seed}", algo, cfg, out / f"c{k}" / f"s{seed}"))
     return jobs
 
 
