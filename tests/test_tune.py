@@ -45,7 +45,11 @@ def test_every_space_holds_its_defaults_and_every_point_is_a_valid_run(algo, tmp
 def test_a_space_smaller_than_the_count_gives_every_point_once(monkeypatch):
     monkeypatch.setitem(tune.SPACES, "ippo", {"lr": (3e-4, 1e-3, 2e-3)})
     points = tune.sample_points("ippo", 10)
-    assert points == [{}, {"lr": 3e-4}, {"lr": 2e-3}]
+    assert points[0] == {} and sorted(p["lr"] for p in points[1:]) == [3e-4, 2e-3]
+
+
+def test_more_configs_extend_the_same_search():
+    assert tune.sample_points("qmix", 12)[:5] == tune.sample_points("qmix", 5)
 
 
 def test_tune_chooses_by_success_and_a_failing_point_scores_nothing(tmp_path, monkeypatch):
@@ -89,6 +93,8 @@ def test_tune_end_to_end_writes_its_results_and_a_rerun_trains_nothing(tmp_path)
         (["ippo", "algo.lr=1"], "algo.lr: tune takes env.*, train.* and log.* settings"),
         (["ippo", "--seeds", "x"], "expected integers separated by commas"),
         (["ippo", "env.n_agents=0"], "env.n_agents"),
+        (["ippo", "--seeds", "100,100"], "--seeds: each seed once"),
+        (["ippo", "train.final_eval_episodes=9"], "set by tune itself"),
     ],
 )
 def test_bad_tune_input_is_one_line_and_writes_nothing(tmp_path, args, message):

@@ -307,7 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--fast-env-steps",
         type=_positive_int,
         default=None,
-        help="budget of the fast preset (5,000,000: the whole protocol in about half an hour)",
+        help="budget of the fast preset (5,000,000: the paper and fast columns in about 40 "
+        "minutes on 2 cores; the paper-long column takes hours more)",
     )
     repro.add_argument(
         "--long-paper-env-steps",

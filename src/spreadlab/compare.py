@@ -119,11 +119,13 @@ def plan(out: Path, algos: list[str], seeds: int, budget: int, overrides: list[s
     return jobs
 
 
-def check_overrides(overrides: list[str], command: str) -> None:
+def check_overrides(overrides: list[str], command: str, own: tuple[str, ...] = ()) -> None:
     """``compare`` and ``tune`` take env.*, train.* and log.* settings, the same for every run;
-    the budget and seeds are their own options."""
+    the budget and seeds are their own options (and the ``own`` keys a command sets itself)."""
     for pair in overrides:
         key = pair.partition("=")[0].strip()
+        if key in own:
+            raise ConfigError(f"{key}: set by {command} itself (its options)")
         if not key.startswith(("env.", "train.", "log.")) or key == "train.env_steps":
             raise ConfigError(
                 f"{key}: {command} takes env.*, train.* and log.* settings (the same for every "
@@ -322,6 +324,8 @@ def improvement_html(better: dict[str, Any]) -> str:
     def cell(p: dict[str, float]) -> str:
         if not math.isfinite(p["p"]):
             return "n/a"
+        if not math.isfinite(p["ci_low"]):
+            return f"{p['p']:.2f}"  # one seed on a side: no interval
         return f"{p['p']:.2f} [{p['ci_low']:.2f}, {p['ci_high']:.2f}]"
 
     body = "".join(
@@ -371,7 +375,8 @@ def compare(
     write_json(out / "results.json", {
         "algos": algos, "seeds": seeds, "budget": budget, "overrides": list(overrides or []),
         "jobs": workers, "caption": text, "table": result, "improvement": better,
-        "invocation_s": time.perf_counter() - started, **provenance(argv),
+        "invocation_s": time.perf_counter() - started,
+        **provenance(argv, jobs[0].cfg.env.device),
     })  # fmt: skip
     intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats)) + improvement_html(better)
     page = build_report(

@@ -39,8 +39,9 @@ from spreadlab.jobs import Job, run_jobs
 from spreadlab.rundir import write_json
 
 FAST_ENV_STEPS = 5_000_000
-"""reproduce's budget for the fast preset: half of ``spreadlab train``'s, so the whole protocol
-fits in about half an hour on 2 cores (pass ``--fast-env-steps 10000000`` for the full one)."""
+"""reproduce's budget for the fast preset: half of ``spreadlab train``'s (the paper and fast
+columns took 38.7 min on 2 cores at 5 seeds; the paper-long column, 5 x 3.75M env steps with one
+env, takes hours more; pass ``--fast-env-steps 10000000`` for the fast preset's full budget)."""
 LONG_PAPER_FACTOR = 100
 """The paper's own IPPO is also trained for this many times its budget on the batched env (the
 same algorithm and settings), so the table shows whether the budget or the algorithm fails."""
@@ -271,7 +272,8 @@ def reproduce(
     write_json(out / "claims.json", claims)
     write_json(out / "results.json", {
         "claims": claims, "columns": dict(zip(keys, columns, strict=True)), "seeds": seeds,
-        "episodes": episodes, "invocation_s": time.perf_counter() - started, **provenance(),
+        "episodes": episodes, "invocation_s": time.perf_counter() - started,
+        **provenance(device=first.env.device),
     })  # fmt: skip
     page = build_report(
         [run_dir(out, arm, c) for arm, c in planned],

@@ -8,9 +8,10 @@ for the same env steps. The seeds are not the comparison's (``spreadlab compare`
 tuning uses 100 and up), so the settings are chosen on seeds the final figures never see. The
 chosen point is the one of highest mean final greedy success over the seeds, coverage breaking
 ties (a diverged run scores nothing). Each point's runs are ordinary run directories
-``OUT/c<k>/s<seed>``, kept when finished and resumed when stopped, and ``OUT/tune.json`` (a
-results file: every point's settings and scores, the chosen one, the command, commit, date and
-machine) is what docs/algorithms.md's tuning tables are generated from.
+``OUT/c<k>/s<seed>``, kept when finished and resumed when stopped, and ``OUT/tune.json`` is a
+results file (every point's settings and scores, the chosen one, the command, commit, date and
+machine) that docs tables are generated from (``<!-- table: tune FILE -->``,
+``spreadlab.analysis.tables``).
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ SAMPLE_SEED = 0
 
 def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[str, Any]]:
     """``count`` distinct points of ``algo``'s space: its defaults first (``{}``), then points
-    drawn uniformly without repeats (fewer if the space holds fewer)."""
+    in one fixed random order of the rest (fewer if the space holds fewer)."""
     if algo not in SPACES:
         raise ConfigError(f"tune: no search space for {algo!r} (tunable: {', '.join(SPACES)})")
     if count < 1:
@@ -91,9 +92,10 @@ def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[s
     defaults = ALGOS[algo].config()
     default = tuple(getattr(defaults, key) for key in space)
     grid = [p for p in itertools.product(*space.values()) if p != default]
-    rng = np.random.default_rng(seed)
-    drawn = rng.choice(len(grid), size=min(count - 1, len(grid)), replace=False)
-    return [{}] + [dict(zip(space, grid[i], strict=True)) for i in sorted(drawn)]
+    # One fixed order of the whole space: a larger count only adds points after these, so a
+    # search can be extended by rerunning with more --configs.
+    order = np.random.default_rng(seed).permutation(len(grid))[: count - 1]
+    return [{}] + [dict(zip(space, grid[i], strict=True)) for i in order]
 
 
 def plan(
@@ -106,7 +108,9 @@ def plan(
     overrides: list[str],
 ) -> list[Job]:
     """One run per point and seed: ``OUT/c<k>/s<seed>``."""
-    check_overrides(overrides, "tune")
+    check_overrides(overrides, "tune", ("train.final_eval_episodes",))
+    if len(set(seeds)) < len(seeds):
+        raise ConfigError(f"--seeds: each seed once, got {','.join(map(str, seeds))}")
     jobs = []
     for k, point in enumerate(points):
         settings = [f"algo.{key}={value}" for key, value in point.items()]
@@ -183,7 +187,7 @@ def tune(
         "chosen": None if best is None else best["point"],
         "chosen_settings": None if best is None else best["settings"],
         "failures": failures,
-        **provenance(argv),
+        **provenance(argv, jobs[0].cfg.env.device),
     }  # fmt: skip
     write_json(out / "tune.json", result)
     if best is not None:

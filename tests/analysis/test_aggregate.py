@@ -68,5 +68,7 @@ def test_probability_of_improvement_counts_every_pair_and_ties_as_half():
     assert probability_of_improvement([0.9, 0.8], [0.1, 0.2]) == {
         "p": 1.0, "ci_low": 1.0, "ci_high": 1.0, "n_x": 2, "n_y": 2}  # fmt: skip
     assert probability_of_improvement([0.5, 0.5], [0.5])["p"] == 0.5
+    one = probability_of_improvement([0.9], [0.1, 0.2, 0.95])  # one seed: no interval
+    assert one["p"] == pytest.approx(2 / 3) and math.isnan(one["ci_low"])
     none = probability_of_improvement([math.nan], [0.1])
     assert math.isnan(none["p"]) and none["n_x"] == 0

@@ -164,8 +164,8 @@ def lookahead_actions(
     off the lattice takes alternating kicks, which only a lookahead of several steps finds.
 
     The collision penalty is scored only for the pairs of agents ``within_reach`` (the others add
-    exactly 0), so its cost follows the crowding, not N^2: at N = 100 in a grown world an agent
-    has a few neighbours in reach, not 99.
+    exactly 0, so the plan is the same up to the rounding of the sum), so its cost follows the
+    crowding, not N^2: at N = 100 in a grown world an agent has a few neighbours in reach, not 99.
     """
     seqs = action_sequences(horizon, vel.dtype, vel.device)  # [S, H, 2]
     e, n = vel.shape[:2]

@@ -73,7 +73,8 @@ def summarize(values: list[float] | np.ndarray) -> Stats:
 def probability_of_improvement(x: list[float], y: list[float]) -> dict[str, float]:
     """P(X > Y): the chance that a run of X scores above a run of Y, over every pair of their
     finite values (ties count one half; Agarwal et al. 2021), with a percentile-bootstrap 95%
-    CI over the runs of each (resampled apart: the seeds are not paired). NaN without data."""
+    CI over the runs of each (resampled apart: the seeds are not paired; NaN with one run on a
+    side). NaN without data."""
     a = np.asarray(x, dtype=float)
     b = np.asarray(y, dtype=float)
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
@@ -86,8 +87,10 @@ def probability_of_improvement(x: list[float], y: list[float]) -> dict[str, floa
         return np.mean((diff > 0) + 0.5 * (diff == 0), axis=(-2, -1))
 
     p = float(p_better(a, b))
-    if (a.size == 1 and b.size == 1) or np.all(np.concatenate([a, b]) == a[0]):
-        low = high = p
+    if np.all(np.concatenate([a, b]) == a[0]):
+        low = high = p  # every value the same: so is every resample
+    elif a.size < 2 or b.size < 2:
+        low = high = math.nan  # no interval from one run on a side
     else:
         result = stats.bootstrap(
             (a, b),

@@ -196,8 +196,11 @@ def _mean_std(s: dict[str, Any] | None, digits: int, seeds: int) -> str:
 
 
 def _interval(center: float | None, low: float | None, high: float | None, digits: int) -> str:
+    """``center [low, high]``; the center alone where there is no interval (one seed)."""
     if center is None:
         return "n/a"
+    if low is None or high is None:
+        return f"{center:.{digits}f}"
     return f"{center:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
@@ -248,8 +251,8 @@ def tune_points(data: dict[str, Any]) -> list[str]:
         if r["success"] is None:  # a run of the point failed (NaN, saved as null)
             figures = "failed | - | -"
         else:
-            figures = (f"{r['success']:.3f} | {r['coverage']:.3f} | "
-                       f"{r['env_steps_per_s']:,.0f}")  # fmt: skip
+            cells = [(r["success"], ".3f"), (r["coverage"], ".3f"), (r["env_steps_per_s"], ",.0f")]
+            figures = " | ".join("-" if v is None else format(v, f) for v, f in cells)
         name = f"**{r['point']}**" if r["point"] == data.get("chosen") else r["point"]
         lines.append(f"| {name} | {settings} | {figures} |")
     return lines

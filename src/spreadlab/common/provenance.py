@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import time
@@ -62,7 +63,7 @@ def command_line(argv: list[str] | None = None) -> str:
         head = ["spreadlab"]
     else:
         head = ["python", args[0]] if program.endswith(".py") else [args[0]]
-    return " ".join([*head, *args[1:]])
+    return shlex.join([*head, *args[1:]])
 
 
 def provenance(argv: list[str] | None = None, device: str = "cpu") -> dict[str, Any]:
