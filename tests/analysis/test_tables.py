@@ -183,3 +183,11 @@ def test_the_compare_tables_from_a_compare_results_file(tmp_path):
     body = render("compare-improvement", "c.json", tmp_path)
     assert body.endswith("| algorithm | P(ippo > it): success |\n|---|---:|\n"
                          "| random | 1.00 [0.75, 1.00] |\n")  # fmt: skip
+
+
+def test_the_docs_compare_columns_are_compare_s_own():
+    from spreadlab.analysis.tables import COMPARE_COLUMNS
+    from spreadlab.compare import COLUMNS
+
+    digits = {key: d for key, _, d in COLUMNS}
+    assert all(digits[key] == d for key, _, d in COMPARE_COLUMNS)

@@ -176,6 +176,8 @@ def matched_in_view(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+# The docs' subset of spreadlab.compare.COLUMNS (same keys and digits; not imported, so that
+# this module and scripts/tables.py stay free of torch).
 COMPARE_COLUMNS = (
     ("success", "success", 3),
     ("success_mpe2", "success on mpe2", 3),
