@@ -206,17 +206,20 @@ def score_on_mpe2(jobs: list[Job], say: Callable[[str], None]) -> None:
             say(f"{job.run_dir}: not scored on mpe2 ({first_line(err)})")
 
 
-def table(groups: dict[str, list[Run]]) -> dict[str, dict[str, Stats]]:
+def table(
+    groups: dict[str, list[Run]], per_run: dict[str, list[dict[str, float]]] | None = None
+) -> dict[str, dict[str, Stats]]:
     """``{algo: {metric: Stats over seeds}}``; a metric no seed has (entropy of a Q-learner,
-    the time to a level no seed reached) is NaN with n = 0."""
-    out: dict[str, dict[str, Stats]] = {}
-    for name, runs in groups.items():
-        per_run = [run_metrics(r) for r in runs]
-        out[name] = {
-            k: summarize([m[k] for m in per_run])
+    the time to a level no seed reached) is NaN with n = 0. ``per_run``: each group's
+    ``run_metrics``, when the caller has them already."""
+    per_run = per_run or {name: [run_metrics(r) for r in runs] for name, runs in groups.items()}
+    return {
+        name: {
+            k: summarize([m[k] for m in per_run[name]])
             for k in (*FINAL_METRICS, *MPE2_METRICS, *TRAINING_METRICS)
         }
-    return out
+        for name in groups
+    }
 
 
 def as_json(stats: dict[str, dict[str, Stats]]) -> dict[str, Any]:
@@ -294,13 +297,13 @@ def _iqm_rows(stats: dict[str, dict[str, Stats]]) -> list[list[str]]:
 IMPROVEMENT_METRICS = ("success", "coverage", "agent_return")
 
 
-def improvement(groups: dict[str, list[Run]]) -> dict[str, Any]:
+def improvement(per_run: dict[str, list[dict[str, float]]]) -> dict[str, Any]:
     """P(reference > algorithm) over seeds for each other algorithm and each of
-    ``IMPROVEMENT_METRICS``, the reference being IPPO when compared (else the first
-    algorithm): ``{"reference": name, "rows": {algo: {metric: {"p", "ci_low", ...}}}}``."""
-    names = list(groups)
-    reference = "ippo" if "ippo" in groups else names[0]
-    per_run = {name: [run_metrics(r) for r in runs] for name, runs in groups.items()}
+    ``IMPROVEMENT_METRICS``, from each group's ``run_metrics``, the reference being IPPO when
+    compared (else the first algorithm): ``{"reference": name, "rows": {algo: {metric: {"p",
+    "ci_low", ...}}}}``."""
+    names = list(per_run)
+    reference = "ippo" if "ippo" in per_run else names[0]
     rows = {
         name: {
             metric: probability_of_improvement(
@@ -366,12 +369,13 @@ def compare(
         groups.setdefault(job.group, []).append(
             dataclasses.replace(load_run(job.run_dir), group=job.group)
         )
-    stats = table(groups)
+    per_run = {name: [run_metrics(r) for r in runs] for name, runs in groups.items()}
+    stats = table(groups, per_run)
     result = as_json(stats)
     write_json(out / "compare.json", result)
     counts = {name: len(runs) for name, runs in groups.items()}
     text = caption(jobs, budget, seeds, workers)
-    better = improvement(groups)
+    better = improvement(per_run)
     write_json(out / "results.json", {
         "algos": algos, "seeds": seeds, "budget": budget, "overrides": list(overrides or []),
         "jobs": workers, "caption": text, "table": result, "improvement": better,

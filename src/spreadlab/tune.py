@@ -3,7 +3,7 @@ algorithms is not a comparison of how much each was tuned.
 
 Every algorithm gets the same budget: ``configs`` points of its own search space (``SPACES``:
 each key's candidate values, the algorithm's default among them), the first being its defaults
-and the others drawn at random without repeats, each trained on the same selection ``seeds``
+and the others taken in one fixed random order of the rest, each trained on the same ``seeds``
 for the same env steps. The seeds are not the comparison's (``spreadlab compare`` uses 0..4;
 tuning uses 100 and up), so the settings are chosen on seeds the final figures never see. The
 chosen point is the one of highest mean final greedy success over the seeds, coverage breaking
@@ -28,7 +28,7 @@ import numpy as np
 from spreadlab.algos import ALGOS
 from spreadlab.analysis.runs import load_run
 from spreadlab.common.provenance import provenance
-from spreadlab.compare import check_overrides, eval_cadence
+from spreadlab.compare import check_overrides, eval_cadence, run_metrics
 from spreadlab.config import ConfigError, resolve
 from spreadlab.jobs import Job, run_jobs
 from spreadlab.rundir import write_json
@@ -126,20 +126,20 @@ def plan(
     return jobs
 
 
+SCORES = ("success", "coverage", "env_steps_per_s")
+
+
 def score(run_dir: Path) -> dict[str, float]:
-    """A finished run's final greedy success and coverage, env steps/s; NaN for a failed one."""
+    """A finished run's final greedy success and coverage and its training env steps/s
+    (``spreadlab compare``'s ``run_metrics``); NaN for a run that failed or never trained."""
     try:
         run = load_run(run_dir)
     except (OSError, ValueError):
         run = None
     if run is None or run.status.get("status") != "finished":
-        return {"success": math.nan, "coverage": math.nan, "env_steps_per_s": math.nan}
-    clock = run.wall_clock_s
-    return {
-        "success": float(run.final_eval.get("success", math.nan)),
-        "coverage": float(run.final_eval.get("coverage", math.nan)),
-        "env_steps_per_s": run.env_steps / clock if clock > 0 else math.nan,
-    }
+        return dict.fromkeys(SCORES, math.nan)
+    metrics = run_metrics(run)
+    return {key: float(metrics[key]) for key in SCORES}
 
 
 def _mean(values: list[float]) -> float:
