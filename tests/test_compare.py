@@ -67,6 +67,7 @@ def test_table_aggregates_the_final_evaluations_over_seeds():
     assert stats["env_steps_to_0.8"].n == 1 and stats["env_steps_to_0.8"].mean == 1000.0
     assert stats["entropy"].n == 0  # no seed has it: n/a, not 0
     assert stats["env_steps_per_s"].mean == pytest.approx(1000 / 2.0)
+    assert stats["train_minutes"].mean == pytest.approx(2.0 / 60)  # the budget in wall-clock
 
 
 def test_algorithm_names_and_settings_are_checked():

@@ -63,6 +63,7 @@ TRAINING_METRICS = (
     "env_steps_to_0.9",
     "seconds_to_0.9",
     "env_steps_per_s",
+    "train_minutes",
 )
 """From each run's training log: env steps and training seconds (rollouts and updates) until a
 greedy evaluation first reached the success level (over the seeds that reached it), and training
@@ -88,6 +89,7 @@ COLUMNS = (
     ("env_steps_to_0.9", "env steps to 0.9", 0),
     ("seconds_to_0.9", "seconds to 0.9", 0),
     ("env_steps_per_s", "training env steps/s", 0),
+    ("train_minutes", "training minutes", 1),
 )
 
 
@@ -167,6 +169,7 @@ def run_metrics(run: Run) -> dict[str, float]:
         out[f"env_steps_to_{level:g}"], out[f"seconds_to_{level:g}"] = steps, seconds
     clock = run.wall_clock_s
     out["env_steps_per_s"] = run.env_steps / clock if run.env_steps and clock > 0 else math.nan
+    out["train_minutes"] = clock / 60 if run.env_steps and clock > 0 else math.nan
     out.update(mpe2_scores(run))
     return out
 

@@ -186,6 +186,7 @@ COMPARE_COLUMNS = (
     ("env_steps_to_0.8", "env steps to 0.8", 0),
     ("seconds_to_0.8", "s to 0.8", 0),
     ("env_steps_per_s", "train env steps/s", 0),
+    ("train_minutes", "train min", 1),
 )
 
 
