@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import asdict
 
 import pytest
 
-from spreadlab.bench import Measurement, check_targets, format_table
+from spreadlab.analysis.tables import env_throughput
+from spreadlab.bench import Measurement, check_targets
 from spreadlab.cli import main
 
 
@@ -23,6 +25,7 @@ from spreadlab.cli import main
         (["bench", "env", "--seconds", "inf"], "expected a finite number > 0"),
         (["bench", "env", "--device", "tpu"], "device must be one of cpu, cuda, mps"),
         (["bench", "env", "--compile", "maybe"], "invalid choice"),
+        (["bench", "env", "--out", "."], "--out .: a folder; name the results file"),
         (["fly"], "invalid choice"),
     ],
 )
@@ -44,7 +47,8 @@ def test_console_script_reports_without_traceback():
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
 
 
-def test_bench_env_measures_every_system(capsys):
+def test_bench_env_measures_every_system(capsys, tmp_path):
+    out_file = tmp_path / "results" / "env.json"
     argv = [
         "bench",
         "env",
@@ -58,6 +62,8 @@ def test_bench_env_measures_every_system(capsys):
         "off",
         "--no-vmas",
         "--json",
+        "--out",
+        str(out_file),
     ]
     assert main(argv) == 0
     out = capsys.readouterr()
@@ -74,6 +80,12 @@ def test_bench_env_measures_every_system(capsys):
     for r in rows:
         assert r["ratio_to_mpe2"] == pytest.approx(r["steps_per_s"] / mpe2)
     assert "SpreadEnv E=4 eager" in out.err, "progress goes to stderr"
+    # The results file holds the same rows and where they come from.
+    written = json.loads(out_file.read_text())
+    assert written["rows"] == rows and written["settings"]["envs"] == [1, 4]
+    assert written["command"].startswith("spreadlab bench env --agents 2 --envs 1,4")
+    assert {"commit", "date", "machine"} <= set(written) and written["machine"]["cpus"] >= 1
+    assert f"results: {out_file}" in out.err
 
 
 def test_targets_are_judged_from_the_rows():
@@ -94,4 +106,6 @@ def test_targets_are_judged_from_the_rows():
         "MISSED N=3, E=16,384: 2.5x VMAS (target 3x)",
         "MISSED N=10, E=4,096: 400,000 steps/s (target 500k)",
     ]
-    assert "| VMAS simple_spread | 3 | 16,384 | 2,000,000 |" in format_table(rows)
+    table = env_throughput({"rows": [asdict(r) for r in rows], "targets": verdicts})
+    assert "| VMAS simple_spread | 3 | 16,384 | 2,000,000 |  | 0.0 |" in table
+    assert table[-1] == "- MISSED N=10, E=4,096: 400,000 steps/s (target 500k)"

@@ -203,21 +203,6 @@ def run_env_throughput(
     return rows
 
 
-def format_table(rows: Sequence[Measurement]) -> str:
-    """A Markdown table of the measurements."""
-    lines = [
-        "| system | N | E | joint steps/s | x mpe2 | warm-up s |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for r in rows:
-        ratio = "" if r.ratio_to_mpe2 is None else f"{r.ratio_to_mpe2:,.1f}"
-        lines.append(
-            f"| {r.system} | {r.n_agents} | {r.num_envs:,} | {r.steps_per_s:,.0f} | {ratio} "
-            f"| {r.warmup_s:.1f} |"
-        )
-    return "\n".join(lines)
-
-
 def check_targets(rows: Sequence[Measurement]) -> list[str]:
     """The issue's targets, each as a line saying met or missed (with the figures)."""
 

@@ -475,6 +475,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     env.add_argument("--no-vmas", action="store_true", help="skip VMAS even if installed")
     env.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
+    env.add_argument(
+        "--out",
+        default="results/env_throughput.json",
+        help="the results file: rows, targets, command, commit, date, machine "
+        "(results/env_throughput.json)",
+    )
     env.set_defaults(handler=_bench_env)
     return parser
 
@@ -566,6 +572,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         say=_say,
         episodes=args.episodes,
         long_paper_steps=args.long_paper_env_steps,
+        argv=args.argv,
     )
     print(page)
     return 0
@@ -579,7 +586,14 @@ def _compare(args: argparse.Namespace) -> int:
 
     algos = parse_algos(args.algos)
     result, page = compare(
-        Path(args.out), algos, args.seeds, args.budget, args.overrides, args.jobs, say=_say
+        Path(args.out),
+        algos,
+        args.seeds,
+        args.budget,
+        args.overrides,
+        args.jobs,
+        say=_say,
+        argv=args.argv,
     )
     if args.json:
         print(to_json(result))
@@ -597,7 +611,7 @@ def _tune(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / "tune" / args.algo
     result = tune(out, args.algo, args.configs, tuple(args.seeds), args.budget, args.episodes,
-                  args.overrides, args.jobs, say=_say)  # fmt: skip
+                  args.overrides, args.jobs, say=_say, argv=args.argv)  # fmt: skip
     if args.json:
         print(to_json(result))
     else:
@@ -633,9 +647,17 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _bench_env(args: argparse.Namespace) -> int:
-    from spreadlab.bench import check_targets, format_table, run_env_throughput
+    from pathlib import Path
+
+    from spreadlab.analysis.tables import env_throughput
+    from spreadlab.bench import check_targets, run_env_throughput
+    from spreadlab.common.provenance import write_results
 
     modes = {"both": (False, True), "on": (True,), "off": (False,)}[args.compile]
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out {out}: a folder; name the results file (e.g. {out}/env.json)")
+    out.parent.mkdir(parents=True, exist_ok=True)  # fails now, not after the measurement
     start = time.perf_counter()
 
     def progress(message: str) -> None:
@@ -650,14 +672,17 @@ def _bench_env(args: argparse.Namespace) -> int:
         with_vmas=False if args.no_vmas else None,
         progress=progress,
     )
-    if args.json:
-        print(json.dumps([asdict(r) for r in rows], indent=2))
-        return 0
-    print(format_table(rows))
     verdicts = check_targets(rows)
-    if verdicts:
-        print()
-        print("\n".join(verdicts))
+    found = [asdict(r) for r in rows]
+    settings = {"agents": args.agents, "envs": args.envs, "seconds": args.seconds,
+                "compile": args.compile, "vmas": not args.no_vmas}  # fmt: skip
+    figures = {"rows": found, "targets": verdicts, "settings": settings}
+    written = write_results(out, figures, args.argv, args.device)
+    if args.json:
+        print(json.dumps(found, indent=2))
+    else:
+        print("\n".join(env_throughput(figures)))
+    print(f"results: {written}", file=sys.stderr)
     return 0
 
 
@@ -666,6 +691,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args, unknown = parser.parse_known_args(argv)
+        # The command as typed, for results files (None: this process's own sys.argv).
+        args.argv = None if argv is None else ["spreadlab", *argv]
         # KEY=VALUE settings may follow options (``eval RUN --json env.n_agents=10``).
         settings = [a for a in unknown if "=" in a and not a.startswith("-")]
         if unknown and (len(settings) < len(unknown) or not hasattr(args, "overrides")):

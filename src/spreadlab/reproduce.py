@@ -248,11 +248,13 @@ def reproduce(
     say: Callable[[str], None] = print,
     episodes: int = 1000,
     long_paper_steps: int | None = None,
+    argv: list[str] | None = None,
 ) -> Path:
     """Train what is missing, then write ``out/report.html``, ``out/claims.json`` and
     ``out/results.json`` (the claims with the command, commit, date and machine).
     ``episodes``: of each final evaluation (and of its mpe2 score); the claims are stated for
-    1,000, fewer are for quick checks. ``long_paper_steps``: see ``plan``."""
+    1,000, fewer are for quick checks. ``long_paper_steps``: see ``plan``. ``argv``: the command
+    as typed, for the results file (default: this process's)."""
     planned = plan(seeds, paper_steps, fast_steps, episodes, long_paper_steps)
     started = time.perf_counter()
     jobs = [Job(f"{arm.name} seed {c.seed}", arm.name, c, run_dir(out, arm, c))
@@ -273,7 +275,7 @@ def reproduce(
     write_json(out / "results.json", {
         "claims": claims, "columns": dict(zip(keys, columns, strict=True)), "seeds": seeds,
         "episodes": episodes, "invocation_s": time.perf_counter() - started,
-        **provenance(device=first.env.device),
+        **provenance(argv, first.env.device),
     })  # fmt: skip
     page = build_report(
         [run_dir(out, arm, c) for arm, c in planned],

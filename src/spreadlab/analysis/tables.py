@@ -261,6 +261,21 @@ def tune_points(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def env_throughput(data: dict[str, Any]) -> list[str]:
+    """``spreadlab bench env``: joint steps/s of each system, N and batch size E, with its ratio
+    to mpe2 measured in the same run; then the env targets, met or missed."""
+    lines = [
+        "| system | N | E | joint steps/s | x mpe2 | warm-up s |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in data["rows"]:
+        ratio = "" if r["ratio_to_mpe2"] is None else f"{r['ratio_to_mpe2']:,.1f}"
+        lines.append(f"| {r['system']} | {r['n_agents']} | {r['num_envs']:,} | "
+                     f"{r['steps_per_s']:,.0f} | {ratio} | {r['warmup_s']:.1f} |")  # fmt: skip
+    targets = data.get("targets") or []
+    return lines + ([""] + [f"- {line}" for line in targets] if targets else [])
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-targets": ("learning", scaling_targets),
     "scaling-stages": ("learning", scaling_stages),
@@ -269,6 +284,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-networks": ("networks", scaling_networks),
     "matched-in-view": ("matched", matched_in_view),
     "tune": ("points", tune_points),
+    "env-throughput": ("rows", env_throughput),
     "compare": ("table", compare_table),
     "compare-improvement": ("improvement", compare_improvement),
 }

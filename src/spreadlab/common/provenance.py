@@ -71,3 +71,15 @@ def provenance(argv: list[str] | None = None, device: str = "cpu") -> dict[str, 
     command as typed (default: this process's, program first)."""
     return {"command": command_line(argv), "commit": git_commit(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(device)}  # fmt: skip
+
+
+def write_results(
+    path: Path, figures: dict[str, Any], argv: list[str] | None = None, device: str = "cpu"
+) -> Path:
+    """A results file: ``figures`` and where they come from (``provenance``), as indented JSON,
+    written atomically (an older file of the same name is replaced whole or kept)."""
+    from spreadlab.rundir import write_json  # numpy and yaml only; kept out of this module's import
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, {**figures, **provenance(argv, device)})
+    return path
