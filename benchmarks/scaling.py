@@ -60,7 +60,7 @@ from spreadlab.bench import bench_spread_env
 from spreadlab.common.provenance import git_commit, provenance
 from spreadlab.envs.spread import SpreadConfig
 from spreadlab.sweep import SweepSpec, run_sweep
-from spreadlab.training import evaluate_run
+from spreadlab.training import eval_path, evaluate_run
 
 ALGOS = ("ippo", "mappo")
 EVAL_EPISODES = 1000
@@ -132,12 +132,20 @@ def training(out: Path, agents: list[int], budget: int, k: int) -> list[dict]:
                          "success": final["success"], "coverage": final["coverage"]})  # fmt: skip
             say(f"{algo} N={n}: {rows[-1]['steps_per_s']:,.0f} env steps/s, success "
                 f"{final['success']:.3f}, coverage {final['coverage']:.3f}")  # fmt: skip
+            transfer: dict[str, dict[str, float]] = {}  # zero-shot: the same policy, other N
+            rows[-1]["at"] = transfer
             for other in agents:
-                name = f"greedy_{EVAL_EPISODES}_env.n_agents={other}.json"
-                if other != n and not (run_dir / "eval" / name).is_file():
-                    summary = evaluate_run(run_dir, EVAL_EPISODES, True, [f"env.n_agents={other}"])
+                if other == n:
+                    continue
+                at = [f"env.n_agents={other}"]
+                file = eval_path(run_dir, EVAL_EPISODES, True, at)
+                if file.is_file():
+                    summary = json.loads(file.read_text())
+                else:
+                    summary = evaluate_run(run_dir, EVAL_EPISODES, True, at)
                     say(f"  at N={other}: success {summary['success']:.3f}, coverage "
                         f"{summary['coverage']:.3f}")  # fmt: skip
+                transfer[str(other)] = {k: summary[k] for k in ("success", "coverage")}
     return rows
 
 

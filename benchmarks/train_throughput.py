@@ -1,20 +1,26 @@
 """Training throughput and time-to-success, in one run.
 
-    python benchmarks/train_throughput.py [--seconds 20] [--success-budget 8000000] [--skip-success]
+    python benchmarks/train_throughput.py [--seconds 20] [--success-budget 8000000]
+        [--skip-success] [--skip-throughput] [--preset fast] [--out results/train_throughput.json]
 
-Prints, measured here one after the other:
+Measures here, one after the other (nothing else should run beside it):
 1. env steps/s of training (rollouts + updates, evaluation excluded) for the paper preset on the
-   pettingzoo backend and on the torch backend, and for the fast preset;
-2. for the fast preset trained with its full budget: the wall-clock (training only) and env steps
-   at which the greedy policy first reaches success 0.8 and 0.9 on 1,000 evaluation episodes
+   pettingzoo backend and on the torch backend, the fast preset and wider variants;
+2. for ``--preset`` trained with its full budget: the wall-clock (training only) and env steps
+   at which the greedy policy first reaches each success level on 1,000 evaluation episodes
    (checked every ``--eval-every`` iterations), and the final success.
+Prints both as it goes and writes them to the results file ``--out`` (with the command, commit,
+date and machine), which the docs' ``train-throughput`` and ``train-to-success`` tables render.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
+from typing import Any
 
+from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer, evaluate
 
@@ -41,10 +47,12 @@ def train_to_success(
     episodes: int,
     levels: tuple[float, ...] = (0.8, 0.9),
     progress: bool = False,
+    curve: list[dict[str, float]] | None = None,
 ) -> tuple[dict[float, tuple[float, int]], float, float, int]:
     """Train ``overrides`` to its budget, evaluating greedily every ``eval_every`` iterations:
     ``(level -> (training seconds, env steps) when first reached, final success, training
-    seconds, env steps)``; evaluation time is not counted."""
+    seconds, env steps)``; evaluation time is not counted. Each check is appended to ``curve``
+    (``env_steps``, ``seconds``, ``success``) when given."""
     cfg = resolve({}, overrides)
     trainer = build_trainer(cfg)
     train_time = 0.0
@@ -58,6 +66,9 @@ def train_to_success(
             continue
         _, summary = evaluate(trainer, cfg, episodes, greedy=True, salt=0)
         success = summary["success"]
+        if curve is not None:
+            curve.append({"env_steps": trainer.env_steps, "seconds": train_time,
+                          "success": success})  # fmt: skip
         for level in levels:
             if success >= level and level not in reached:
                 reached[level] = (train_time, trainer.env_steps)
@@ -70,9 +81,14 @@ def train_to_success(
     return reached, success, train_time, trainer.env_steps
 
 
-def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> None:
+LEVELS = (0.5, 0.8, 0.85, 0.9)
+
+
+def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> dict[str, Any]:
+    """Train to the budget, print the checks and the levels reached; the figures."""
+    curve: list[dict[str, float]] = []
     reached, success, train_time, steps = train_to_success(
-        overrides, eval_every, episodes, progress=True
+        overrides, eval_every, episodes, LEVELS, progress=True, curve=curve
     )
     preset = overrides[0].removeprefix("preset=")
     print(
@@ -85,6 +101,13 @@ def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> Non
             print(f"  success >= {target}: after {seconds:.0f} s, {at:,} env steps")
         else:
             print(f"  success >= {target}: not reached within the budget")
+    return {
+        "preset": preset, "overrides": overrides, "env_steps": steps, "train_s": train_time,
+        "final_success": success, "eval_every": eval_every, "episodes": episodes,
+        "reached": [{"level": lv, "seconds": reached[lv][0], "env_steps": reached[lv][1]}
+                    for lv in LEVELS if lv in reached],
+        "curve": curve,
+    }  # fmt: skip
 
 
 def main() -> None:
@@ -99,8 +122,18 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=20, help="iterations between checks")
     parser.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
     parser.add_argument("--skip-success", action="store_true", help="throughput rows only")
+    parser.add_argument("--skip-throughput", action="store_true", help="time-to-success only")
     parser.add_argument("--preset", default="fast", help="preset of the time-to-success run (fast)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/train_throughput.json"),
+        help="the results file (results/train_throughput.json)",
+    )
     args = parser.parse_args()
+    if args.out.is_dir():
+        parser.error(f"--out {args.out}: a folder; name the results file")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = [
         ("paper preset, pettingzoo backend", ["preset=paper"]),
         ("paper preset, torch backend", ["preset=paper", "env.backend=torch", "env.compile=false"]),
@@ -119,15 +152,23 @@ def main() -> None:
             ["algo.num_envs=2048", "algo.epochs=4", "algo.centralized_critic=false"],
         ),
     ]
-    print(f"| configuration | training env steps/s | x JaxMARL ({JAXMARL:,}) | steps timed |")
-    print("|---|---:|---:|---:|")
-    for name, overrides in rows:
-        rate, steps = throughput(overrides, args.seconds)
-        print(f"| {name} | {rate:,.0f} | {rate / JAXMARL:.2f} | {steps:,} |", flush=True)
+    figures: dict[str, Any] = {"jaxmarl_steps_per_s": JAXMARL, "seconds": args.seconds}
+    if not args.skip_throughput:
+        print(f"| configuration | training env steps/s | x JaxMARL ({JAXMARL:,}) | steps timed |")
+        print("|---|---:|---:|---:|")
+        figures["throughput"] = []
+        for name, overrides in rows:
+            rate, steps = throughput(overrides, args.seconds)
+            print(f"| {name} | {rate:,.0f} | {rate / JAXMARL:.2f} | {steps:,} |", flush=True)
+            figures["throughput"].append({"configuration": name, "overrides": overrides,
+                                          "steps_per_s": rate, "steps_timed": steps})  # fmt: skip
     if not args.skip_success:
         print(f"\ntime to success, {args.preset} preset:")
         extra = [f"train.env_steps={args.success_budget}"] if args.success_budget else []
-        time_to_success([f"preset={args.preset}", *extra], args.eval_every, args.episodes)
+        figures["to_success"] = time_to_success(
+            [f"preset={args.preset}", *extra], args.eval_every, args.episodes
+        )
+    print(write_results(args.out, figures))
 
 
 if __name__ == "__main__":

@@ -168,7 +168,7 @@ def test_the_compare_tables_from_a_compare_results_file(tmp_path):
     ippo = {"success": stats(0.8554, 0.011), "success_mpe2": stats(0.85, 0.01),
             "coverage": stats(0.937, 0.005), "agent_return": stats(-7.861, 0.16),
             "env_steps_to_0.8": stats(614400, 102400, n=1), "seconds_to_0.8": stats(55, 8, n=1),
-            "env_steps_per_s": stats(11516.4, 502)}  # fmt: skip
+            "env_steps_per_s": stats(11516.4, 502), "train_minutes": stats(4.34, 0.2)}  # fmt: skip
     rand = {**{k: stats(0.0, 0.0) for k in ippo}, "env_steps_to_0.8": none}
     p = {"p": 1.0, "ci_low": 0.75, "ci_high": 1.0}
     data = {**RESULTS, "seeds": 2, "table": {"ippo": ippo, "random": rand},
@@ -177,7 +177,8 @@ def test_the_compare_tables_from_a_compare_results_file(tmp_path):
     body = render("compare", "c.json", tmp_path)
     assert (
         "| ippo | 0.855 ± 0.011 | 0.850 ± 0.010 | 0.937 ± 0.005 | -7.86 ± 0.16 | "
-        "614,400 ± 102,400 (1/2) | 55 ± 8 (1/2) | 11,516 ± 502 | 0.855 [0.755, 0.955] |\n"
+        "614,400 ± 102,400 (1/2) | 55 ± 8 (1/2) | 11,516 ± 502 | 4.3 ± 0.2 | "
+        "0.855 [0.755, 0.955] |\n"
     ) in body
     assert "| random | 0.000 ± 0.000 |" in body and "| n/a |" in body
     body = render("compare-improvement", "c.json", tmp_path)
@@ -191,3 +192,113 @@ def test_the_docs_compare_columns_are_compare_s_own():
 
     digits = {key: d for key, _, d in COLUMNS}
     assert all(digits[key] == d for key, _, d in COMPARE_COLUMNS)
+
+
+def body_of(tmp_path: Path, name: str, figures: dict) -> list[str]:
+    """Region ``name``'s table lines (after the source line and the blank line)."""
+    (tmp_path / "r.json").write_text(json.dumps({**RESULTS, **figures}))
+    return render(name, "r.json", tmp_path).splitlines()[2:]
+
+
+def test_the_env_throughput_table_and_its_targets(tmp_path):
+    rows = [{"system": "mpe2 parallel_env", "n_agents": 3, "num_envs": 1, "steps_per_s": 3981.2,
+             "warmup_s": 0.0, "ratio_to_mpe2": 1.0},
+            {"system": "spreadlab SpreadEnv, compiled", "n_agents": 3, "num_envs": 16384,
+             "steps_per_s": 8970817.4, "warmup_s": 0.24, "ratio_to_mpe2": 2253.3}]  # fmt: skip
+    lines = body_of(tmp_path, "env-throughput", {"rows": rows, "targets": ["met    N=3: x"]})
+    assert lines[2:] == [
+        "| mpe2 parallel_env | 3 | 1 | 3,981 | 1.0 | 0.0 |",
+        "| spreadlab SpreadEnv, compiled | 3 | 16,384 | 8,970,817 | 2,253.3 | 0.2 |",
+        "",
+        "- met    N=3: x",
+    ]
+
+
+def test_the_training_benchmark_tables(tmp_path):
+    figures = {
+        "jaxmarl_steps_per_s": 49_000,
+        "throughput": [{"configuration": "fast preset", "steps_per_s": 19553.2,
+                        "steps_timed": 301_056}],
+        "to_success": {"preset": "fast", "reached": [
+            {"level": 0.8, "seconds": 31.9, "env_steps": 563_200},
+            {"level": 0.5, "seconds": 23.0, "env_steps": 409_600}],
+            "curve": [{"env_steps": 409_600, "seconds": 23.0, "success": 0.777},
+                      {"env_steps": 563_200, "seconds": 31.9, "success": 0.801},
+                      {"env_steps": 1_000_000, "seconds": 57.2, "success": 0.881},
+                      {"env_steps": 2_000_000, "seconds": 110.0, "success": 0.864}]},
+    }  # fmt: skip
+    assert body_of(tmp_path, "train-throughput", figures)[2:] == [
+        "| fast preset | 19,553 | 0.40 | 301,056 |"  # 19,553 / 49,000
+    ]
+    # Levels in order, whatever order the file lists them; then the best and the last check.
+    assert body_of(tmp_path, "train-to-success", figures)[2:] == [
+        "| first >= 0.5 | 409,600 | 23 | 0.777 |",
+        "| first >= 0.8 | 563,200 | 32 | 0.801 |",
+        "| best | 1,000,000 | 57 | 0.881 |",
+        "| last | 2,000,000 | 110 | 0.864 |",
+    ]
+
+
+def test_the_algorithm_benchmark_tables(tmp_path):
+    figures = {
+        "throughput": [{"algo": "ippo", "steps_per_s": 18678.4}],
+        "to_success": [{"algo": "ippo", "final_success": 0.8123, "train_s": 107.4,
+                        "reached": [{"level": 0.5, "seconds": 40.2, "env_steps": 500_000}]}],
+    }  # fmt: skip
+    assert body_of(tmp_path, "algos-throughput", figures)[2:] == ["| ippo | 18,678 |"]
+    assert body_of(tmp_path, "algos-success", figures)[2:] == [
+        "| ippo | 40 / 500,000 | - | - | 0.812 | 107 |"
+    ]
+
+
+def test_the_parity_and_reproduce_tables(tmp_path):
+    drift = [{"dtype": "float32", "n_agents": 10, "steps": 100, "episode_gap": 0.0421,
+              "transition_gap": 3.6e-06}]  # fmt: skip
+    assert body_of(tmp_path, "parity-drift", {"drift": drift})[2:] == [
+        "| float32 | 10 | 100 | 4.2e-02 | 3.6e-06 |"
+    ]
+    claims = {"success rate": {"paper": "91%", "fast": "85.5%", "random": ""}}
+    lines = body_of(tmp_path, "reproduce", {"claims": claims, "columns": {"fast": "fast (5)"}})
+    assert lines == ["| claim | paper says | fast (5) | random policy |", "|---|---|---|---|",
+                     "| success rate | 91% | 85.5% |  |"]  # fmt: skip
+
+
+def test_the_scaling_env_training_and_workers_tables(tmp_path):
+    def env(variant, n, e, us):
+        return {"variant": variant, "n_agents": n, "num_envs": e, "us_per_step": us}
+
+    figures = {
+        "env": [env("full view", 3, 256, 0.5912), env("full view", 3, 1024, 0.24),
+                env("full view", 3, 4096, 0.16), env("3 nearest", 3, 1024, 0.56),
+                env("full view", 100, 256, 191.4), env("full view", 100, 1024, 1387.6)],
+        "env_growth": {"full view, E=256": 2.064},
+        "training": [
+            {"algo": "ippo", "n_agents": 3, "steps_per_s": 20224.1, "success": 0.816,
+             "coverage": 0.914, "at": {"6": {"success": 0.0, "coverage": 0.046}}},
+            {"algo": "ippo", "n_agents": 6, "steps_per_s": 12886.0, "success": 0.011,
+             "coverage": 0.492, "at": {}}],
+        "workers": [{"workers": 1, "runs": 4, "env_steps": 100_000, "wall_s": 32.9},
+                    {"workers": 2, "runs": 4, "env_steps": 100_000, "wall_s": 29.8}],
+    }  # fmt: skip
+    assert body_of(tmp_path, "scaling-env", figures) == [
+        "| N | E = 256 | E = 1,024 | E = 4,096 | 3 nearest, E = 1,024 |",
+        "|---:|---:|---:|---:|---:|",
+        "| 3 | 0.591 | 0.24 | 0.16 | 0.56 |",
+        "| 100 | 191 | 1,388 | - | - |",  # a cell not measured is "-"
+        "",
+        "Time per joint step grows over N >= 10 as: full view, E=256 N^2.06.",
+    ]
+    assert body_of(tmp_path, "scaling-training", figures)[2:] == [
+        "| 3 | 20,224 | 0.816 | 0.914 |",
+        "| 6 | 12,886 | 0.011 | 0.492 |",
+    ]
+    assert body_of(tmp_path, "scaling-transfer", figures) == [
+        "| trained at | at N = 3 | at N = 6 |",
+        "|---|---|---|",
+        "| IPPO N = 3 | **0.816 / 0.914** | 0.000 / 0.046 |",
+        "| IPPO N = 6 | - | **0.011 / 0.492** |",
+    ]
+    assert body_of(tmp_path, "scaling-workers", figures)[2:] == [
+        "| 1 | 4 | 100,000 | 32.9 | 1.00x |",
+        "| 2 | 4 | 100,000 | 29.8 | 1.10x |",  # 32.9 / 29.8
+    ]

@@ -276,6 +276,181 @@ def env_throughput(data: dict[str, Any]) -> list[str]:
     return lines + ([""] + [f"- {line}" for line in targets] if targets else [])
 
 
+def _reached(row: dict[str, Any], level: float) -> dict[str, Any] | None:
+    return next((r for r in row.get("reached", []) if r["level"] == level), None)
+
+
+def train_throughput(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/train_throughput.py``: training env steps/s per configuration, with its
+    ratio to JaxMARL's IPPO (a figure measured by hand, which the results file records)."""
+    jax = data["jaxmarl_steps_per_s"]
+    lines = [
+        f"| configuration | training env steps/s | x JaxMARL ({jax:,}) | env steps timed |",
+        "|---|---:|---:|---:|",
+    ]
+    for r in data["throughput"]:
+        lines.append(f"| {r['configuration']} | {r['steps_per_s']:,.0f} | "
+                     f"{r['steps_per_s'] / jax:.2f} | {r['steps_timed']:,} |")  # fmt: skip
+    return lines
+
+
+def train_to_success(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/train_throughput.py``'s run to its budget: the first greedy check that
+    reached each success level, the best check and the last (training seconds, evaluation
+    excluded)."""
+    run = data["to_success"]
+    curve = run["curve"]
+    rows: list[tuple[str, dict[str, Any]]] = []
+    for hit in sorted(run["reached"], key=lambda r: r["level"]):
+        check = next(c for c in curve if c["env_steps"] == hit["env_steps"])
+        rows.append((f"first >= {hit['level']:g}", check))
+    rows.append(("best", max(curve, key=lambda c: c["success"])))
+    rows.append(("last", curve[-1]))
+    lines = [
+        f"| {run['preset']} preset, greedy check | env steps | training s | success |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, c in rows:
+        lines.append(f"| {name} | {c['env_steps']:,} | {c['seconds']:,.0f} | {c['success']:.3f} |")
+    return lines
+
+
+def algos_throughput(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/algos.py``: each learner's training env steps/s with its defaults."""
+    lines = ["| algo | training env steps/s |", "|---|---:|"]
+    lines += [f"| {r['algo']} | {r['steps_per_s']:,.0f} |" for r in data["throughput"]]
+    return lines
+
+
+ALGOS_LEVELS = (0.5, 0.8, 0.9)
+
+
+def algos_success(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/algos.py``: training seconds and env steps until the greedy success first
+    reached each level (seed 0, ``budget`` env steps), the final success and training seconds."""
+    levels = " | ".join(f"to {level:g}: s / env steps" for level in ALGOS_LEVELS)
+    lines = [
+        f"| algo | {levels} | final success | training s |",
+        "|---|" + "---:|" * (len(ALGOS_LEVELS) + 2),
+    ]
+    for r in data["to_success"]:
+        cells = []
+        for level in ALGOS_LEVELS:
+            hit = _reached(r, level)
+            cells.append("-" if hit is None else f"{hit['seconds']:,.0f} / {hit['env_steps']:,}")
+        lines.append(f"| {r['algo']} | {' | '.join(cells)} | {r['final_success']:.3f} | "
+                     f"{r['train_s']:,.0f} |")  # fmt: skip
+    return lines
+
+
+def parity_drift(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/parity_drift.py``: the largest observation/reward gap to mpe2 over whole
+    free-running episodes, and over single re-synced transitions."""
+    lines = [
+        "| dtype | N | steps | whole episode, max gap | one transition, max gap |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in data["drift"]:
+        lines.append(f"| {r['dtype']} | {r['n_agents']} | {r['steps']} | "
+                     f"{r['episode_gap']:.1e} | {r['transition_gap']:.1e} |")  # fmt: skip
+    return lines
+
+
+def reproduce_claims(data: dict[str, Any]) -> list[str]:
+    """``spreadlab reproduce``: each claim, the paper's figure, each arm's measurement and the
+    random policy's (the cells as the command formatted them)."""
+    columns = data["columns"]
+    lines = [
+        "| claim | paper says | " + " | ".join(columns.values()) + " | random policy |",
+        "|---|---|" + "---|" * (len(columns) + 1),
+    ]
+    for claim, cells in data["claims"].items():
+        row = [cells["paper"], *(cells[key] for key in columns), cells["random"]]
+        lines.append(f"| {claim} | " + " | ".join(row) + " |")
+    return lines
+
+
+def _fig(value: float) -> str:
+    """A time per step in µs: 3 significant digits, thousands separated."""
+    return f"{value:,.0f}" if value >= 100 else f"{value:.3g}"
+
+
+def scaling_env(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/scaling.py``: µs per joint step by N, for the compiled full view at each E,
+    then eager, k-nearest and every scenario at the middle E; the fitted growth over N >= 10."""
+    rows = data["env"]
+    full = sorted({r["num_envs"] for r in rows if r["variant"] == "full view"})
+    others = list(dict.fromkeys(r["variant"] for r in rows if r["variant"] != "full view"))
+    middle = full[len(full) // 2]
+    heads = [f"E = {e:,}" for e in full] + [f"{v}, E = {middle:,}" for v in others]
+    lines = ["| N | " + " | ".join(heads) + " |", "|---:|" + "---:|" * len(heads)]
+    cell = {(r["variant"], r["n_agents"], r["num_envs"]): r["us_per_step"] for r in rows}
+    for n in sorted({r["n_agents"] for r in rows}):
+        keys = [("full view", n, e) for e in full] + [(v, n, middle) for v in others]
+        lines.append(f"| {n} | " + " | ".join(
+            _fig(cell[k]) if k in cell else "-" for k in keys) + " |")  # fmt: skip
+    growth = data.get("env_growth") or {}
+    if growth:
+        fitted = "; ".join(f"{name} N^{slope:.2f}" for name, slope in growth.items())
+        lines += ["", f"Time per joint step grows over N >= 10 as: {fitted}."]
+    return lines
+
+
+def scaling_training(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/scaling.py``: env steps/s, success and coverage of each learner by N."""
+    rows = data["training"]
+    algos = list(dict.fromkeys(r["algo"] for r in rows))
+    what = ("env steps/s", "success", "coverage")
+    heads = [f"{a.upper()} {w}" for a in algos for w in what]
+    lines = ["| N | " + " | ".join(heads) + " |", "|---:|" + "---:|" * len(heads)]
+    by = {(r["algo"], r["n_agents"]): r for r in rows}
+    for n in sorted({r["n_agents"] for r in rows}):
+        cells = []
+        for a in algos:
+            r = by.get((a, n))
+            if r is None:
+                cells += ["-"] * 3
+            else:
+                cells += [f"{r['steps_per_s']:,.0f}", f"{r['success']:.3f}", f"{r['coverage']:.3f}"]
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def scaling_transfer(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/scaling.py``: each training run's greedy success / coverage at every N of the
+    table, its own N in bold."""
+    rows = data["training"]
+    ns = sorted({r["n_agents"] for r in rows})
+    lines = ["| trained at | " + " | ".join(f"at N = {n}" for n in ns) + " |",
+             "|---|" + "---|" * len(ns)]  # fmt: skip
+    for r in rows:
+        cells = []
+        for n in ns:
+            if n == r["n_agents"]:
+                cells.append(f"**{_pair(r['success'], r['coverage'])}**")
+            elif str(n) in r.get("at", {}):
+                at = r["at"][str(n)]
+                cells.append(_pair(at["success"], at["coverage"]))
+            else:
+                cells.append("-")
+        lines.append(f"| {r['algo'].upper()} N = {r['n_agents']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def scaling_workers(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/scaling.py``: the same sweep's wall-clock on 1 and 2 workers."""
+    rows = data["workers"]
+    base = rows[0]["wall_s"]
+    lines = [
+        "| workers | runs | env steps each | wall-clock s | speed-up |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['workers']} | {r['runs']} | {r['env_steps']:,} | {r['wall_s']:.1f} | "
+                     f"{base / r['wall_s']:.2f}x |")  # fmt: skip
+    return lines
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-targets": ("learning", scaling_targets),
     "scaling-stages": ("learning", scaling_stages),
@@ -285,6 +460,16 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "matched-in-view": ("matched", matched_in_view),
     "tune": ("points", tune_points),
     "env-throughput": ("rows", env_throughput),
+    "train-throughput": ("throughput", train_throughput),
+    "train-to-success": ("to_success", train_to_success),
+    "algos-throughput": ("throughput", algos_throughput),
+    "algos-success": ("to_success", algos_success),
+    "parity-drift": ("drift", parity_drift),
+    "reproduce": ("claims", reproduce_claims),
+    "scaling-env": ("env", scaling_env),
+    "scaling-training": ("training", scaling_training),
+    "scaling-transfer": ("training", scaling_transfer),
+    "scaling-workers": ("workers", scaling_workers),
     "compare": ("table", compare_table),
     "compare-improvement": ("improvement", compare_improvement),
 }
