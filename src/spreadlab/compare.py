@@ -55,8 +55,12 @@ FINAL_METRICS = (
     "inter_agent_distance",
     "entropy",
     "time_to_success",
+    "failure/far",
+    "failure/contention",
+    "failure/indecision",
 )
-"""From each run's final evaluation (docs/metrics.md names)."""
+"""From each run's final evaluation (docs/metrics.md names; ``failure/*``: the share of the failed
+episodes in each class, which says why a learner falls short)."""
 TRAINING_METRICS = (
     "env_steps_to_0.8",
     "seconds_to_0.8",
@@ -84,6 +88,9 @@ COLUMNS = (
     ("inter_agent_distance", "inter-agent distance", 3),
     ("entropy", "entropy (nats)", 3),
     ("time_to_success", "time to success (steps)", 1),
+    ("failure/far", "failed: far", 2),
+    ("failure/contention", "failed: contention", 2),
+    ("failure/indecision", "failed: indecision", 2),
     ("env_steps_to_0.8", "env steps to 0.8", 0),
     ("seconds_to_0.8", "seconds to 0.8", 0),
     ("env_steps_to_0.9", "env steps to 0.9", 0),

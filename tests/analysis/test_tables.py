@@ -181,17 +181,22 @@ def test_the_compare_tables_from_a_compare_results_file(tmp_path):
         "0.855 [0.755, 0.955] |\n"
     ) in body
     assert "| random | 0.000 ± 0.000 |" in body and "| n/a |" in body
+    detail = {"success_any": stats(0.884, 0.001), "failure/far": stats(0.04, 0.012)}
+    data["table"]["ippo"].update(detail)
+    (tmp_path / "c.json").write_text(json.dumps(data))
+    body = render("compare-detail", "c.json", tmp_path)
+    assert "| ippo | 0.884 ± 0.001 | n/a | n/a | 0.04 ± 0.01 | n/a | n/a |\n" in body
     body = render("compare-improvement", "c.json", tmp_path)
     assert body.endswith("| algorithm | P(ippo > it): success |\n|---|---:|\n"
                          "| random | 1.00 [0.75, 1.00] |\n")  # fmt: skip
 
 
 def test_the_docs_compare_columns_are_compare_s_own():
-    from spreadlab.analysis.tables import COMPARE_COLUMNS
+    from spreadlab.analysis.tables import COMPARE_COLUMNS, COMPARE_DETAIL_COLUMNS
     from spreadlab.compare import COLUMNS
 
     digits = {key: d for key, _, d in COLUMNS}
-    assert all(digits[key] == d for key, _, d in COMPARE_COLUMNS)
+    assert all(digits[key] == d for key, _, d in (*COMPARE_COLUMNS, *COMPARE_DETAIL_COLUMNS))
 
 
 def body_of(tmp_path: Path, name: str, figures: dict) -> list[str]:

@@ -223,6 +223,30 @@ def compare_table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+COMPARE_DETAIL_COLUMNS = (
+    ("success_any", "success (any step)", 3),
+    ("coverage_mpe2", "coverage on mpe2", 3),
+    ("collisions", "collisions", 2),
+    ("failure/far", "failed: far", 2),
+    ("failure/contention", "failed: contention", 2),
+    ("failure/indecision", "failed: indecision", 2),
+)
+"""The second docs table of a comparison: other readings of success, and why episodes fail
+(each a ``spreadlab compare`` column, tested)."""
+
+
+def compare_detail(data: dict[str, Any]) -> list[str]:
+    """Mean ± std over seeds of ``COMPARE_DETAIL_COLUMNS``."""
+    lines = [
+        "| algo | " + " | ".join(label for _, label, _ in COMPARE_DETAIL_COLUMNS) + " |",
+        "|---|" + "---:|" * len(COMPARE_DETAIL_COLUMNS),
+    ]
+    for algo, metrics in data["table"].items():
+        cells = [_mean_std(metrics.get(k), d, data["seeds"]) for k, _, d in COMPARE_DETAIL_COLUMNS]
+        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def compare_improvement(data: dict[str, Any]) -> list[str]:
     """P(reference > algorithm) over seeds, per metric, with bootstrap 95% CIs."""
     better = data["improvement"]
@@ -472,6 +496,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-workers": ("workers", scaling_workers),
     "compare": ("table", compare_table),
     "compare-improvement": ("improvement", compare_improvement),
+    "compare-detail": ("table", compare_detail),
 }
 """Table name -> (the results file's key it needs, its renderer)."""
 OPEN, CLOSE = "<!-- table: ", "<!-- /table -->"
