@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Measure again what the docs publish: each part runs its measuring command, which writes a results
+# file (the figures, the command, commit, date and machine) under results/, then the docs' tables
+# are regenerated from those files (python scripts/tables.py). Run it alone on the machine: the
+# speed figures are wall-clock.
+#
+# Usage: bash scripts/results.sh PART...      parts, in the order "all" runs them (time on 2 cores):
+#   env       spreadlab bench env                          -> results/env_throughput.json   (minutes)
+#   parity    benchmarks/parity_drift.py                   -> results/parity_drift.json     (minutes)
+#   train     benchmarks/train_throughput.py (fast preset) -> results/train_throughput.json (minutes)
+#   wide      the same, preset=wide, time to success only  -> results/train_wide.json       (minutes)
+#   algos     benchmarks/algos.py                          -> results/algos.json            (minutes)
+#   scaling   benchmarks/scaling.py env, training, workers -> results/scaling_env.json      (minutes)
+#   tune      spreadlab tune, every learner                -> results/tune_ALGO.json        (hours)
+#   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
+#   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
+# The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
+# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare and reproduce
+# keep their runs under runs/ and resume after a stop: rerun the same part to go on.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ "$#" -gt 0 ] || { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+if [ "$1" = all ]; then set -- env parity train wide algos scaling tune compare reproduce; fi
+PY=.venv/bin/python
+SL=.venv/bin/spreadlab
+[ -x "$SL" ] || { echo "results.sh: no .venv here: run bash scripts/test.sh (or scripts/run.sh) first" >&2; exit 2; }
+for part in "$@"; do  # every part known before anything runs
+  case "$part" in
+    env|parity|train|wide|algos|scaling|tune|compare|reproduce) ;;
+    *) echo "results.sh: unknown part '$part' (see: bash scripts/results.sh)" >&2; exit 2 ;;
+  esac
+done
+mkdir -p results
+for part in "$@"; do
+  echo "[$(date +%H:%M:%S)] $part" >&2
+  case "$part" in
+    env) "$SL" bench env --out results/env_throughput.json ;;
+    parity) "$PY" benchmarks/parity_drift.py --seeds 20 --out results/parity_drift.json ;;
+    train) "$PY" benchmarks/train_throughput.py --seconds 15 --eval-every 8 --out results/train_throughput.json ;;
+    wide) "$PY" benchmarks/train_throughput.py --skip-throughput --preset wide --out results/train_wide.json ;;
+    algos) "$PY" benchmarks/algos.py --seconds 15 --budget 2000000 --out results/algos.json ;;
+    scaling)
+      rm -rf runs/results/scaling
+      "$PY" benchmarks/scaling.py --out runs/results/scaling --skip-nets
+      cp runs/results/scaling/scaling.json results/scaling_env.json ;;
+    tune)
+      for algo in qmix vdn iql maddpg mappo ippo; do
+        # A diverged point fails its run (exit 1) and scores nothing; tune.json is still written.
+        "$SL" tune "$algo" --seeds 100 --jobs 2 --out "runs/tune/$algo" || [ "$?" -eq 1 ]
+        cp "runs/tune/$algo/tune.json" "results/tune_$algo.json"
+      done ;;
+    compare)
+      "$SL" compare --seeds 5 --budget 3000000 --jobs 2 --out runs/compare
+      cp runs/compare/results.json results/compare.json ;;
+    reproduce)
+      "$SL" reproduce --out runs/reproduce
+      cp runs/reproduce/results.json results/reproduce.json ;;
+  esac
+done
+"$PY" scripts/tables.py
