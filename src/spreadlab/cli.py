@@ -373,7 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
         "drawn at random without repeats; the same draw every time) on each selection seed for "
         "--budget env steps, into OUT/c<k>/s<seed>, and write OUT/tune.json: every point's "
         "settings, mean final greedy success and coverage over the seeds, and the chosen point "
-        "(highest success, then coverage). The selection seeds default to 100 and 101, which "
+        "(highest success, then coverage). The selection seed defaults to 100, which "
         "'spreadlab compare' (seeds 0..4) never uses. Finished runs are kept and interrupted ones "
         "resumed; a point whose run fails scores nothing and the others go on. KEY=VALUE settings "
         "(env.*, train.*, log.*) apply to every run.",

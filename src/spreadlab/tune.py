@@ -74,7 +74,10 @@ SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
 batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
 PPO's epochs, minibatches, clip and entropy bonus), each holding the algorithm's default."""
 DEFAULT_CONFIGS = 8
-DEFAULT_SEEDS = (100, 101)
+DEFAULT_SEEDS = (100,)
+"""One selection seed: 8 points x 2M env steps of one learner is an hour or more on 2 cores, and
+the seed-to-seed spread of a point (QMIX's defaults: 0.162 and 0.126 success at seeds 100 and
+101) is small beside the spread between points. More seeds: ``--seeds 100,101``."""
 DEFAULT_BUDGET = 2_000_000
 DEFAULT_EPISODES = 500
 SAMPLE_SEED = 0
