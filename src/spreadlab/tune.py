@@ -48,8 +48,9 @@ _Q: dict[str, tuple[Any, ...]] = {
     "batch_size": (256, 512, 1024),
     "updates_per_iteration": (4, 8, 16),
     "target_tau": (0.001, 0.005, 0.01, 0.05),
-    "epsilon_fraction": (0.1, 0.3, 0.5),
+    "epsilon_fraction": (0.05, 0.1, 0.3, 0.5),
     "n_step": (1, 3, 5),
+    "gamma": (0.95, 0.99),
     "buffer_episodes": (1000, 4000, 10000),
     "hidden": (64, 128),
 }
@@ -67,12 +68,15 @@ SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
         "target_tau": (0.005, 0.01, 0.05),
         "temperature": (0.5, 1.0, 2.0),
         "n_step": (1, 3, 5),
+        "gamma": (0.95, 0.99),
         "hidden": (64, 128),
     },
 }
 """Each learner's search space: ``algo.*`` keys and their candidate values (learning rates,
 batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
-PPO's epochs, minibatches, clip and entropy bonus), each holding the algorithm's default."""
+PPO's epochs, minibatches, clip and entropy bonus; the off-policy learners' discount too, since
+their greedy actions near a landmark differ by little against their TD error, and a shorter
+horizon changes that), each holding the algorithm's default."""
 DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
 """One selection seed: 8 points x 2M env steps of one learner is an hour or more on 2 cores, and

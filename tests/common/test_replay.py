@@ -24,6 +24,17 @@ def test_nstep_targets_bootstrap_from_the_final_observation_at_truncation():
     assert discount.tolist() == pytest.approx([0.125, 0.125, 0.25, 0.5])
 
 
+def test_without_bootstrapping_at_the_time_limit_the_last_windows_end_there():
+    # The same episode as above (T = 4, rewards 1..4, n = 3, gamma 0.5), the time limit an end.
+    rewards = torch.tensor([[1.0, 2.0, 3.0, 4.0]]).repeat(4, 1)
+    terminated = torch.zeros(4, 4, dtype=torch.bool)
+    ret, boot, discount = nstep_targets(rewards, terminated, torch.arange(4), 3, 0.5, False)
+    assert ret.tolist() == pytest.approx([2.75, 4.5, 5.0, 4.0])  # the same sums
+    # t=0's window ends at s_3, inside the episode: bootstrapped as before. t=1 reaches s_4 = T
+    # exactly, t=2 and t=3 are cut by it: no bootstrap.
+    assert discount.tolist() == pytest.approx([0.125, 0.0, 0.0, 0.0])
+
+
 def test_a_termination_inside_the_window_stops_the_sum_and_the_bootstrap():
     rewards = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
     terminated = torch.tensor([[False, True, False, False]])  # ends after step 1
@@ -85,6 +96,10 @@ def test_rewards_are_standardised_over_every_agent_together_and_never_clipped():
     torch.testing.assert_close(scaled, expected)
     # A reward far from the others stays as far (observations are clipped at 10 std, rewards not).
     assert agents.scale_rewards(torch.tensor([-100.0])).item() < -100
+    # Scaled only: divided by the same std, not shifted (every reward keeps its sign).
+    scaled_only = ReplayAgents(env_cfg, ReplayConfig(center_rewards=False))
+    scaled_only.update_reward_norm(rewards)
+    torch.testing.assert_close(scaled_only.scale_rewards(rewards), rewards / 0.5**0.5)
     plain = ReplayAgents(env_cfg, ReplayConfig(normalize_rewards=False))
     plain.update_reward_norm(rewards)
     assert plain.reward_norm is None and plain.scale_rewards(rewards) is rewards

@@ -125,8 +125,9 @@ class MADDPGTrainer(ReplayTrainer):
         taken = one_hot(replay.actions[episode, step], N_ACTIONS).to(obs.dtype)  # [B, N, A]
         rewards = agents.scale_rewards(replay.rewards[episode])
         ret, boot, discount = nstep_targets(
-            rewards, replay.terminated[episode], step, cfg.n_step, cfg.gamma
-        )
+            rewards, replay.terminated[episode], step, cfg.n_step, cfg.gamma,
+            cfg.bootstrap_time_limit,
+        )  # fmt: skip
         with torch.no_grad():
             next_obs = agents.normalize(replay.obs[episode, boot])
             y = critic_targets(self.target, next_obs, ret, discount)

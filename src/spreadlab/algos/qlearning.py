@@ -109,7 +109,9 @@ def td_loss(
     actions = replay.actions[episode, step]  # [B, N]
     rewards = agents.scale_rewards(replay.rewards[episode])  # [B, T, N]
     terminated = replay.terminated[episode]  # [B, T]
-    ret, boot, discount = nstep_targets(rewards, terminated, step, cfg.n_step, cfg.gamma)
+    ret, boot, discount = nstep_targets(
+        rewards, terminated, step, cfg.n_step, cfg.gamma, cfg.bootstrap_time_limit
+    )
     q_taken = agents(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # [B, N]
     pred = mixer(q_taken, obs.flatten(1))
     with torch.no_grad():

@@ -64,9 +64,19 @@ class ReplayConfig:
     """Networks see the landmarks and the other agents nearest first instead of in index order
     (as IPPO's option of the same name); False: index order."""
     normalize_rewards: bool = True
-    """Train on rewards standardised by their running mean and std (what EPyMARL's
-    ``standardise_rewards`` does). Shifting every reward by a constant leaves the optimal policy
-    unchanged only where episodes end by time limit alone, which simple_spread's always do."""
+    """Train on rewards divided by their running std (and, with ``center_rewards``, less their
+    running mean: EPyMARL's ``standardise_rewards``)."""
+    center_rewards: bool = True
+    """With ``normalize_rewards``: subtract the running mean too. The mean of every reward seen so
+    far lags the policy's current rewards, and with bootstrapping at the time limit that offset
+    is summed over 1 / (1 - gamma) steps, so the targets drift while the policy improves; false:
+    scale by the std only (the rewards keep their sign)."""
+    bootstrap_time_limit: bool = True
+    """Bootstrap from the final observation where an episode is truncated (the time limit is not
+    an end of the task); false: treat the time limit as the episode's end, as EPyMARL does on MPE
+    (the last steps' targets sum the rewards left, nothing after). simple_spread's observation has
+    no time in it, so with bootstrapping the values are those of a task 1 / (1 - gamma) steps long
+    rather than of the 25 steps that are scored."""
     gamma: float = 0.99
     """Discount."""
     n_step: int = 3
@@ -120,12 +130,17 @@ class ReplayAgents(ObservationInput, nn.Module):
         self.order = entity_order(env_cfg, cfg.sort_entities)
         # One mean and std over every agent's reward, not clipped (a reward is not an outlier).
         self.reward_norm = RunningNorm(1, clip=math.inf) if cfg.normalize_rewards else None
+        self.center_rewards = cfg.center_rewards
 
     def scale_rewards(self, rewards: Tensor) -> Tensor:
-        """Rewards ``[..., N]`` as the losses see them: standardised, or as they are."""
-        if self.reward_norm is None:
+        """Rewards ``[..., N]`` as the losses see them: standardised (or divided by the std only,
+        without ``center_rewards``), or as they are."""
+        norm = self.reward_norm
+        if norm is None:
             return rewards
-        return self.reward_norm(rewards.unsqueeze(-1)).squeeze(-1)
+        if self.center_rewards:
+            return norm(rewards.unsqueeze(-1)).squeeze(-1)
+        return rewards / torch.sqrt(norm.var.to(rewards.dtype) + norm.eps)
 
     def update_reward_norm(self, rewards: Tensor) -> None:
         """Merge collected rewards ``[..., N]`` into the statistics (if any)."""
@@ -196,7 +211,12 @@ class EpisodeReplay:
 
 
 def nstep_targets(
-    rewards: Tensor, terminated: Tensor, step: Tensor, n: int, gamma: float
+    rewards: Tensor,
+    terminated: Tensor,
+    step: Tensor,
+    n: int,
+    gamma: float,
+    bootstrap_time_limit: bool = True,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """The n-step pieces of ``y = R + discount * Q(s_m)`` for transitions starting at ``step``.
 
@@ -205,7 +225,8 @@ def nstep_targets(
     index ``m [B] = min(t + n, T)`` (T: the episode's final observation, reached by truncation,
     which is bootstrapped from, not treated as an end) and ``discount [B] = gamma^(m - t)``, 0 where
     a true termination falls inside the window (no bootstrap past it; the rewards after it are
-    not summed).
+    not summed), and, without ``bootstrap_time_limit``, where the window reaches the time limit
+    (the truncation is then an end too).
     """
     b, t_len = rewards.shape[:2]
     rows = torch.arange(b, device=rewards.device)
@@ -221,6 +242,8 @@ def nstep_targets(
         discount = torch.where(inside, discount * gamma, discount)
         alive = alive & ~(inside & terminated[rows, safe])
     boot = (step + n).clamp_max(t_len)
+    if not bootstrap_time_limit:
+        alive = alive & (step + n < t_len)
     discount = torch.where(alive, discount, torch.zeros_like(discount))
     return total, boot, discount
 
