@@ -28,7 +28,7 @@ def test_without_bootstrapping_at_the_time_limit_the_last_windows_end_there():
     # The same episode as above (T = 4, rewards 1..4, n = 3, gamma 0.5), the time limit an end.
     rewards = torch.tensor([[1.0, 2.0, 3.0, 4.0]]).repeat(4, 1)
     terminated = torch.zeros(4, 4, dtype=torch.bool)
-    ret, boot, discount = nstep_targets(rewards, terminated, torch.arange(4), 3, 0.5, False)
+    ret, _, discount = nstep_targets(rewards, terminated, torch.arange(4), 3, 0.5, False)
     assert ret.tolist() == pytest.approx([2.75, 4.5, 5.0, 4.0])  # the same sums
     # t=0's window ends at s_3, inside the episode: bootstrapped as before. t=1 reaches s_4 = T
     # exactly, t=2 and t=3 are cut by it: no bootstrap.

@@ -126,7 +126,7 @@ class MADDPGTrainer(ReplayTrainer):
         rewards = agents.scale_rewards(replay.rewards[episode])
         ret, boot, discount = nstep_targets(
             rewards, replay.terminated[episode], step, cfg.n_step, cfg.gamma,
-            cfg.bootstrap_time_limit,
+            cfg.bootstrap_truncation,
         )  # fmt: skip
         with torch.no_grad():
             next_obs = agents.normalize(replay.obs[episode, boot])

@@ -110,7 +110,7 @@ def td_loss(
     rewards = agents.scale_rewards(replay.rewards[episode])  # [B, T, N]
     terminated = replay.terminated[episode]  # [B, T]
     ret, boot, discount = nstep_targets(
-        rewards, terminated, step, cfg.n_step, cfg.gamma, cfg.bootstrap_time_limit
+        rewards, terminated, step, cfg.n_step, cfg.gamma, cfg.bootstrap_truncation
     )
     q_taken = agents(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # [B, N]
     pred = mixer(q_taken, obs.flatten(1))

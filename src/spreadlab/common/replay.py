@@ -71,7 +71,7 @@ class ReplayConfig:
     far lags the policy's current rewards, and with bootstrapping at the time limit that offset
     is summed over 1 / (1 - gamma) steps, so the targets drift while the policy improves; false:
     scale by the std only (the rewards keep their sign)."""
-    bootstrap_time_limit: bool = True
+    bootstrap_truncation: bool = True
     """Bootstrap from the final observation where an episode is truncated (the time limit is not
     an end of the task); false: treat the time limit as the episode's end, as EPyMARL does on MPE
     (the last steps' targets sum the rewards left, nothing after). simple_spread's observation has
@@ -216,7 +216,7 @@ def nstep_targets(
     step: Tensor,
     n: int,
     gamma: float,
-    bootstrap_time_limit: bool = True,
+    bootstrap_truncation: bool = True,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """The n-step pieces of ``y = R + discount * Q(s_m)`` for transitions starting at ``step``.
 
@@ -225,7 +225,7 @@ def nstep_targets(
     index ``m [B] = min(t + n, T)`` (T: the episode's final observation, reached by truncation,
     which is bootstrapped from, not treated as an end) and ``discount [B] = gamma^(m - t)``, 0 where
     a true termination falls inside the window (no bootstrap past it; the rewards after it are
-    not summed), and, without ``bootstrap_time_limit``, where the window reaches the time limit
+    not summed), and, without ``bootstrap_truncation``, where the window reaches the time limit
     (the truncation is then an end too).
     """
     b, t_len = rewards.shape[:2]
@@ -242,7 +242,7 @@ def nstep_targets(
         discount = torch.where(inside, discount * gamma, discount)
         alive = alive & ~(inside & terminated[rows, safe])
     boot = (step + n).clamp_max(t_len)
-    if not bootstrap_time_limit:
+    if not bootstrap_truncation:
         alive = alive & (step + n < t_len)
     discount = torch.where(alive, discount, torch.zeros_like(discount))
     return total, boot, discount
