@@ -16,6 +16,7 @@ from spreadlab.compare import (
     FINAL_METRICS,
     MPE2_METRICS,
     TRAINING_METRICS,
+    critic_loss,
     parse_algos,
     plan,
     reached,
@@ -43,6 +44,14 @@ def fake_run(successes: list[float | None], final: dict[str, float], seconds: fl
     run = Run(Path("/nonexistent"), {"algo": {"name": "ippo"}}, rows, {"status": "finished"})
     run.__dict__["final_eval"] = final  # the cached property, as if read from eval/
     return run
+
+
+def test_the_critic_loss_is_where_training_ended():
+    run = fake_run([None] * 20, {})
+    for i, row in enumerate(run.rows):  # a TD loss that grows 1, 2, ..., 20
+        row["loss/td"] = float(i + 1)
+    assert critic_loss(run) == pytest.approx((19 + 20) / 2)  # the last 10%: 2 of 20 rows
+    assert math.isnan(critic_loss(fake_run([0.5], {})))  # nothing logged: n/a, not 0
 
 
 def test_time_to_a_level_is_the_first_evaluation_that_reached_it():

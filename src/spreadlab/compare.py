@@ -68,7 +68,12 @@ TRAINING_METRICS = (
     "seconds_to_0.9",
     "env_steps_per_s",
     "train_minutes",
+    "critic_loss",
 )
+CRITIC_LOSSES = ("loss/td", "loss/critic", "loss/value")
+"""The value-learning loss each learner logs: the Q-learners' TD loss, MADDPG's critic loss,
+PPO's value loss (each a mean squared error of its own targets, so comparable within a learner
+across settings, not across learners)."""
 """From each run's training log: env steps and training seconds (rollouts and updates) until a
 greedy evaluation first reached the success level (over the seeds that reached it), and training
 throughput."""
@@ -97,6 +102,7 @@ COLUMNS = (
     ("seconds_to_0.9", "seconds to 0.9", 0),
     ("env_steps_per_s", "training env steps/s", 0),
     ("train_minutes", "training minutes", 1),
+    ("critic_loss", "critic/TD loss, last 10%", 2),
 )
 
 
@@ -168,6 +174,16 @@ def reached(run: Run, level: float) -> tuple[float, float]:
     return math.nan, math.nan
 
 
+def critic_loss(run: Run, share: float = 0.1) -> float:
+    """The mean value-learning loss (``CRITIC_LOSSES``) over the last ``share`` of the training
+    rows that log one: where it ended (a diverging learner's grows without bound); NaN if none."""
+    values = [v for row in run.rows for k in CRITIC_LOSSES if (v := row.get(k)) is not None]
+    if not values:
+        return math.nan
+    tail = values[-max(1, math.ceil(share * len(values))) :]
+    return float(sum(tail) / len(tail))
+
+
 def run_metrics(run: Run) -> dict[str, float]:
     """Every table metric of one run."""
     out = {k: run.final_eval.get(k, math.nan) for k in FINAL_METRICS}
@@ -177,6 +193,7 @@ def run_metrics(run: Run) -> dict[str, float]:
     clock = run.wall_clock_s
     out["env_steps_per_s"] = run.env_steps / clock if run.env_steps and clock > 0 else math.nan
     out["train_minutes"] = clock / 60 if run.env_steps and clock > 0 else math.nan
+    out["critic_loss"] = critic_loss(run)
     out.update(mpe2_scores(run))
     return out
 

@@ -185,7 +185,7 @@ def test_the_compare_tables_from_a_compare_results_file(tmp_path):
     data["table"]["ippo"].update(detail)
     (tmp_path / "c.json").write_text(json.dumps(data))
     body = render("compare-detail", "c.json", tmp_path)
-    assert "| ippo | 0.884 ± 0.001 | n/a | n/a | 0.04 ± 0.01 | n/a | n/a |\n" in body
+    assert "| ippo | 0.884 ± 0.001 | n/a | n/a | 0.04 ± 0.01 | n/a | n/a | n/a |\n" in body
     body = render("compare-improvement", "c.json", tmp_path)
     assert body.endswith("| algorithm | P(ippo > it): success |\n|---|---:|\n"
                          "| random | 1.00 [0.75, 1.00] |\n")  # fmt: skip

@@ -230,6 +230,7 @@ COMPARE_DETAIL_COLUMNS = (
     ("failure/far", "failed: far", 2),
     ("failure/contention", "failed: contention", 2),
     ("failure/indecision", "failed: indecision", 2),
+    ("critic_loss", "critic/TD loss, last 10%", 2),
 )
 """The second docs table of a comparison: other readings of success, and why episodes fail
 (each a ``spreadlab compare`` column, tested)."""
