@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -15,6 +16,8 @@ from spreadlab.algos import ALGOS
 from spreadlab.config import ConfigError
 
 TINY = ["env.compile=false", "train.eval_episodes=10"]
+TUNED = sorted((Path(__file__).resolve().parents[1] / "results").glob("tune_*.json"))
+"""The published searches (results/tune_ALGO.json, what docs/algorithms.md's tables show)."""
 
 
 def spreadlab(*args: str) -> subprocess.CompletedProcess:
@@ -110,3 +113,13 @@ def test_sample_points_refuses_what_it_cannot_search():
         tune.sample_points("scripted", 3)
     with pytest.raises(ConfigError, match="--configs must be >= 1"):
         tune.sample_points("ippo", 0)
+
+
+@pytest.mark.parametrize("path", TUNED, ids=[p.stem for p in TUNED])
+def test_each_learner_s_defaults_are_the_settings_its_search_chose(path):
+    data = json.loads(path.read_text())
+    assert data["chosen"] is not None, f"{path.name}: the search chose nothing"
+    # The point chosen, in full: the defaults the search started from with its changes.
+    chosen = {**data["defaults"], **data["chosen_settings"]}
+    defaults = ALGOS[data["algo"]].config()
+    assert {key: getattr(defaults, key) for key in chosen} == chosen
