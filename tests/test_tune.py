@@ -27,16 +27,17 @@ def spreadlab(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("algo", list(tune.SPACES))
-def test_every_space_holds_its_defaults_and_every_point_is_a_valid_run(algo, tmp_path):
+def test_every_space_holds_its_start_and_defaults_and_every_point_is_a_valid_run(algo, tmp_path):
     defaults = ALGOS[algo].config()
+    assert set(tune.BASE[algo]) == set(tune.SPACES[algo])
     for key, values in tune.SPACES[algo].items():
-        assert getattr(defaults, key) in values, key  # a key of the algorithm, default included
+        assert hasattr(defaults, key), key  # a key of the algorithm
+        assert tune.BASE[algo][key] in values and getattr(defaults, key) in values, key
     points = tune.sample_points(algo, 8)
-    assert points[0] == {} and len(points) == 8
+    assert points[0] == tune.BASE[algo] and len(points) == 8
     drawn = [tuple(p.values()) for p in points[1:]]
     assert len(set(drawn)) == 7  # no point twice
-    default = tuple(getattr(defaults, key) for key in tune.SPACES[algo])
-    assert default not in drawn  # the defaults are point c0 only
+    assert tuple(tune.BASE[algo].values()) not in drawn  # the start is point c0 only
     assert tune.sample_points(algo, 8) == points  # the same draw every time
     jobs = tune.plan(tmp_path, algo, points, (100, 101), 6400, 20, [])  # every point resolves
     assert [j.run_dir.relative_to(tmp_path).as_posix() for j in jobs[:3]] == [
@@ -47,8 +48,9 @@ def test_every_space_holds_its_defaults_and_every_point_is_a_valid_run(algo, tmp
 
 def test_a_space_smaller_than_the_count_gives_every_point_once(monkeypatch):
     monkeypatch.setitem(tune.SPACES, "ippo", {"lr": (3e-4, 1e-3, 2e-3)})
+    monkeypatch.setitem(tune.BASE, "ippo", {"lr": 1e-3})
     points = tune.sample_points("ippo", 10)
-    assert points[0] == {} and sorted(p["lr"] for p in points[1:]) == [3e-4, 2e-3]
+    assert points[0] == {"lr": 1e-3} and sorted(p["lr"] for p in points[1:]) == [3e-4, 2e-3]
 
 
 def test_more_configs_extend_the_same_search():
@@ -56,13 +58,14 @@ def test_more_configs_extend_the_same_search():
 
 
 def test_tune_chooses_by_success_and_a_failing_point_scores_nothing(tmp_path, monkeypatch):
-    # Two points: the defaults, and lr 1e30 (diverges: the run fails as non-finite).
+    # Two points: the start (lr 1e-3), and lr 1e30 (diverges: the run fails as non-finite).
     monkeypatch.setitem(tune.SPACES, "ippo", {"lr": (1e-3, 1e30)})
+    monkeypatch.setitem(tune.BASE, "ippo", {"lr": 1e-3})
     messages: list[str] = []
     result = tune.tune(tmp_path, "ippo", 2, (100,), 3200, 20, TINY, say=messages.append)
     c0, c1 = result["points"]
     assert c1["settings"] == {"lr": 1e30} and math.isnan(c1["success"])
-    assert result["chosen"] == "c0" and result["chosen_settings"] == {}
+    assert result["chosen"] == "c0" and result["chosen_settings"] == {"lr": 1e-3}
     assert len(result["failures"]) == 1 and "non-finite" in result["failures"][0]
     saved = json.loads((tmp_path / "tune.json").read_text())
     assert saved["chosen"] == "c0" and saved["budget"] == 3200 and saved["seeds"] == [100]
@@ -119,7 +122,7 @@ def test_sample_points_refuses_what_it_cannot_search():
 def test_each_learner_s_defaults_are_the_settings_its_search_chose(path):
     data = json.loads(path.read_text())
     assert data["chosen"] is not None, f"{path.name}: the search chose nothing"
-    # The point chosen, in full: the defaults the search started from with its changes.
-    chosen = {**data["defaults"], **data["chosen_settings"]}
+    chosen = data["chosen_settings"]  # every key of the space
+    assert set(chosen) == set(tune.SPACES[data["algo"]])
     defaults = ALGOS[data["algo"]].config()
     assert {key: getattr(defaults, key) for key in chosen} == chosen

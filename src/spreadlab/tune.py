@@ -2,9 +2,11 @@
 algorithms is not a comparison of how much each was tuned.
 
 Every algorithm gets the same budget: ``configs`` points of its own search space (``SPACES``:
-each key's candidate values, the algorithm's default among them), the first being its defaults
-and the others taken in one fixed random order of the rest, each trained on the same ``seeds``
-for the same env steps. The seeds are not the comparison's (``spreadlab compare`` uses 0..4;
+each key's candidate values), the first being ``BASE`` (its defaults before any search chose
+them) and the others taken in one fixed random order of the rest, each trained on the same
+``seeds`` for the same env steps. Every point names all its keys, so the same command searches
+the same points whatever the defaults are now (a search that changed them can be rerun and
+resumed as it was). The seeds are not the comparison's (``spreadlab compare`` uses 0..4;
 tuning uses 100 and up), so the settings are chosen on seeds the final figures never see. The
 chosen point is the one of highest mean final greedy success over the seeds, coverage breaking
 ties (a diverged run scores nothing). Each point's runs are ordinary run directories
@@ -72,6 +74,23 @@ SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
         "hidden": (64, 128),
     },
 }
+BASE: dict[str, dict[str, Any]] = {
+    "ippo": {"lr": 1e-3, "num_envs": 256, "epochs": 10, "minibatches": 4, "clip": 0.2,
+             "entropy_coef": 0.01, "gae_lambda": 0.95, "hidden": 64},
+    "iql": {"lr": 5e-4, "batch_size": 512, "updates_per_iteration": 8, "target_tau": 0.01,
+            "epsilon_fraction": 0.3, "n_step": 3, "gamma": 0.99, "buffer_episodes": 4000,
+            "hidden": 64},
+    "maddpg": {"actor_lr": 5e-4, "critic_lr": 1e-3, "batch_size": 512,
+               "updates_per_iteration": 8, "target_tau": 0.01, "temperature": 1.0, "n_step": 3,
+               "gamma": 0.99, "hidden": 64},
+}  # fmt: skip
+BASE["mappo"] = dict(BASE["ippo"])
+BASE["vdn"] = dict(BASE["iql"])
+BASE["qmix"] = {**BASE["iql"], "target_tau": 0.001, "mixing_embed": 32}
+"""Where each search starts (point ``c0``): the learners' defaults before the searches of
+results/tune_ALGO.json, the same ones for PPO and for the Q-learners but QMIX's slower target
+step. Kept here, not read from the defaults, which a search may since have changed."""
+
 """Each learner's search space: ``algo.*`` keys and their candidate values (learning rates,
 batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
 PPO's epochs, minibatches, clip and entropy bonus; the off-policy learners' discount too, since
@@ -89,20 +108,19 @@ SAMPLE_SEED = 0
 
 
 def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[str, Any]]:
-    """``count`` distinct points of ``algo``'s space: its defaults first (``{}``), then points
-    in one fixed random order of the rest (fewer if the space holds fewer)."""
+    """``count`` distinct points of ``algo``'s space, each with every key: ``BASE`` first, then
+    points in one fixed random order of the rest (fewer if the space holds fewer)."""
     if algo not in SPACES:
         raise ConfigError(f"tune: no search space for {algo!r} (tunable: {', '.join(SPACES)})")
     if count < 1:
         raise ConfigError(f"--configs must be >= 1, got {count}")
     space = SPACES[algo]
-    defaults = ALGOS[algo].config()
-    default = tuple(getattr(defaults, key) for key in space)
-    grid = [p for p in itertools.product(*space.values()) if p != default]
+    base = tuple(BASE[algo][key] for key in space)
+    grid = [p for p in itertools.product(*space.values()) if p != base]
     # One fixed order of the whole space: a larger count only adds points after these, so a
     # search can be extended by rerunning with more --configs.
     order = np.random.default_rng(seed).permutation(len(grid))[: count - 1]
-    return [{}] + [dict(zip(space, grid[i], strict=True)) for i in order]
+    return [dict(zip(space, p, strict=True)) for p in [base, *(grid[i] for i in order)]]
 
 
 def plan(
@@ -188,6 +206,7 @@ def tune(
     result = {
         "algo": algo,
         "space": {key: list(values) for key, values in SPACES[algo].items()},
+        "base": dict(BASE[algo]),
         "defaults": {key: getattr(ALGOS[algo].config(), key) for key in SPACES[algo]},
         "configs": configs, "seeds": list(seeds), "budget": budget, "episodes": episodes,
         "overrides": list(overrides or []), "points": rows,
@@ -200,6 +219,6 @@ def tune(
     if best is not None:
         gain = best["success"] - rows[0]["success"]
         say(f"tune {algo}: chose {best['point']} (success {best['success']:.3f}, coverage "
-            f"{best['coverage']:.3f}; the defaults {rows[0]['success']:.3f}, {gain:+.3f}) in "
+            f"{best['coverage']:.3f}; c0 {rows[0]['success']:.3f}, {gain:+.3f}) in "
             f"{(time.perf_counter() - started) / 60:.1f} min")  # fmt: skip
     return result

@@ -141,19 +141,21 @@ def test_the_script_checks_then_rewrites(tmp_path):
 
 def test_the_tune_table_marks_the_chosen_point_and_a_failed_one(tmp_path):
     points = [
-        {"point": "c0", "settings": {}, "success": 0.5, "coverage": 0.71, "env_steps_per_s": 9e3},
+        {"point": "c0", "settings": {"lr": 0.001, "n_step": 3}, "success": 0.5, "coverage": 0.71,
+         "env_steps_per_s": 9e3},
         {"point": "c1", "settings": {"lr": 0.002, "n_step": 5}, "success": 0.6234,
          "coverage": 0.8, "env_steps_per_s": 12345.6},
         {"point": "c2", "settings": {"lr": 1e30}, "success": None, "coverage": None,
          "env_steps_per_s": None},
     ]  # fmt: skip
-    data = {**RESULTS, "seeds": [100, 101], "points": points, "chosen": "c1"}
+    data = {**RESULTS, "seeds": [100, 101], "points": points, "chosen": "c1",
+            "base": {"lr": 0.001, "n_step": 3}}  # fmt: skip
     (tmp_path / "t.json").write_text(json.dumps(data))
     body = render("tune", "t.json", tmp_path)
     assert body.endswith(
         "| point | settings | success (seeds 100, 101) | coverage | env steps/s |\n"
         "|---|---|---:|---:|---:|\n"
-        "| c0 | the defaults | 0.500 | 0.710 | 9,000 |\n"
+        "| c0 | the starting point | 0.500 | 0.710 | 9,000 |\n"
         "| **c1** | `lr=0.002`, `n_step=5` | 0.623 | 0.800 | 12,346 |\n"
         "| c2 | `lr=1e+30` | failed | - | - |\n"
     )

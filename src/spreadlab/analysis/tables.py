@@ -266,16 +266,18 @@ def compare_improvement(data: dict[str, Any]) -> list[str]:
 
 
 def tune_points(data: dict[str, Any]) -> list[str]:
-    """``spreadlab tune``'s search: every point's settings (what differs from the defaults),
-    its mean final greedy success and coverage over the selection seeds and its training env
-    steps/s; the chosen point in bold, a failed one "failed"."""
+    """``spreadlab tune``'s search: every point's settings (what differs from the search's
+    starting point ``c0``), its mean final greedy success and coverage over the selection seeds
+    and its training env steps/s; the chosen point in bold, a failed one "failed"."""
     seeds = ", ".join(str(s) for s in data["seeds"])
+    base = data.get("base") or {}
     lines = [
         f"| point | settings | success (seeds {seeds}) | coverage | env steps/s |",
         "|---|---|---:|---:|---:|",
     ]
     for r in data["points"]:
-        settings = ", ".join(f"`{k}={v}`" for k, v in r["settings"].items()) or "the defaults"
+        changed = {k: v for k, v in r["settings"].items() if base.get(k, object()) != v}
+        settings = ", ".join(f"`{k}={v}`" for k, v in changed.items()) or "the starting point"
         if r["success"] is None:  # a run of the point failed (NaN, saved as null)
             figures = "failed | - | -"
         else:
