@@ -1,7 +1,7 @@
 """Every algorithm's training throughput and time to success, in one run.
 
     python benchmarks/algos.py [--seconds 15] [--budget 2000000] [--skip-success]
-                               [--out results/algos.json]
+                               [--out runs/bench/algos.json]
 
 Prints, measured here one after the other on this machine (nothing else should run beside it):
 1. env steps/s of training (rollouts + updates, evaluation excluded) of each learning algorithm
@@ -41,7 +41,7 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=2_000_000)
     parser.add_argument("--algos", default=",".join(DEFAULT_ALGOS))
     parser.add_argument("--skip-success", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("results/algos.json"))
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/algos.json"))
     args = parser.parse_args()
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")

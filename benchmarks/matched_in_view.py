@@ -10,7 +10,7 @@ middle and last step and over the episode, with the mean rank of the matched lan
 agent's landmarks by distance (0: its nearest).
 
 Usage: python benchmarks/matched_in_view.py [--agents 6,12,24,48,96] [--envs 200] [--k 6]
-                                            [--out results/matched_in_view.json]
+                                            [--out runs/bench/matched_in_view.json]
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def main() -> int:
     parser.add_argument("--envs", type=int, default=200)
     parser.add_argument("--k", type=int, default=6, help="landmarks an agent sees (6)")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=Path("results/matched_in_view.json"))
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/matched_in_view.json"))
     args = parser.parse_args()
     torch.set_grad_enabled(False)
     rows = []

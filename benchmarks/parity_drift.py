@@ -1,6 +1,6 @@
 """How far SpreadEnv drifts from mpe2 over whole episodes, by dtype, N and episode length.
 
-    python benchmarks/parity_drift.py [--seeds 20] [--out results/parity_drift.json]
+    python benchmarks/parity_drift.py [--seeds 20] [--out runs/bench/parity_drift.json]
 
 For each setting, runs mpe2's simple_spread_v3 and SpreadEnv from the same start with the same
 random actions, without re-syncing, and prints the largest observation/reward gap over all steps
@@ -22,7 +22,7 @@ from spreadlab.envs.spread import SpreadConfig
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20, help="episodes per setting (20)")
-    parser.add_argument("--out", type=Path, default=Path("results/parity_drift.json"))
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/parity_drift.json"))
     args = parser.parse_args()
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")

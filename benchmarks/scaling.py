@@ -145,7 +145,7 @@ def training(out: Path, agents: list[int], budget: int, k: int) -> list[dict]:
                     summary = evaluate_run(run_dir, EVAL_EPISODES, True, at)
                     say(f"  at N={other}: success {summary['success']:.3f}, coverage "
                         f"{summary['coverage']:.3f}")  # fmt: skip
-                transfer[str(other)] = {k: summary[k] for k in ("success", "coverage")}
+                transfer[str(other)] = {m: summary[m] for m in ("success", "coverage")}
     return rows
 
 

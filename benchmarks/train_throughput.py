@@ -1,7 +1,8 @@
 """Training throughput and time-to-success, in one run.
 
     python benchmarks/train_throughput.py [--seconds 20] [--success-budget 8000000]
-        [--skip-success] [--skip-throughput] [--preset fast] [--out results/train_throughput.json]
+        [--skip-success] [--skip-throughput] [--preset fast]
+        [--out runs/bench/train_throughput.json]
 
 Measures here, one after the other (nothing else should run beside it):
 1. env steps/s of training (rollouts + updates, evaluation excluded) for the paper preset on the
@@ -127,10 +128,13 @@ def main() -> None:
     parser.add_argument(
         "--out",
         type=Path,
-        default=Path("results/train_throughput.json"),
-        help="the results file (results/train_throughput.json)",
+        default=Path("runs/bench/train_throughput.json"),
+        help="the results file (runs/bench/train_throughput.json; scripts/results.sh writes the "
+        "docs' one under results/)",
     )
     args = parser.parse_args()
+    if args.skip_success and args.skip_throughput:
+        parser.error("--skip-success and --skip-throughput together leave nothing to measure")
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -16,10 +16,12 @@
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
 # results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare and reproduce
-# keep their runs under runs/ and resume after a stop: rerun the same part to go on.
+# keep their runs under runs/ and resume after a stop: rerun the same part to go on. A search
+# whose chosen point is not the learner's defaults fails the test that the defaults are the
+# published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+[ "$#" -gt 0 ] || { sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
 if [ "$1" = all ]; then set -- env parity train wide algos scaling tune compare reproduce; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
@@ -45,7 +47,9 @@ for part in "$@"; do
       cp runs/results/scaling/scaling.json results/scaling_env.json ;;
     tune)
       for algo in qmix vdn iql maddpg mappo ippo; do
-        # A diverged point fails its run (exit 1) and scores nothing; tune.json is still written.
+        # A diverged point fails its run (exit 1) and scores nothing; tune.json is still written
+        # (and a failure before that leaves none, so nothing old is published as new).
+        rm -f "runs/tune/$algo/tune.json"
         "$SL" tune "$algo" --seeds 100 --jobs 2 --out "runs/tune/$algo" || [ "$?" -eq 1 ]
         cp "runs/tune/$algo/tune.json" "results/tune_$algo.json"
       done ;;

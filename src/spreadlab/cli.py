@@ -369,8 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     tun = commands.add_parser(
         "tune",
         help="the same hyperparameter search for any learner: its settings for a fair comparison",
-        description="Train CONFIGS points of ALGO's search space (its defaults first, then points "
-        "drawn at random without repeats; the same draw every time) on each selection seed for "
+        description="Train CONFIGS points of ALGO's search space (its starting point first: the "
+        "defaults before any search; then points drawn at random without repeats, the same draw "
+        "every time) on each selection seed for "
         "--budget env steps, into OUT/c<k>/s<seed>, and write OUT/tune.json: every point's "
         "settings, mean final greedy success and coverage over the seeds, and the chosen point "
         "(highest success, then coverage). The selection seed defaults to 100, which "
@@ -383,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--configs",
         type=_positive_int,
         default=tune.DEFAULT_CONFIGS,
-        help=f"points of the search space, the defaults included ({tune.DEFAULT_CONFIGS})",
+        help=f"points of the search space, the starting point included ({tune.DEFAULT_CONFIGS})",
     )
     tun.add_argument(
         "--seeds",
@@ -477,9 +478,10 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
     env.add_argument(
         "--out",
-        default="results/env_throughput.json",
+        default="runs/bench/env_throughput.json",
         help="the results file: rows, targets, command, commit, date, machine "
-        "(results/env_throughput.json)",
+        "(runs/bench/env_throughput.json; the docs' figures are results/env_throughput.json, "
+        "which scripts/results.sh writes)",
     )
     env.set_defaults(handler=_bench_env)
     return parser
@@ -615,8 +617,10 @@ def _tune(args: argparse.Namespace) -> int:
     if args.json:
         print(to_json(result))
     else:
+        base = result["base"]
         for row in result["points"]:
-            settings = " ".join(f"{k}={v}" for k, v in row["settings"].items()) or "(defaults)"
+            changed = {k: v for k, v in row["settings"].items() if base.get(k) != v}
+            settings = " ".join(f"{k}={v}" for k, v in changed.items()) or "(the starting point)"
             mark = "*" if row["point"] == result["chosen"] else " "
             print(f"{mark} {row['point']:<4} success {row['success']:.3f}  coverage "
                   f"{row['coverage']:.3f}  {settings}")  # fmt: skip
@@ -675,7 +679,8 @@ def _bench_env(args: argparse.Namespace) -> int:
     verdicts = check_targets(rows)
     found = [asdict(r) for r in rows]
     settings = {"agents": args.agents, "envs": args.envs, "seconds": args.seconds,
-                "compile": args.compile, "vmas": not args.no_vmas}  # fmt: skip
+                "compile": args.compile,
+                "vmas": any(r.system.startswith("VMAS") for r in rows)}  # fmt: skip
     figures = {"rows": found, "targets": verdicts, "settings": settings}
     written = write_results(out, figures, args.argv, args.device)
     if args.json:

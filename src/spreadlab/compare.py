@@ -70,13 +70,14 @@ TRAINING_METRICS = (
     "train_minutes",
     "critic_loss",
 )
-CRITIC_LOSSES = ("loss/td", "loss/critic", "loss/value")
-"""The value-learning loss each learner logs: the Q-learners' TD loss, MADDPG's critic loss,
-PPO's value loss (each a mean squared error of its own targets, so comparable within a learner
-across settings, not across learners)."""
 """From each run's training log: env steps and training seconds (rollouts and updates) until a
 greedy evaluation first reached the success level (over the seeds that reached it), and training
 throughput."""
+CRITIC_LOSSES = ("loss/td", "loss/critic", "loss/value")
+"""The value-learning loss each learner logs: the Q-learners' TD loss, MADDPG's critic loss,
+PPO's value loss, each a mean squared error of its own targets: its trend says whether the
+values settle or diverge; its size depends on the reward scale and discount (``gamma``,
+``normalize_rewards``), so levels compare only between runs of the same such settings."""
 MPE2_METRICS = ("success_mpe2", "coverage_mpe2")
 """The same policy's greedy success and coverage on mpe2 itself (``env.backend=pettingzoo``, the
 same number of episodes), beside its batched-env scores: the check that the fast env taught

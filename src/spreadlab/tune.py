@@ -74,6 +74,13 @@ SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
         "hidden": (64, 128),
     },
 }
+"""Each learner's search space: ``algo.*`` keys and their candidate values (learning rates,
+batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
+PPO's epochs, minibatches, clip and entropy bonus; the off-policy learners' discount too, since
+their greedy actions near a landmark differ by little against their TD error, and a shorter
+horizon changes that), each holding the algorithm's default and its ``BASE`` value. The draw
+of points is one fixed order of a space's whole grid: changing a space (a key or a value) draws
+other points, so a search begun before cannot be resumed (its runs are refused, not mixed)."""
 BASE: dict[str, dict[str, Any]] = {
     "ippo": {"lr": 1e-3, "num_envs": 256, "epochs": 10, "minibatches": 4, "clip": 0.2,
              "entropy_coef": 0.01, "gae_lambda": 0.95, "hidden": 64},
@@ -90,21 +97,17 @@ BASE["qmix"] = {**BASE["iql"], "target_tau": 0.001, "mixing_embed": 32}
 """Where each search starts (point ``c0``): the learners' defaults before the searches of
 results/tune_ALGO.json, the same ones for PPO and for the Q-learners but QMIX's slower target
 step. Kept here, not read from the defaults, which a search may since have changed."""
-
-"""Each learner's search space: ``algo.*`` keys and their candidate values (learning rates,
-batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
-PPO's epochs, minibatches, clip and entropy bonus; the off-policy learners' discount too, since
-their greedy actions near a landmark differ by little against their TD error, and a shorter
-horizon changes that), each holding the algorithm's default."""
 DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
-"""One selection seed: 8 points x 2M env steps of one learner is an hour or more on 2 cores, and
-the seed-to-seed spread of a point (QMIX's defaults: 0.162 and 0.126 success at seeds 100 and
-101) is small beside the spread between points. More seeds: ``--seeds 100,101``."""
+"""One selection seed: 8 points x 2M env steps is already 16M env steps per learner, a second
+seed doubles it, and the seed-to-seed spread of a point (QMIX's defaults: 0.162 and 0.126
+success at seeds 100 and 101) is small beside the spread between points. More seeds:
+``--seeds 100,101``."""
 DEFAULT_BUDGET = 2_000_000
 DEFAULT_EPISODES = 500
 SAMPLE_SEED = 0
-"""The draw of points is fixed: the same command always searches the same points."""
+"""The draw of points is fixed: the same command searches the same points (while ``SPACES``
+is unchanged)."""
 
 
 def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[str, Any]]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from torch.nn.functional import one_hot
 
@@ -14,6 +15,7 @@ from spreadlab.algos.maddpg import (
     critic_targets,
     straight_through,
 )
+from spreadlab.common.replay import nstep_targets
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
 from .learning import train_and_score
@@ -83,6 +85,26 @@ def test_the_actor_step_changes_only_the_actor_and_the_critic_step_only_the_crit
     # critic step's, untouched.
     after = [p.grad for p in agents.critic.parameters()]
     assert all(torch.equal(a, b) for a, b in zip(grads, after, strict=True))
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_the_critic_targets_follow_bootstrap_truncation(bootstrap, monkeypatch):
+    from spreadlab.algos import maddpg
+
+    seen: list[bool] = []
+
+    def recording(*args, **kwargs):
+        seen.append(args[5])  # nstep_targets(rewards, terminated, step, n, gamma, bootstrap)
+        return nstep_targets(*args, **kwargs)
+
+    monkeypatch.setattr(maddpg, "nstep_targets", recording)
+    cfg = MADDPGConfig(num_envs=8, learning_starts=8, batch_size=16,
+                       bootstrap_truncation=bootstrap)  # fmt: skip
+    env = SpreadEnv(SpreadConfig(n_agents=2), num_envs=8, seed=0, check_actions=False)
+    trainer = MADDPGTrainer(env, cfg, 400, 0)
+    trainer.collect(lambda obs: torch.randint(0, 5, obs.shape[:2]))
+    trainer.update()
+    assert seen == [bootstrap]
 
 
 def test_maddpg_beats_random():

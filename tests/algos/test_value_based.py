@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -58,6 +60,12 @@ def test_td_target_is_the_double_q_nstep_target_by_hand():
         best = online(obs[:, 3]).argmax(-1, keepdim=True)  # the online net picks...
         boot = target(obs[:, 3]).gather(-1, best).sum()  # ...the target net values
         y = (3.0 + 4.0) + 0.5 * (5.0 + 6.0) + 0.25 * boot
+    assert loss.item() == pytest.approx((q_taken - y).item() ** 2, rel=1e-5)
+    # With the time limit an end (bootstrap_truncation=false) the window from step 1 reaches
+    # T = 3: the target is the rewards left, nothing bootstrapped.
+    ended = dataclasses.replace(cfg, bootstrap_truncation=False)
+    loss, _ = td_loss(online, target, SumMixer(), SumMixer(), replay, episode, step, ended)
+    y = (3.0 + 4.0) + 0.5 * (5.0 + 6.0)
     assert loss.item() == pytest.approx((q_taken - y).item() ** 2, rel=1e-5)
 
 

@@ -303,6 +303,11 @@ def env_throughput(data: dict[str, Any]) -> list[str]:
     return lines + ([""] + [f"- {line}" for line in targets] if targets else [])
 
 
+def _num(value: float | None, spec: str) -> str:
+    """A figure formatted by ``spec``; "n/a" for a value the results file holds as null (NaN)."""
+    return "n/a" if value is None else format(value, spec)
+
+
 def _reached(row: dict[str, Any], level: float) -> dict[str, Any] | None:
     return next((r for r in row.get("reached", []) if r["level"] == level), None)
 
@@ -316,8 +321,10 @@ def train_throughput(data: dict[str, Any]) -> list[str]:
         "|---|---:|---:|---:|",
     ]
     for r in data["throughput"]:
-        lines.append(f"| {r['configuration']} | {r['steps_per_s']:,.0f} | "
-                     f"{r['steps_per_s'] / jax:.2f} | {r['steps_timed']:,} |")  # fmt: skip
+        rate = r["steps_per_s"]
+        lines.append(f"| {r['configuration']} | {_num(rate, ',.0f')} | "
+                     f"{_num(None if rate is None else rate / jax, '.2f')} | "
+                     f"{r['steps_timed']:,} |")  # fmt: skip
     return lines
 
 
@@ -331,21 +338,24 @@ def train_to_success(data: dict[str, Any]) -> list[str]:
     for hit in sorted(run["reached"], key=lambda r: r["level"]):
         check = next(c for c in curve if c["env_steps"] == hit["env_steps"])
         rows.append((f"first >= {hit['level']:g}", check))
-    rows.append(("best", max(curve, key=lambda c: c["success"])))
+    scored = [c for c in curve if c["success"] is not None]
+    if scored:
+        rows.append(("best", max(scored, key=lambda c: c["success"])))
     rows.append(("last", curve[-1]))
     lines = [
         f"| {run['preset']} preset, greedy check | env steps | training s | success |",
         "|---|---:|---:|---:|",
     ]
     for name, c in rows:
-        lines.append(f"| {name} | {c['env_steps']:,} | {c['seconds']:,.0f} | {c['success']:.3f} |")
+        lines.append(f"| {name} | {c['env_steps']:,} | {c['seconds']:,.0f} | "
+                     f"{_num(c['success'], '.3f')} |")  # fmt: skip
     return lines
 
 
 def algos_throughput(data: dict[str, Any]) -> list[str]:
     """``benchmarks/algos.py``: each learner's training env steps/s with its defaults."""
     lines = ["| algo | training env steps/s |", "|---|---:|"]
-    lines += [f"| {r['algo']} | {r['steps_per_s']:,.0f} |" for r in data["throughput"]]
+    lines += [f"| {r['algo']} | {_num(r['steps_per_s'], ',.0f')} |" for r in data["throughput"]]
     return lines
 
 
@@ -365,8 +375,8 @@ def algos_success(data: dict[str, Any]) -> list[str]:
         for level in ALGOS_LEVELS:
             hit = _reached(r, level)
             cells.append("-" if hit is None else f"{hit['seconds']:,.0f} / {hit['env_steps']:,}")
-        lines.append(f"| {r['algo']} | {' | '.join(cells)} | {r['final_success']:.3f} | "
-                     f"{r['train_s']:,.0f} |")  # fmt: skip
+        lines.append(f"| {r['algo']} | {' | '.join(cells)} | {_num(r['final_success'], '.3f')} | "
+                     f"{_num(r['train_s'], ',.0f')} |")  # fmt: skip
     return lines
 
 
@@ -398,7 +408,8 @@ def reproduce_claims(data: dict[str, Any]) -> list[str]:
 
 
 def _fig(value: float) -> str:
-    """A time per step in µs: 3 significant digits, thousands separated."""
+    """A time per step in µs: whole µs from 100 up (thousands separated), else 3 significant
+    digits (trailing zeros dropped)."""
     return f"{value:,.0f}" if value >= 100 else f"{value:.3g}"
 
 
@@ -438,7 +449,8 @@ def scaling_training(data: dict[str, Any]) -> list[str]:
             if r is None:
                 cells += ["-"] * 3
             else:
-                cells += [f"{r['steps_per_s']:,.0f}", f"{r['success']:.3f}", f"{r['coverage']:.3f}"]
+                cells += [_num(r["steps_per_s"], ",.0f"), _num(r["success"], ".3f"),
+                          _num(r["coverage"], ".3f")]  # fmt: skip
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return lines
 
@@ -526,7 +538,7 @@ def render(name: str, source: str, root: Path) -> str:
         raise TableError(f"{source}: no {section!r} figures for table {name}")
     try:
         lines = renderer(data)
-    except (KeyError, TypeError, ValueError) as err:
+    except (LookupError, TypeError, ValueError, ArithmeticError, StopIteration) as err:
         raise TableError(
             f"{source}: a {section!r} row lacks or mistypes a figure ({err})"
         ) from None
