@@ -36,7 +36,9 @@ mkdir -p results
 for part in "$@"; do
   echo "[$(date +%H:%M:%S)] $part" >&2
   case "$part" in
-    env) "$SL" bench env --out results/env_throughput.json ;;
+    env)
+      "$PY" -m pip install --quiet --disable-pip-version-check -e '.[bench]'  # VMAS, the peer
+      "$SL" bench env --out results/env_throughput.json ;;
     parity) "$PY" benchmarks/parity_drift.py --seeds 20 --out results/parity_drift.json ;;
     train) "$PY" benchmarks/train_throughput.py --seconds 15 --eval-every 8 --out results/train_throughput.json ;;
     wide) "$PY" benchmarks/train_throughput.py --skip-throughput --preset wide --out results/train_wide.json ;;
