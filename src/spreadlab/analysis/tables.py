@@ -36,6 +36,7 @@ def source_line(data: dict[str, Any], source: str) -> str:
         part
         for part in (
             f"{machine['cpus']} CPU cores" if "cpus" in machine else "",
+            str(machine["cpu_model"]) if machine.get("cpu_model") else "",
             f"torch {machine['torch']}" if "torch" in machine else "",
             f"device {machine['device']}" if "device" in machine else "",
         )

@@ -43,10 +43,23 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux), else what ``platform`` says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine(device: str = "cpu") -> dict[str, Any]:
-    """CPU count (the cores this process may use), torch threads and version, the device."""
+    """CPU count (the cores this process may use) and model, torch threads and version, the
+    device."""
     return {
         "cpus": cpu_count(),
+        "cpu_model": cpu_model(),
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "device": device,
