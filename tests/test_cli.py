@@ -26,6 +26,7 @@ from spreadlab.cli import main
         (["bench", "env", "--device", "tpu"], "device must be one of cpu, cuda, mps"),
         (["bench", "env", "--compile", "maybe"], "invalid choice"),
         (["bench", "env", "--out", "."], "--out .: a folder; name the results file"),
+        (["reproduce", "--jobs", "0"], "expected an integer >= 1"),
         (["fly"], "invalid choice"),
     ],
 )

@@ -324,6 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="episodes of each final evaluation and of its mpe2 score (1,000, as the claims "
         "are stated; fewer for a quick check)",
     )
+    repro.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="runs trained at once, each on its share of the CPU threads (1)",
+    )
     repro.set_defaults(handler=_reproduce)
 
     from spreadlab.compare import DEFAULT_ALGOS, DEFAULT_BUDGET, VARIANTS
@@ -575,6 +581,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         long_paper_steps=args.long_paper_env_steps,
         argv=args.argv,
+        workers=args.jobs,
     )
     print(page)
     return 0

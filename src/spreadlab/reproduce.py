@@ -249,17 +249,19 @@ def reproduce(
     episodes: int = 1000,
     long_paper_steps: int | None = None,
     argv: list[str] | None = None,
+    workers: int = 1,
 ) -> Path:
     """Train what is missing, then write ``out/report.html``, ``out/claims.json`` and
     ``out/results.json`` (the claims with the command, commit, date and machine).
     ``episodes``: of each final evaluation (and of its mpe2 score); the claims are stated for
     1,000, fewer are for quick checks. ``long_paper_steps``: see ``plan``. ``argv``: the command
-    as typed, for the results file (default: this process's)."""
+    as typed, for the results file (default: this process's). ``workers``: runs trained at
+    once."""
     planned = plan(seeds, paper_steps, fast_steps, episodes, long_paper_steps)
     started = time.perf_counter()
     jobs = [Job(f"{arm.name} seed {c.seed}", arm.name, c, run_dir(out, arm, c))
             for arm, c in planned]  # fmt: skip
-    run_jobs(jobs, say)
+    run_jobs(jobs, say, workers)
     score_on_mpe2(jobs, say)
     arms = list(dict.fromkeys(arm for arm, _ in planned))
     runs = {arm: [load_run(run_dir(out, a, c)) for a, c in planned if a == arm] for arm in arms}
@@ -274,7 +276,7 @@ def reproduce(
     write_json(out / "claims.json", claims)
     write_json(out / "results.json", {
         "claims": claims, "columns": dict(zip(keys, columns, strict=True)), "seeds": seeds,
-        "episodes": episodes, "invocation_s": time.perf_counter() - started,
+        "episodes": episodes, "jobs": workers, "invocation_s": time.perf_counter() - started,
         **provenance(argv, first.env.device),
     })  # fmt: skip
     page = build_report(
