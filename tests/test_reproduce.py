@@ -94,6 +94,15 @@ def test_claims_are_computed_from_the_runs(tiny):
     assert page.index("claims beside what we measured") < page.index("Final evaluation, aggregated")
 
 
+def test_the_paper_long_column_can_have_fewer_seeds():
+    from spreadlab.reproduce import plan
+
+    arms = [arm.name for arm, _ in plan(3, 75, 6400, long_paper_steps=150, long_paper_seeds=1)]
+    assert arms == ["paper"] * 3 + ["paper-long"] + ["fast"] * 3
+    long = [c.seed for a, c in plan(2, 75, 6400, long_paper_steps=150) if a.name == "paper-long"]
+    assert long == [0, 1]  # every seed by default
+
+
 def test_half_improvement_is_counted_in_episodes(tmp_path):
     from tests.analysis.conftest import write_run
 

@@ -318,6 +318,12 @@ def build_parser() -> argparse.ArgumentParser:
         "budget, 3,750,000; 0 leaves that column out)",
     )
     repro.add_argument(
+        "--long-paper-seeds",
+        type=_positive_int,
+        default=None,
+        help="seeds of the paper-long column (default: --seeds; its one-env runs take longest)",
+    )
+    repro.add_argument(
         "--episodes",
         type=_positive_int,
         default=1000,
@@ -582,6 +588,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         long_paper_steps=args.long_paper_env_steps,
         argv=args.argv,
         workers=args.jobs,
+        long_paper_seeds=args.long_paper_seeds,
     )
     print(page)
     return 0

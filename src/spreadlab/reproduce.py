@@ -114,13 +114,16 @@ def plan(
     fast_steps: int,
     episodes: int = 1000,
     long_paper_steps: int | None = None,
+    long_paper_seeds: int | None = None,
 ) -> list[tuple[Arm, RunConfig]]:
     """The configs of every run, paper seeds first (they are quick). ``long_paper_steps``: the
     budget of the paper preset on the batched env (default ``LONG_PAPER_FACTOR`` x the paper
-    preset's; 0 leaves that column out)."""
+    preset's; 0 leaves that column out); ``long_paper_seeds``: that column's seeds (default
+    ``seeds``; its one-env runs are the longest by far)."""
     configs = []
     for arm in ARMS:
-        for seed in range(seeds):
+        count = long_paper_seeds if arm.name == "paper-long" and long_paper_seeds else seeds
+        for seed in range(count):
             overrides = [*arm.settings, f"seed={seed}", f"train.final_eval_episodes={episodes}"]
             if arm.name == "paper" and paper_steps is not None:
                 overrides.append(f"train.env_steps={paper_steps}")
@@ -250,6 +253,7 @@ def reproduce(
     long_paper_steps: int | None = None,
     argv: list[str] | None = None,
     workers: int = 1,
+    long_paper_seeds: int | None = None,
 ) -> Path:
     """Train what is missing, then write ``out/report.html``, ``out/claims.json`` and
     ``out/results.json`` (the claims with the command, commit, date and machine).
@@ -257,7 +261,7 @@ def reproduce(
     1,000, fewer are for quick checks. ``long_paper_steps``: see ``plan``. ``argv``: the command
     as typed, for the results file (default: this process's). ``workers``: runs trained at
     once."""
-    planned = plan(seeds, paper_steps, fast_steps, episodes, long_paper_steps)
+    planned = plan(seeds, paper_steps, fast_steps, episodes, long_paper_steps, long_paper_seeds)
     started = time.perf_counter()
     jobs = [Job(f"{arm.name} seed {c.seed}", arm.name, c, run_dir(out, arm, c))
             for arm, c in planned]  # fmt: skip
