@@ -59,7 +59,7 @@ for part in "$@"; do
       "$SL" compare --seeds 5 --budget 3000000 --jobs 2 --out runs/compare
       cp runs/compare/results.json results/compare.json ;;
     reproduce)
-      "$SL" reproduce --jobs 2 --out runs/reproduce
+      "$SL" reproduce --jobs 2 --long-paper-seeds 2 --out runs/reproduce
       cp runs/reproduce/results.json results/reproduce.json ;;
   esac
 done
