@@ -5,10 +5,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+)
 
 from spreadlab.envs import make_env
-from spreadlab.envs.pettingzoo import PettingZooSpreadEnv, SpreadParallelEnv
+from spreadlab.envs import pettingzoo as spread_pettingzoo
+from spreadlab.envs.config import AGENT_SIZE
+from spreadlab.envs.pettingzoo import (
+    AGENT_RGB,
+    FRAME_SIZE,
+    LANDMARK_RGB,
+    PettingZooSpreadEnv,
+    SpreadParallelEnv,
+    draw_frame,
+)
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
 
@@ -85,10 +100,60 @@ def test_make_env_switches_backends():
 
 
 @pytest.mark.parametrize("continuous", [False, True])
-@pytest.mark.parametrize("n_agents", [1, 3])
+@pytest.mark.parametrize("n_agents", [1, 3, 7])
 def test_parallel_env_passes_pettingzoo_api_test(n_agents, continuous):
     cfg = SpreadConfig(n_agents=n_agents, continuous_actions=continuous)
     parallel_api_test(SpreadParallelEnv(cfg), num_cycles=1000)
+
+
+def test_a_partially_observing_env_passes_the_api_test_and_its_aec_form_too():
+    cfg = {"n_agents": 7, "num_landmark_neighbors": 3, "num_agent_neighbors": 2}
+    parallel_api_test(spread_pettingzoo.parallel_env(**cfg), num_cycles=200)
+    api_test(spread_pettingzoo.env(**cfg), num_cycles=200)  # through parallel_to_aec
+    max_cycles_test(spread_pettingzoo)  # parallel_env(max_cycles=4) and env(max_cycles=4)
+    with pytest.raises(ValueError, match=r"parallel_env: .*'N'"):
+        spread_pettingzoo.parallel_env(N=3)  # mpe2's name for it is not ours
+
+
+def test_rgb_array_frames_show_the_agents_and_landmarks_where_they_are():
+    env = spread_pettingzoo.parallel_env(render_mode="rgb_array", max_cycles=3)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (FRAME_SIZE, FRAME_SIZE, 3) and frame.dtype == np.uint8
+    agents = env._env.state.agent_pos[0].double().numpy()
+    landmarks = env._env.state.landmark_pos[0].double().numpy()
+    reach = np.abs(np.concatenate([agents, landmarks])).max()
+    scale = 0.9 * (FRAME_SIZE / 2) / reach  # the farthest entity at 90% of the half-width
+
+    def pixel(pos):  # row = y down from the top, column = x
+        return frame[int(FRAME_SIZE / 2 - pos[1] * scale), int(FRAME_SIZE / 2 + pos[0] * scale)]
+
+    for pos in agents:  # agents are drawn last: their centres are agent blue
+        assert tuple(pixel(pos)) == AGENT_RGB
+    clear = [p for p in landmarks if np.linalg.norm(agents - p, axis=1).min() > AGENT_SIZE]
+    for pos in clear:
+        assert tuple(pixel(pos)) == LANDMARK_RGB
+    assert tuple(frame[0, 0]) == (255, 255, 255)
+    # After the episode's last step (the env auto-resets inside) the frame shows where that
+    # episode ended, not the next one's start.
+    for _ in range(3):
+        *_, truncated, _ = env.step({a: 2 for a in env.agents})
+    assert all(truncated.values())
+    batched = SpreadEnv(SpreadConfig(max_cycles=3), num_envs=1, seed=0)  # the same episode
+    batched.reset(seed=0)
+    for _ in range(3):
+        *_, info = batched.step(torch.full((1, 3), 2))
+    final = (info["final_agent_pos"][0].double().numpy(),
+             info["final_landmark_pos"][0].double().numpy())  # fmt: skip
+    ended = env.render()
+    assert np.array_equal(ended, draw_frame(*final)) and not np.array_equal(ended, frame)
+
+
+def test_pettingzoo_render_test_in_both_modes(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # a window without a display
+    render_test(lambda render_mode=None: spread_pettingzoo.env(render_mode=render_mode))
+    with pytest.raises(ValueError, match="render_mode must be None, human, rgb_array"):
+        SpreadParallelEnv(render_mode="ansi")
 
 
 @pytest.mark.parametrize("continuous", [False, True])

@@ -15,11 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from spreadlab.analysis.figure import color
-from spreadlab.envs.config import VIEW_MARGIN
+from spreadlab.envs.config import LANDMARK_SIZE, VIEW_MARGIN
 from spreadlab.eval.metrics import AGENT_SIZE, DELTA, Episodes, landmark_distances
 
-LANDMARK_SIZE = 0.05
-"""simple_spread's landmark radius (drawing only; coverage uses DELTA)."""
 TRAIL = 8
 """Steps of fading trail behind each agent."""
 

@@ -19,6 +19,8 @@ DAMPING = 0.25
 CONTACT_FORCE = 100.0
 CONTACT_MARGIN = 1e-3
 AGENT_SIZE = 0.15
+LANDMARK_SIZE = 0.05
+"""simple_spread's landmark radius (drawing only; coverage uses its own threshold)."""
 SENSITIVITY = 5.0
 COMM_DIM = 2
 N_ACTIONS = 5
@@ -227,6 +229,7 @@ __all__ = [
     "DAMPING",
     "DT",
     "FULL_VIEW",
+    "LANDMARK_SIZE",
     "MAX_SEED",
     "N_ACTIONS",
     "SENSITIVITY",

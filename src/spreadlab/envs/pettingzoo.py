@@ -22,6 +22,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from torch import Tensor
 
+from spreadlab.envs.config import AGENT_SIZE, LANDMARK_SIZE
 from spreadlab.envs.scenarios import agent_profile
 from spreadlab.envs.spread import (
     MAX_SEED,
@@ -292,8 +293,9 @@ class SpreadParallelEnv(ParallelEnv):
 
     metadata: ClassVar[dict[str, Any]] = {
         "name": "spreadlab_spread_v0",
-        "render_modes": [],
+        "render_modes": ["human", "rgb_array"],
         "is_parallelizable": True,
+        "render_fps": 10,
     }
 
     def __init__(
@@ -303,11 +305,12 @@ class SpreadParallelEnv(ParallelEnv):
         dtype: str | torch.dtype = "float32",
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(
-                f"render_mode must be None (no rendering here yet), got {render_mode!r}"
-            )
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            modes = ", ".join(self.metadata["render_modes"])
+            raise ValueError(f"render_mode must be None, {modes}; got {render_mode!r}")
         self.render_mode = render_mode
+        self._window: Any = None  # the pygame display and clock of render_mode="human"
+        self._clock: Any = None
         self.config = config if config is not None else SpreadConfig()
         self._env = SpreadEnv(self.config, num_envs=1, device=device, dtype=dtype, seed=0)
         self._seeded = False
@@ -328,6 +331,7 @@ class SpreadParallelEnv(ParallelEnv):
         }
         self.state_space = spaces.Box(-inf, inf, shape=(self.config.state_dim,), dtype=np.float32)
         self._last_obs = self._env.observations()
+        self._positions = self._current_positions()
 
     def observation_space(self, agent: str) -> spaces.Space[Any]:
         return self.observation_spaces[agent]
@@ -346,6 +350,9 @@ class SpreadParallelEnv(ParallelEnv):
         obs = self._env.reset(seed=seed)
         self.agents = self.possible_agents[:]
         self._last_obs = obs
+        self._positions = self._current_positions()
+        if self.render_mode == "human":
+            self.render()
         return self._obs_dict(obs), {a: {} for a in self.agents}
 
     def step(
@@ -372,6 +379,10 @@ class SpreadParallelEnv(ParallelEnv):
         _, reward_t, terminated, truncated, info = self._env.step(batch)
         obs = info["final_obs"]  # the env auto-resets; PettingZoo wants the episode's last obs
         self._last_obs = obs
+        self._positions = (
+            info["final_agent_pos"][0].to(torch.float64).cpu().numpy(),
+            info["final_landmark_pos"][0].to(torch.float64).cpu().numpy(),
+        )
         rewards = reward_t[0].tolist()
         ended = bool(terminated[0] or truncated[0])
         agents = self.agents
@@ -381,17 +392,49 @@ class SpreadParallelEnv(ParallelEnv):
         truncations = {a: bool(truncated[0]) for a in agents}
         if ended:
             self.agents = []
+        if self.render_mode == "human":
+            self.render()
         return self._obs_dict(obs), rewards_d, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         """The global state: every agent's observation, concatenated (as mpe2's ``state()``)."""
         return self._last_obs.reshape(-1).to(torch.float32).cpu().numpy()
 
-    def render(self) -> None:
+    def render(self) -> np.ndarray | None:
+        """The current step as mpe2 draws it: ``rgb_array``, a ``[700, 700, 3]`` uint8 image;
+        ``human``, the same frame in a pygame window at ``render_fps``; None without a mode.
+        After an episode's last step it shows where that episode ended."""
+        if self.render_mode is None:
+            return None
+        frame = draw_frame(*self._positions)
+        if self.render_mode == "rgb_array":
+            return frame
+        import pygame
+
+        if self._window is None:
+            pygame.display.init()
+            self._window = pygame.display.set_mode(frame.shape[1::-1])
+            pygame.display.set_caption(self.metadata["name"])
+            self._clock = pygame.time.Clock()
+        pygame.surfarray.blit_array(self._window, frame.transpose(1, 0, 2))
+        pygame.event.pump()  # keeps the window responsive
+        pygame.display.flip()
+        self._clock.tick(self.metadata["render_fps"])
         return None
 
     def close(self) -> None:
-        return None
+        if self._window is not None:
+            import pygame
+
+            pygame.display.quit()
+            self._window = self._clock = None
+
+    def _current_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        state = self._env.state
+        return (
+            state.agent_pos[0].to(torch.float64).cpu().numpy(),
+            state.landmark_pos[0].to(torch.float64).cpu().numpy(),
+        )
 
     def _obs_dict(self, obs: Tensor) -> dict[str, np.ndarray]:
         rows = obs[0].to(torch.float32).cpu().numpy()
@@ -402,3 +445,59 @@ def _bit_generator_state(rng: np.random.Generator) -> dict[str, Any]:
     """A numpy generator's state as plain dicts and ints (what a weights-only load accepts)."""
     state: dict[str, Any] = dict(rng.bit_generator.state)
     return state
+
+
+FRAME_SIZE = 700
+"""Width and height of a rendered frame in pixels (mpe2's)."""
+AGENT_RGB = (70, 70, 170)
+LANDMARK_RGB = (50, 50, 50)
+"""mpe2's simple_spread colours (agents 0.35, 0.35, 0.85 and landmarks 0.25 grey, times 200)."""
+
+
+def draw_frame(
+    agent_pos: np.ndarray, landmark_pos: np.ndarray, size: int = FRAME_SIZE
+) -> np.ndarray:
+    """One ``[size, size, 3]`` uint8 image of agents ``[N, 2]`` and landmarks ``[L, 2]``: white,
+    y up, the view zoomed so the farthest entity from the origin sits at 90% of the half-width
+    (as mpe2 frames it), agents as outlined discs of their size, landmarks as small grey discs."""
+    import pygame
+
+    surface = pygame.Surface((size, size))
+    surface.fill((255, 255, 255))
+    reach = float(np.abs(np.concatenate([agent_pos, landmark_pos])).max(initial=0.0))
+    scale = 0.9 * (size / 2) / max(reach, 1e-6)
+
+    def disc(pos: np.ndarray, radius: float, rgb: tuple[int, int, int]) -> None:
+        centre = (size / 2 + pos[0] * scale, size / 2 - pos[1] * scale)
+        pygame.draw.circle(surface, rgb, centre, max(1.0, radius * scale))
+        pygame.draw.circle(surface, (0, 0, 0), centre, max(1.0, radius * scale), 1)
+
+    for pos in landmark_pos:
+        disc(pos, LANDMARK_SIZE, LANDMARK_RGB)
+    for pos in agent_pos:
+        disc(pos, AGENT_SIZE, AGENT_RGB)
+    return np.ascontiguousarray(pygame.surfarray.array3d(surface).transpose(1, 0, 2))
+
+
+def parallel_env(
+    render_mode: str | None = None,
+    device: str | torch.device = "cpu",
+    dtype: str | torch.dtype = "float32",
+    **settings: Any,
+) -> SpreadParallelEnv:
+    """PettingZoo's constructor convention (as ``mpe2.simple_spread_v3.parallel_env``):
+    ``parallel_env(n_agents=3, max_cycles=25, render_mode="rgb_array")``, any ``SpreadConfig``
+    field by name."""
+    try:
+        config = SpreadConfig(**settings)
+    except TypeError as err:  # an unknown field
+        raise ValueError(f"parallel_env: {err}") from None
+    return SpreadParallelEnv(config, device, dtype, render_mode)
+
+
+def env(**kwargs: Any) -> Any:
+    """The same env as a PettingZoo AEC env (``parallel_to_aec`` of ``parallel_env(**kwargs)``),
+    agents acting one after the other as mpe2's ``env()`` does."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(**kwargs))
