@@ -259,6 +259,64 @@ def test_tensorboard_events_hold_the_rows(tmp_path):
     assert [e.step for e in events.Scalars("loss/value")] == [800, 1600, 2400, 3200]
 
 
+def wandb_records(run: Path) -> dict:
+    """What an offline W&B run wrote: its history rows, final summary and config."""
+    from wandb.proto import wandb_internal_pb2
+    from wandb.sdk.internal import datastore
+
+    (path,) = run.glob("wandb/offline-run-*/run-*.wandb")
+    store = datastore.DataStore()
+    store.open_for_scan(str(path))
+
+    def key(item) -> str:  # "loss/value" is stored nested: ("loss", "value")
+        return item.key or "/".join(item.nested_key)
+
+    out: dict = {"history": [], "summary": {}, "config": {}}
+    while (data := store.scan_data()) is not None:
+        record = wandb_internal_pb2.Record()
+        record.ParseFromString(data)
+        kind = record.WhichOneof("record_type")
+        if kind == "history":
+            out["history"].append({key(i): json.loads(i.value_json) for i in record.history.item})
+        elif kind == "summary":
+            out["summary"].update({key(i): json.loads(i.value_json) for i in record.summary.update})
+        elif kind == "run":
+            out["config"] = {i.key: json.loads(i.value_json) for i in record.run.config.update}
+    return out
+
+
+def test_wandb_offline_run_holds_the_rows_the_config_and_the_final_evaluation(tmp_path):
+    pytest.importorskip("wandb", reason="the wandb extra (pip install 'spreadlab[wandb]')")
+    run = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    cmd = [sys.executable, "-m", "spreadlab.cli", "train", "--run-dir", str(run), *TINY,
+           "train.env_steps=3200", "log.wandb=true"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+    assert done.returncode == 0, done.stderr
+    found = wandb_records(run)
+    logged = [r for r in found["history"] if "loss/value" in r]
+    assert [r["_step"] for r in logged] == [800, 1600, 2400, 3200]  # env steps on the x axis
+    assert [r["loss/value"] for r in logged] == pytest.approx([r["loss/value"] for r in rows(run)])
+    final = json.loads((run / "eval" / "final_greedy.json").read_text())
+    assert found["summary"]["final/success"] == final["success"]
+    assert found["summary"]["final/coverage"] == pytest.approx(final["coverage"])
+    assert found["config"]["algo"]["name"] == "ippo" and found["config"]["seed"] == 5
+    assert (run / "wandb" / "run_id").read_text().strip() in str(next(run.glob("wandb/off*")))
+
+
+def test_wandb_missing_is_a_clear_error_before_any_file(tmp_path, monkeypatch):
+    from spreadlab.config import resolve
+    from spreadlab.training import RunError, train_run
+
+    monkeypatch.setitem(sys.modules, "wandb", None)
+    run = tmp_path / "run"
+    with pytest.raises(
+        RunError, match=r"needs the wandb package: pip install 'spreadlab\[wandb\]'"
+    ):
+        train_run(resolve({}, [*TINY, "log.wandb=true"]), run)
+    assert not run.exists()
+
+
 def test_tensorboard_missing_is_a_clear_error_before_any_file(tmp_path, monkeypatch):
     from spreadlab.config import resolve
     from spreadlab.training import RunError, train_run

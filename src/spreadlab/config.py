@@ -273,12 +273,20 @@ class TrainSettings:
 class LogSettings:
     """What a run reports while it runs."""
 
-    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(("progress", "tensorboard"), Role.LOGGING)
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        ("progress", "tensorboard", "wandb", "wandb_project"), Role.LOGGING
+    )
 
     progress: str = "auto"
     """auto (a live bar on a terminal, plain lines otherwise), bar, lines or off."""
     tensorboard: bool = False
     """Also write TensorBoard event files to <run>/tensorboard (extra: spreadlab[tensorboard])."""
+    wandb: bool = False
+    """Also log to Weights & Biases (extra: spreadlab[wandb]): the same scalars as TensorBoard
+    against env steps, the run's config, and the final evaluation as the run's summary; its files
+    go to <run>/wandb, and ``WANDB_MODE=offline`` keeps them there (``wandb sync`` uploads them)."""
+    wandb_project: str = "spreadlab"
+    """The W&B project of ``log.wandb``."""
 
     def __post_init__(self) -> None:
         if self.progress not in ("auto", "bar", "lines", "off"):

@@ -209,6 +209,8 @@ def train_run(
     if not resume:
         _check_empty(paths)
     writer_class = _tensorboard_writer() if cfg.log.tensorboard else None
+    if cfg.log.wandb:
+        _wandb_module()  # installed, or a RunError before any file exists
     _check_evaluation_fits(cfg)
     stages = Stages(cfg)
     trainer = build_trainer(stages.config(0))
@@ -367,11 +369,13 @@ def _train(
     """The loop and the final evaluation, with ``status.json`` kept true however it ends."""
     # purge_step hides events a killed run logged after its checkpoint (steps >= purge_step), as
     # its rows are dropped; the checkpoint's own row, at env_steps, stays.
-    board = (
-        writer_class(str(paths.root / "tensorboard"), purge_step=trainer.env_steps + 1)
-        if writer_class is not None
-        else None
-    )
+    boards: list[Any] = []
+    if writer_class is not None:
+        boards.append(writer_class(str(paths.root / "tensorboard"),
+                                   purge_step=trainer.env_steps + 1))  # fmt: skip
+    if cfg.log.wandb:
+        boards.append(WandbBoard(paths, cfg))
+    board = Boards(boards) if boards else None
     # The PID tells a pool whose worker died which run it was running (jobs._recover).
     write_status(paths, "running", iteration=trainer.iteration, pid=os.getpid())
     try:
@@ -385,7 +389,9 @@ def _train(
                         "is zero-shot"
                     )
                     stages.enter(trainer, len(stages.stages) - 1, trainer.env_steps)
-                _final_evaluation(cfg, paths, trainer, say)
+                final = _final_evaluation(cfg, paths, trainer, say)
+                if board is not None:
+                    board.summary(final)
                 code = EXIT_OK
         return code
     except BaseException as err:
@@ -482,7 +488,9 @@ def _loop(
     return None
 
 
-def _final_evaluation(cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress) -> None:
+def _final_evaluation(
+    cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Progress
+) -> dict[str, float]:
     episodes, final = evaluate(trainer, cfg, cfg.train.final_eval_episodes, True, 0)
     paths.eval.mkdir(exist_ok=True)
     save_episodes(paths.eval / "final_greedy.npz", episodes)
@@ -499,6 +507,87 @@ def _final_evaluation(cfg: RunConfig, paths: RunPaths, trainer: Trainer, say: Pr
         f"{cfg.train.final_eval_episodes} episodes: success {final['success']:.3f}, "
         f"coverage {final['coverage']:.3f}, agent return {final['agent_return']:.2f}"
     )
+    return final
+
+
+class Boards:
+    """Every scalar sink of a run (TensorBoard's SummaryWriter, ``WandbBoard``) behind the
+    SummaryWriter calls the loop makes."""
+
+    def __init__(self, boards: list[Any]) -> None:
+        self.boards = boards
+
+    def add_scalar(self, key: str, value: float, step: int) -> None:
+        for board in self.boards:
+            board.add_scalar(key, value, step)
+
+    def flush(self) -> None:
+        for board in self.boards:
+            board.flush()
+
+    def summary(self, final: dict[str, float]) -> None:
+        """The final evaluation, where a sink keeps a run summary (W&B)."""
+        for board in self.boards:
+            if hasattr(board, "summary"):
+                board.summary(final)
+
+    def close(self) -> None:
+        for board in self.boards:
+            board.close()
+
+
+class WandbBoard:
+    """``log.wandb``: one W&B run per run directory, kept in ``<run>/wandb``. Its id is saved
+    beside (``<run>/wandb/run_id``), so a resumed run goes on in the same W&B run; each iteration's
+    scalars are one ``log`` call at its env steps (rows a killed run logged after its checkpoint
+    stay in W&B, which keeps the first value of a step)."""
+
+    def __init__(self, paths: RunPaths, cfg: RunConfig) -> None:
+        wandb = _wandb_module()
+        folder = paths.root / "wandb"
+        folder.mkdir(exist_ok=True)
+        id_file = folder / "run_id"
+        run_id = id_file.read_text().strip() if id_file.is_file() else wandb.util.generate_id()
+        id_file.write_text(run_id + "\n")
+        try:
+            self.run = wandb.init(
+                project=cfg.log.wandb_project, name=paths.root.name, id=run_id, resume="allow",
+                dir=str(paths.root), config=cfg.to_dict(),
+            )  # fmt: skip
+        except Exception as err:  # no login, no network: wandb's own error types
+            raise RunError(
+                f"log.wandb: W&B did not start ({first_line(err)}); run `wandb login`, or set "
+                "WANDB_MODE=offline to keep the W&B run in the run directory"
+            ) from None
+        self.pending: dict[str, float] = {}
+        self.step = 0
+
+    def add_scalar(self, key: str, value: float, step: int) -> None:
+        self.pending[key] = value
+        self.step = step
+
+    def flush(self) -> None:
+        if self.pending:
+            self.run.log(self.pending, step=self.step)
+            self.pending = {}
+
+    def summary(self, final: dict[str, float]) -> None:
+        self.run.summary.update({f"final/{key}": value for key, value in final.items()})
+
+    def close(self) -> None:
+        self.flush()
+        self.run.finish()
+
+
+def _wandb_module() -> Any:
+    """The wandb package, or a RunError saying how to get it (before any file exists)."""
+    try:
+        import wandb
+    except ImportError:
+        raise RunError(
+            "log.wandb=true needs the wandb package: pip install 'spreadlab[wandb]'"
+        ) from None
+    return wandb
 
 
 def _tensorboard_writer() -> Any:
