@@ -27,6 +27,8 @@ from spreadlab.cli import main
         (["bench", "env", "--compile", "maybe"], "invalid choice"),
         (["bench", "env", "--out", "."], "--out .: a folder; name the results file"),
         (["reproduce", "--jobs", "0"], "expected an integer >= 1"),
+        (["reproduce", "--seeds", "2", "--long-paper-seeds", "3"], "must be 1..--seeds (2)"),
+        (["reproduce", "--long-paper-seeds", "1", "--long-paper-env-steps", "0"], "left out"),
         (["fly"], "invalid choice"),
     ],
 )

@@ -304,6 +304,22 @@ def test_wandb_offline_run_holds_the_rows_the_config_and_the_final_evaluation(tm
     assert (run / "wandb" / "run_id").read_text().strip() in str(next(run.glob("wandb/off*")))
 
 
+def test_a_wandb_that_cannot_start_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    wandb = pytest.importorskip("wandb", reason="the wandb extra")
+    from spreadlab.config import resolve
+    from spreadlab.training import RunError, train_run
+
+    def no_login(**_):
+        raise wandb.errors.UsageError("No API key configured.")
+
+    monkeypatch.setattr(wandb, "init", no_login)
+    run = tmp_path / "run"
+    with pytest.raises(RunError, match=r"W&B did not start .*No API key.*WANDB_MODE=offline"):
+        train_run(resolve({}, [*TINY, "log.wandb=true"]), run)
+    # Nothing of a run was written, so the same command can simply be run again.
+    assert {p.name for p in run.iterdir()} <= {".lock"}
+
+
 def test_wandb_missing_is_a_clear_error_before_any_file(tmp_path, monkeypatch):
     from spreadlab.config import resolve
     from spreadlab.training import RunError, train_run

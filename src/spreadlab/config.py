@@ -284,7 +284,8 @@ class LogSettings:
     wandb: bool = False
     """Also log to Weights & Biases (extra: spreadlab[wandb]): the same scalars as TensorBoard
     against env steps, the run's config, and the final evaluation as the run's summary; its files
-    go to <run>/wandb, and ``WANDB_MODE=offline`` keeps them there (``wandb sync`` uploads them)."""
+    go to <run>/wandb, and ``WANDB_MODE=offline`` keeps them there (``wandb sync`` uploads them).
+    A run resumed from a checkpoint logs under the same W&B id (online, the same W&B run)."""
     wandb_project: str = "spreadlab"
     """The W&B project of ``log.wandb``."""
 

@@ -31,7 +31,7 @@ from spreadlab.analysis.report import build_report
 from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.provenance import provenance
 from spreadlab.compare import mpe2_scores, score_on_mpe2
-from spreadlab.config import RunConfig, resolve
+from spreadlab.config import ConfigError, RunConfig, resolve
 from spreadlab.envs.spread import SpreadEnv
 from spreadlab.eval.metrics import compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
@@ -120,6 +120,12 @@ def plan(
     budget of the paper preset on the batched env (default ``LONG_PAPER_FACTOR`` x the paper
     preset's; 0 leaves that column out); ``long_paper_seeds``: that column's seeds (default
     ``seeds``; its one-env runs are the longest by far)."""
+    if long_paper_seeds is not None and not 1 <= long_paper_seeds <= seeds:
+        raise ConfigError(
+            f"--long-paper-seeds must be 1..--seeds ({seeds}), got {long_paper_seeds}"
+        )
+    if long_paper_seeds is not None and long_paper_steps == 0:
+        raise ConfigError("--long-paper-seeds: the paper-long column is left out (steps 0)")
     configs = []
     for arm in ARMS:
         count = long_paper_seeds if arm.name == "paper-long" and long_paper_seeds else seeds
@@ -280,7 +286,8 @@ def reproduce(
     write_json(out / "claims.json", claims)
     write_json(out / "results.json", {
         "claims": claims, "columns": dict(zip(keys, columns, strict=True)), "seeds": seeds,
-        "episodes": episodes, "jobs": workers, "invocation_s": time.perf_counter() - started,
+        "episodes": episodes, "jobs": workers, "long_paper_seeds": long_paper_seeds or seeds,
+        "invocation_s": time.perf_counter() - started,
         **provenance(argv, first.env.device),
     })  # fmt: skip
     page = build_report(

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -40,6 +41,7 @@ from spreadlab.common.checkpoint import (
     set_rng_states,
 )
 from spreadlab.common.errors import first_line
+from spreadlab.common.files import atomic_write
 from spreadlab.config import RunConfig, curriculum_start
 from spreadlab.envs import make_env
 from spreadlab.envs.spread import MAX_SEED, check_memory, resolve_device
@@ -224,15 +226,20 @@ def train_run(
         if not resume:
             _check_empty(paths)  # again, now that no other process can start here
         rows = _resume(paths, trainer, say, restart, stages) if resume else []
+        # W&B starts before the run writes anything: a W&B that cannot start (no login) leaves
+        # the folder as it was, so the same command can be run again.
+        wandb_board = WandbBoard(paths, cfg, trainer.env_steps) if cfg.log.wandb else None
         try:
             if not resume or write_config:
                 save_config(paths, cfg.to_dict())
             write_rows(paths.metrics, rows)
         except OSError as err:
+            if wandb_board is not None:
+                wandb_board.close(failed=True)
             raise RunError(f"{run_dir}: cannot write ({err.strerror or err})") from None
         if not resume:
             say.message(f"run directory {run_dir}")
-        return _train(cfg, paths, trainer, say, writer_class, stages)
+        return _train(cfg, paths, trainer, say, writer_class, stages, wandb_board)
 
 
 def _check_evaluation_fits(cfg: RunConfig) -> None:
@@ -365,6 +372,7 @@ def _train(
     say: Progress,
     writer_class: Any,
     stages: Stages,
+    wandb_board: WandbBoard | None = None,
 ) -> int:
     """The loop and the final evaluation, with ``status.json`` kept true however it ends."""
     # purge_step hides events a killed run logged after its checkpoint (steps >= purge_step), as
@@ -373,9 +381,10 @@ def _train(
     if writer_class is not None:
         boards.append(writer_class(str(paths.root / "tensorboard"),
                                    purge_step=trainer.env_steps + 1))  # fmt: skip
-    if cfg.log.wandb:
-        boards.append(WandbBoard(paths, cfg))
-    board = Boards(boards) if boards else None
+    if wandb_board is not None:
+        boards.append(wandb_board)
+    board = Boards(boards, say) if boards else None
+    ok = False
     # The PID tells a pool whose worker died which run it was running (jobs._recover).
     write_status(paths, "running", iteration=trainer.iteration, pid=os.getpid())
     try:
@@ -393,6 +402,7 @@ def _train(
                 if board is not None:
                     board.summary(final)
                 code = EXIT_OK
+        ok = code == EXIT_OK
         return code
     except BaseException as err:
         state = "interrupted" if isinstance(err, KeyboardInterrupt) else "failed"
@@ -402,7 +412,7 @@ def _train(
     finally:
         say.close()
         if board is not None:
-            board.close()
+            board.close(failed=not ok)
 
 
 def _set_status(paths: RunPaths, say: Progress, state: str, **extra: Any) -> None:
@@ -514,8 +524,9 @@ class Boards:
     """Every scalar sink of a run (TensorBoard's SummaryWriter, ``WandbBoard``) behind the
     SummaryWriter calls the loop makes."""
 
-    def __init__(self, boards: list[Any]) -> None:
+    def __init__(self, boards: list[Any], say: Progress) -> None:
         self.boards = boards
+        self.say = say
 
     def add_scalar(self, key: str, value: float, step: int) -> None:
         for board in self.boards:
@@ -531,34 +542,49 @@ class Boards:
             if hasattr(board, "summary"):
                 board.summary(final)
 
-    def close(self) -> None:
+    def close(self, failed: bool = False) -> None:
+        """Close every sink; one that fails to is said in a line, never raised over the error
+        (if any) that ended the run, and the others still close."""
         for board in self.boards:
-            board.close()
+            try:
+                if isinstance(board, WandbBoard):
+                    board.close(failed)
+                else:
+                    board.close()
+            except Exception as err:
+                self.say.notice(f"could not close {type(board).__name__} ({first_line(err)})")
 
 
 class WandbBoard:
     """``log.wandb``: one W&B run per run directory, kept in ``<run>/wandb``. Its id is saved
-    beside (``<run>/wandb/run_id``), so a resumed run goes on in the same W&B run; each iteration's
-    scalars are one ``log`` call at its env steps (rows a killed run logged after its checkpoint
-    stay in W&B, which keeps the first value of a step)."""
+    beside (``<run>/wandb/run_id``), so a run resumed from a checkpoint logs under the same id
+    (online, W&B continues that run; offline, each resume is one more offline run of that id);
+    a run that starts from 0 env steps (new, or ``--restart``) gets a new id, since W&B drops steps
+    below those it has. Each iteration's scalars are one ``log`` call at its env steps."""
 
-    def __init__(self, paths: RunPaths, cfg: RunConfig) -> None:
+    def __init__(self, paths: RunPaths, cfg: RunConfig, env_steps: int) -> None:
         wandb = _wandb_module()
         folder = paths.root / "wandb"
-        folder.mkdir(exist_ok=True)
+        existed = folder.exists()
         id_file = folder / "run_id"
-        run_id = id_file.read_text().strip() if id_file.is_file() else wandb.util.generate_id()
-        id_file.write_text(run_id + "\n")
+        if env_steps > 0 and id_file.is_file():
+            run_id = id_file.read_text().strip()
+        else:
+            run_id = wandb.util.generate_id()
+        name = f"{paths.root.parent.name}/{paths.root.name}"  # s0 alone says little in a sweep
         try:
             self.run = wandb.init(
-                project=cfg.log.wandb_project, name=paths.root.name, id=run_id, resume="allow",
+                project=cfg.log.wandb_project, name=name, id=run_id, resume="allow",
                 dir=str(paths.root), config=cfg.to_dict(),
             )  # fmt: skip
         except Exception as err:  # no login, no network: wandb's own error types
+            if not existed:
+                shutil.rmtree(folder, ignore_errors=True)  # leave the folder as it was
             raise RunError(
                 f"log.wandb: W&B did not start ({first_line(err)}); run `wandb login`, or set "
                 "WANDB_MODE=offline to keep the W&B run in the run directory"
             ) from None
+        atomic_write(id_file, (run_id + "\n").encode())
         self.pending: dict[str, float] = {}
         self.step = 0
 
@@ -574,9 +600,10 @@ class WandbBoard:
     def summary(self, final: dict[str, float]) -> None:
         self.run.summary.update({f"final/{key}": value for key, value in final.items()})
 
-    def close(self) -> None:
+    def close(self, failed: bool = False) -> None:
+        """Finish the W&B run, marked failed (exit code 1) unless the run finished."""
         self.flush()
-        self.run.finish()
+        self.run.finish(exit_code=1 if failed else 0)
 
 
 def _wandb_module() -> Any:

@@ -106,7 +106,8 @@ def test_q_learners_beat_random(algo, n_agents):
     trainer = ALGOS[algo].make_trainer(env, cfg, 100_000, 0)
     learned, rand, row = train_and_score(trainer, env_cfg)
     assert row["train/updates"] > 0
-    # Measured at this budget (seed 0): iql -6.2 vs random -15.1 (N = 1); vdn -14.2 and qmix -14.1
+    # Measured at this budget (seed 0, before VDN's searched defaults): iql -6.2 vs random -15.1
+    # (N = 1); vdn -14.2 and qmix -14.1
     # vs random -21.3 (N = 2).
     assert learned["agent_return"] > rand["agent_return"] + 4.0, (learned, rand)
     assert "entropy" not in learned  # a Q-learner has no action probabilities to score

@@ -15,7 +15,7 @@ from pettingzoo.test import (
 
 from spreadlab.envs import make_env
 from spreadlab.envs import pettingzoo as spread_pettingzoo
-from spreadlab.envs.config import AGENT_SIZE
+from spreadlab.envs.config import LANDMARK_SIZE
 from spreadlab.envs.pettingzoo import (
     AGENT_RGB,
     FRAME_SIZE,
@@ -128,11 +128,12 @@ def test_rgb_array_frames_show_the_agents_and_landmarks_where_they_are():
     def pixel(pos):  # row = y down from the top, column = x
         return frame[int(FRAME_SIZE / 2 - pos[1] * scale), int(FRAME_SIZE / 2 + pos[0] * scale)]
 
-    for pos in agents:  # agents are drawn last: their centres are agent blue
-        assert tuple(pixel(pos)) == AGENT_RGB
-    clear = [p for p in landmarks if np.linalg.norm(agents - p, axis=1).min() > AGENT_SIZE]
-    for pos in clear:
+    for pos in landmarks:  # drawn last (mpe2's order): their centres are landmark grey
         assert tuple(pixel(pos)) == LANDMARK_RGB
+    clear = [p for p in agents if np.linalg.norm(landmarks - p, axis=1).min() > LANDMARK_SIZE]
+    assert clear  # seed 0 starts no agent on a landmark
+    for pos in clear:
+        assert tuple(pixel(pos)) == AGENT_RGB
     assert tuple(frame[0, 0]) == (255, 255, 255)
     # After the episode's last step (the env auto-resets inside) the frame shows where that
     # episode ended, not the next one's start.

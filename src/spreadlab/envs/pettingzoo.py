@@ -379,9 +379,16 @@ class SpreadParallelEnv(ParallelEnv):
         _, reward_t, terminated, truncated, info = self._env.step(batch)
         obs = info["final_obs"]  # the env auto-resets; PettingZoo wants the episode's last obs
         self._last_obs = obs
+        ended_now = bool(terminated[0] or truncated[0])
+        # Mid-episode, the state is this step's (with deliveries, landmarks that respawned);
+        # at the end the env has reset inside, so the frame is the episode's final positions.
         self._positions = (
-            info["final_agent_pos"][0].to(torch.float64).cpu().numpy(),
-            info["final_landmark_pos"][0].to(torch.float64).cpu().numpy(),
+            (
+                info["final_agent_pos"][0].to(torch.float64).cpu().numpy(),
+                info["final_landmark_pos"][0].to(torch.float64).cpu().numpy(),
+            )
+            if ended_now
+            else self._current_positions()
         )
         rewards = reward_t[0].tolist()
         ended = bool(terminated[0] or truncated[0])
@@ -401,9 +408,9 @@ class SpreadParallelEnv(ParallelEnv):
         return self._last_obs.reshape(-1).to(torch.float32).cpu().numpy()
 
     def render(self) -> np.ndarray | None:
-        """The current step as mpe2 draws it: ``rgb_array``, a ``[700, 700, 3]`` uint8 image;
-        ``human``, the same frame in a pygame window at ``render_fps``; None without a mode.
-        After an episode's last step it shows where that episode ended."""
+        """The current step, framed as mpe2 frames it: ``rgb_array``, a ``[700, 700, 3]`` uint8
+        image; ``human``, the same frame in a pygame window at ``render_fps``; None without a
+        mode. After an episode's last step it shows where that episode ended."""
         if self.render_mode is None:
             return None
         frame = draw_frame(*self._positions)
@@ -459,7 +466,8 @@ def draw_frame(
 ) -> np.ndarray:
     """One ``[size, size, 3]`` uint8 image of agents ``[N, 2]`` and landmarks ``[L, 2]``: white,
     y up, the view zoomed so the farthest entity from the origin sits at 90% of the half-width
-    (as mpe2 frames it), agents as outlined discs of their size, landmarks as small grey discs."""
+    (as mpe2 frames it), every entity an outlined disc of its true size on that scale (mpe2
+    scales its discs by the zoom at reset instead), landmarks drawn over agents."""
     import pygame
 
     surface = pygame.Surface((size, size))
@@ -472,10 +480,10 @@ def draw_frame(
         pygame.draw.circle(surface, rgb, centre, max(1.0, radius * scale))
         pygame.draw.circle(surface, (0, 0, 0), centre, max(1.0, radius * scale), 1)
 
+    for pos in agent_pos:  # landmarks over agents, in mpe2's order
+        disc(pos, AGENT_SIZE, AGENT_RGB)
     for pos in landmark_pos:
         disc(pos, LANDMARK_SIZE, LANDMARK_RGB)
-    for pos in agent_pos:
-        disc(pos, AGENT_SIZE, AGENT_RGB)
     return np.ascontiguousarray(pygame.surfarray.array3d(surface).transpose(1, 0, 2))
 
 
