@@ -26,6 +26,17 @@ def test_the_commit_and_the_machine():
     assert found["cpus"] >= 1 and found["device"] == "cpu" and found["cpu_model"]
 
 
+def test_the_commit_is_the_one_the_process_started_from(monkeypatch):
+    from spreadlab.common import provenance
+
+    monkeypatch.setattr(provenance, "COMMIT_AT_START", "a" * 40)
+    monkeypatch.setattr(provenance, "git_commit", lambda: "b" * 40)  # the checkout moved on
+    found = provenance.provenance(["spreadlab", "x"])
+    assert found["commit"] == "a" * 40 and found["commit_at_write"] == "b" * 40
+    monkeypatch.setattr(provenance, "git_commit", lambda: "a" * 40)
+    assert "commit_at_write" not in provenance.provenance(["spreadlab", "x"])
+
+
 def test_a_results_file_holds_the_figures_and_their_source(tmp_path):
     path = write_results(tmp_path / "new" / "r.json", {"rows": [1, 2]}, ["spreadlab", "x"])
     data = json.loads(path.read_text())

@@ -79,11 +79,20 @@ def command_line(argv: list[str] | None = None) -> str:
     return shlex.join([*head, *args[1:]])
 
 
+COMMIT_AT_START = git_commit()
+"""The commit this process started from (a long measurement may outlive a checkout's HEAD)."""
+
+
 def provenance(argv: list[str] | None = None, device: str = "cpu") -> dict[str, Any]:
-    """``command``, ``commit``, ``date`` and ``machine`` of a results file; ``argv``: the
-    command as typed (default: this process's, program first)."""
-    return {"command": command_line(argv), "commit": git_commit(),
-            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(device)}  # fmt: skip
+    """``command``, ``commit`` (the one the measuring process started from, plus
+    ``commit_at_write`` when the checkout has moved since), ``date`` and ``machine`` of a results
+    file; ``argv``: the command as typed (default: this process's, program first)."""
+    out = {"command": command_line(argv), "commit": COMMIT_AT_START,
+           "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(device)}  # fmt: skip
+    now = git_commit()
+    if now != COMMIT_AT_START:
+        out["commit_at_write"] = now
+    return out
 
 
 def write_results(
