@@ -379,7 +379,7 @@ class SpreadParallelEnv(ParallelEnv):
         _, reward_t, terminated, truncated, info = self._env.step(batch)
         obs = info["final_obs"]  # the env auto-resets; PettingZoo wants the episode's last obs
         self._last_obs = obs
-        ended_now = bool(terminated[0] or truncated[0])
+        ended = bool(terminated[0] or truncated[0])
         # Mid-episode, the state is this step's (with deliveries, landmarks that respawned);
         # at the end the env has reset inside, so the frame is the episode's final positions.
         self._positions = (
@@ -387,11 +387,10 @@ class SpreadParallelEnv(ParallelEnv):
                 info["final_agent_pos"][0].to(torch.float64).cpu().numpy(),
                 info["final_landmark_pos"][0].to(torch.float64).cpu().numpy(),
             )
-            if ended_now
+            if ended
             else self._current_positions()
         )
         rewards = reward_t[0].tolist()
-        ended = bool(terminated[0] or truncated[0])
         agents = self.agents
         infos: dict[str, dict[str, Any]] = {a: {} for a in agents}
         rewards_d = {a: float(rewards[i]) for i, a in enumerate(agents)}
