@@ -18,7 +18,15 @@ from spreadlab.envs.spread import BatchedEnv
 
 @dataclass(frozen=True)
 class IQLConfig(QConfig):
-    """IQL's settings (those of every Q-learner)."""
+    """IQL's settings: those of every Q-learner, with the defaults its search chose
+    (results/tune_iql.json: seed 100, 2M env steps, success 0.000 -> 0.276), the same point VDN's
+    search chose."""
+
+    hidden: int = 128
+    gamma: float = 0.95
+    buffer_episodes: int = 10000
+    batch_size: int = 1024
+    epsilon_fraction: float = 0.05
 
 
 class Independent(Mixer):
