@@ -34,3 +34,16 @@ def test_same_seed_same_episodes_on_cuda(compile):
 
     for a, b in zip(rollout(), rollout(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_the_torchrl_env_on_cuda_passes_its_spec_check_and_stays_there():
+    pytest.importorskip("torchrl", reason="the torchrl extra is not installed")
+    from torchrl.envs.utils import check_env_specs
+
+    from spreadlab.envs.torchrl import SpreadTorchRLEnv
+
+    env = SpreadTorchRLEnv(SpreadConfig(n_agents=4), num_envs=64, device="cuda", seed=0)
+    check_env_specs(env)
+    td = env.rollout(30, break_when_any_done=False)
+    assert td.device.type == "cuda" and td["next", "agents", "reward"].is_cuda
+    assert td["next", "truncated"][:, 24].all()

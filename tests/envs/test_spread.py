@@ -517,3 +517,31 @@ def test_partial_observation_size_does_not_depend_on_n():
     assert sizes == {4 + 2 * 3 + 4 * 2}
     with pytest.raises(ValueError, match="num_agent_neighbors must be >= 1"):
         SpreadConfig(num_agent_neighbors=0)
+
+
+def test_reset_envs_starts_over_only_where_asked():
+    env = SpreadEnv(SpreadConfig(n_agents=2), num_envs=3, seed=0)
+    env.step(torch.full((3, 2), 2))
+    before = SpreadState(*(t.clone() for t in env.state))
+    obs = env.reset_envs(torch.tensor([False, True, False]))
+    assert env.steps.tolist() == [1, 0, 1]
+    after = env.state
+    assert not torch.equal(after.landmark_pos[1], before.landmark_pos[1])
+    assert (after.agent_vel[1] == 0).all() and (obs[1, :, :2] == 0).all()
+    for e in (0, 2):
+        assert torch.equal(after.agent_pos[e], before.agent_pos[e])
+        assert torch.equal(after.landmark_pos[e], before.landmark_pos[e])
+    # Envs at different steps end at different steps: env 1 one step later than the others.
+    for _ in range(23):
+        env.step(torch.zeros((3, 2), dtype=torch.int64))
+    truncated = env.step(torch.zeros((3, 2), dtype=torch.int64))[3]
+    assert truncated.tolist() == [True, False, True]
+    assert env.steps.tolist() == [0, 25 - 1, 0]
+
+
+def test_reset_envs_refuses_a_mask_of_the_wrong_shape_or_type():
+    env = SpreadEnv(num_envs=3)
+    with pytest.raises(ValueError, match=r"mask must be a bool tensor of shape \[3\]"):
+        env.reset_envs(torch.tensor([True, False]))
+    with pytest.raises(ValueError, match="mask must be a bool tensor"):
+        env.reset_envs(torch.tensor([1, 0, 1]))

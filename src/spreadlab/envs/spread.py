@@ -655,6 +655,23 @@ class SpreadEnv(BatchedEnv):
         self._lockstep = 0
         return self._state.obs
 
+    def reset_envs(self, mask: Tensor) -> Tensor:
+        """Start new episodes in the envs where ``mask`` ``[E]`` (bool) is true, the others going
+        on as they are; returns the observations of every env. Like the auto-reset, every env
+        draws a new episode, so what the generator yields next does not depend on the mask."""
+        mask = torch.as_tensor(mask, device=self.device)
+        if mask.dtype != torch.bool or tuple(mask.shape) != (self.num_envs,):
+            raise ValueError(
+                f"mask must be a bool tensor of shape [{self.num_envs}], "
+                f"got {mask.dtype} {list(mask.shape)}"
+            )
+        if bool(mask.all()):
+            return self.reset()
+        self._state = where_done(mask, self._new_episodes(self._state), self._state)
+        steps = self._state.steps
+        self._lockstep = int(steps[0]) if bool((steps == steps[0]).all()) else None
+        return self._state.obs
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where the env is (for checkpoints): every field
         of the state that exists (``EnvState``, under its own name), the lockstep counter (-1:
