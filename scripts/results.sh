@@ -14,21 +14,23 @@
 #   tune      spreadlab tune, every learner                -> results/tune_ALGO.json        (hours)
 #   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
+#   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (hours)
+#             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
-# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare and reproduce
-# keep their runs under runs/ and resume after a stop: rerun the same part to go on. A search
-# whose chosen point is not the learner's defaults fails the test that the defaults are the
-# published choice (tests/test_tune.py) until the defaults are set to it.
+# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce and
+# benchmarl keep their runs (or rows) under runs/ and resume after a stop: rerun the same part to
+# go on. A search whose chosen point is not the learner's defaults fails the test that the
+# defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
-if [ "$1" = all ]; then set -- env parity train wide algos scaling tune compare reproduce; fi
+[ "$#" -gt 0 ] || { sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+if [ "$1" = all ]; then set -- env parity train wide algos scaling tune compare reproduce benchmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
 [ -x "$SL" ] || { echo "results.sh: no .venv here: run bash scripts/test.sh (or scripts/run.sh) first" >&2; exit 2; }
 for part in "$@"; do  # every part known before anything runs
   case "$part" in
-    env|parity|train|wide|algos|scaling|tune|compare|reproduce) ;;
+    env|parity|train|wide|algos|scaling|tune|compare|reproduce|benchmarl) ;;
     *) echo "results.sh: unknown part '$part' (see: bash scripts/results.sh)" >&2; exit 2 ;;
   esac
 done
@@ -61,6 +63,10 @@ for part in "$@"; do
     reproduce)
       "$SL" reproduce --jobs 2 --long-paper-seeds 2 --out runs/reproduce
       cp runs/reproduce/results.json results/reproduce.json ;;
+    benchmarl)
+      bash benchmarks/benchmarl/setup.sh
+      .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 --out runs/results/benchmarl.json
+      cp runs/results/benchmarl.json results/benchmarl.json ;;
   esac
 done
 "$PY" scripts/tables.py

@@ -258,6 +258,20 @@ def test_the_algorithm_benchmark_tables(tmp_path):
     ]
 
 
+def test_the_benchmarl_table_averages_each_run_over_its_seeds(tmp_path):
+    def row(run, system, env, seed, seconds, success):
+        return {"run": run, "system": system, "algo": "mappo", "env": env, "seed": seed,
+                "env_steps": 6400, "train_seconds": seconds, "env_steps_per_s": 6400 / seconds,
+                "success": success, "coverage": success + 0.1, "agent_return": -20.04}  # fmt: skip
+
+    rows = [row("b", "benchmarl", "vmas", 0, 4.0, 0.2), row("s", "spreadlab", "spreadlab", 0,
+            1.0, 0.5), row("b", "benchmarl", "vmas", 1, 2.0, 0.4)]  # fmt: skip
+    assert body_of(tmp_path, "benchmarl", {"rows": rows})[2:] == [
+        "| benchmarl | mappo | vmas | 2 | 6,400 | 3 | 2,400 | 0.300 | 0.400 | -20.0 |",
+        "| spreadlab | mappo | spreadlab | 1 | 6,400 | 1 | 6,400 | 0.500 | 0.600 | -20.0 |",
+    ]
+
+
 def test_the_parity_and_reproduce_tables(tmp_path):
     drift = [{"dtype": "float32", "n_agents": 10, "steps": 100, "episode_gap": 0.0421,
               "transition_gap": 3.6e-06}]  # fmt: skip

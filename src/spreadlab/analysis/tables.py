@@ -381,6 +381,32 @@ def algos_success(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/benchmarl_side_by_side.py``: per run (system, algorithm, env), the mean over
+    its seeds of training env steps/s and of the greedy success, coverage and agent return."""
+    lines = [
+        "| system | algo | env | seeds | env steps | training s | env steps/s | success | "
+        "coverage | agent return |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for row in data["rows"]:
+        runs.setdefault(row["run"], []).append(row)
+    for rows in runs.values():
+        first = rows[0]
+
+        def mean(key: str, rows: list[dict[str, Any]] = rows) -> float:
+            return sum(r[key] for r in rows) / len(rows)
+
+        lines.append(
+            f"| {first['system']} | {first['algo']} | {first['env']} | {len(rows)} | "
+            f"{first['env_steps']:,} | {mean('train_seconds'):,.0f} | "
+            f"{mean('env_steps_per_s'):,.0f} | {mean('success'):.3f} | {mean('coverage'):.3f} | "
+            f"{mean('agent_return'):.1f} |"
+        )
+    return lines
+
+
 def parity_drift(data: dict[str, Any]) -> list[str]:
     """``benchmarks/parity_drift.py``: the largest observation/reward gap to mpe2 over whole
     free-running episodes, and over single re-synced transitions."""
@@ -505,6 +531,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "algos-throughput": ("throughput", algos_throughput),
     "algos-success": ("to_success", algos_success),
     "parity-drift": ("drift", parity_drift),
+    "benchmarl": ("rows", benchmarl_side_by_side),
     "reproduce": ("claims", reproduce_claims),
     "scaling-env": ("env", scaling_env),
     "scaling-training": ("training", scaling_training),

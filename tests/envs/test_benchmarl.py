@@ -1,0 +1,67 @@
+"""spreadlab's env as a BenchMARL task.
+
+BenchMARL lives in its own environment (it pulls a torchvision that does not load beside the CPU
+torch 2.13.0), so the default suite skips these; run them there:
+
+    bash benchmarks/benchmarl/setup.sh
+    .venv-benchmarl/bin/python -m pytest tests/envs/test_benchmarl.py
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+pytest.importorskip(
+    "benchmarl", reason="BenchMARL is not installed here (bash benchmarks/benchmarl/setup.sh)"
+)
+
+from benchmarl.algorithms import MappoConfig
+from benchmarl.experiment import Experiment, ExperimentConfig
+from benchmarl.models import MlpConfig
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from spreadlab.envs.benchmarl import spread_task
+
+
+def _experiment(tmp_path, **settings) -> Experiment:
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.max_n_frames = 2 * 8 * 25
+    cfg.on_policy_collected_frames_per_batch = 8 * 25
+    cfg.on_policy_n_envs_per_worker = 8
+    cfg.on_policy_n_minibatch_iters = 1
+    cfg.on_policy_minibatch_size = 100
+    cfg.prefer_continuous_actions = False
+    cfg.evaluation = True
+    cfg.evaluation_interval = 8 * 25
+    cfg.evaluation_episodes = 4
+    cfg.render = False
+    cfg.loggers = []
+    cfg.create_json = False
+    cfg.checkpoint_at_end = False
+    cfg.save_folder = str(tmp_path)
+    model = MlpConfig.get_from_yaml()
+    model.num_cells = [16]
+    return Experiment(task=spread_task(**settings), algorithm_config=MappoConfig.get_from_yaml(),
+                      model_config=model, seed=0, config=cfg)  # fmt: skip
+
+
+def test_benchmarl_trains_and_evaluates_on_the_batched_env(tmp_path):
+    experiment = _experiment(tmp_path, n_agents=4, max_cycles=25)
+    assert experiment.test_env.batch_size == (4,)  # one batched env, not a SerialEnv
+    assert experiment.max_steps == 25
+    assert experiment.group_map == {"agents": [f"agent_{i}" for i in range(4)]}
+    experiment.run()
+    assert experiment.total_frames == 400
+    obs = torch.zeros(6, 4, spread_task(n_agents=4).spread_config(False).obs_dim)
+    td = TensorDict({"agents": TensorDict({"observation": obs}, batch_size=[6, 4])}, [6])
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = experiment.policy(td)["agents", "action"]
+    assert actions.shape == (6, 4) and actions.dtype == torch.int64
+
+
+def test_a_task_config_names_spreadconfig_fields_only():
+    with pytest.raises(ValueError, match=r"unknown SpreadConfig field\(s\).*'agents'"):
+        spread_task(agents=3)
+    assert spread_task(n_agents=5).spread_config(True).continuous_actions
