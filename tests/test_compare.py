@@ -136,6 +136,7 @@ def test_compare_end_to_end_json_report_and_rerun(tmp_path):
         assert mpe2["episodes"] == 50 and result[algo]["success_mpe2"]["n"] == 2
     assert result["random"]["success_mpe2"]["mean"] == 0.0
     assert "success on mpe2" in page and done.stderr.count("on mpe2 (50 episodes)") == 4
+    assert "<th>P(ippo &gt; algorithm): success</th>" in page and "<td>random</td>" in page
     # A rerun trains nothing and gives the same table; other settings are refused untouched.
     again = spreadlab(*args)
     assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 4

@@ -133,3 +133,21 @@ def test_integers_past_int64_are_refused_at_once_without_building_them(text):
                                              ("2.5e3", 2500), ("1_000", 1000)])  # fmt: skip
 def test_integers_are_parsed_exactly(text, value):
     assert resolve({}, [f"train.env_steps={text}"]).train.env_steps == value
+
+
+def test_every_setting_has_the_one_line_doc_that_help_prints():
+    """``--help`` reads each field's docstring from the source (``field_docs``); a field without
+    one would print bare."""
+    import dataclasses
+
+    from spreadlab.algos import ALGOS
+    from spreadlab.config import EnvSettings, LogSettings, TrainSettings, field_docs
+
+    classes = [EnvSettings, TrainSettings, LogSettings, *(a.config for a in ALGOS.values())]
+    missing = [
+        f"{cls.__name__}.{f.name}"
+        for cls in classes
+        for f in dataclasses.fields(cls)
+        if not field_docs(cls).get(f.name)
+    ]
+    assert missing == []

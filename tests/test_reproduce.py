@@ -92,6 +92,7 @@ def test_claims_are_computed_from_the_runs(tiny):
     assert "150 env steps" in results["columns"]["paper_preset_long"]
     page = (out / "report.html").read_text()
     assert page.index("claims beside what we measured") < page.index("Final evaluation, aggregated")
+    assert "<th>claim</th><th>paper says</th>" in page and "<td>success rate</td>" in page
 
 
 def test_the_paper_long_column_can_have_fewer_seeds():

@@ -26,7 +26,7 @@ import numpy as np
 
 from spreadlab.algos import ALGOS, VARIANTS
 from spreadlab.analysis.aggregate import Stats, probability_of_improvement, summarize
-from spreadlab.analysis.report import build_report
+from spreadlab.analysis.report import build_report, html_table
 from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.errors import first_line
 from spreadlab.common.provenance import provenance
@@ -300,18 +300,10 @@ def caption(jobs: list[Job], budget: int, seeds: int, workers: int) -> str:
 def table_html(rows: list[list[str]], text: str, iqm_rows: list[list[str]]) -> str:
     header = ["algorithm", *(label for _, label, _ in COLUMNS)]
 
-    def render(body_rows: list[list[str]]) -> str:
-        head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-        body = "".join(
-            "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
-            for row in body_rows
-        )
-        return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
     return (
         "<h2>Comparison</h2>"
-        f'<p class="caption">{html.escape(text)}</p>{render(rows)}'
-        "<h3>IQM [bootstrap 95% CI] over seeds</h3>" + render(iqm_rows)
+        f'<p class="caption">{html.escape(text)}</p>{html_table(header, rows)}'
+        "<h3>IQM [bootstrap 95% CI] over seeds</h3>" + html_table(header, iqm_rows)
     )
 
 
@@ -349,8 +341,7 @@ def improvement_html(better: dict[str, Any]) -> str:
     if not better["rows"]:
         return ""
     ref = better["reference"]
-    head = "".join(f"<th>P({html.escape(ref)} &gt; algorithm): {html.escape(m)}</th>"
-                   for m in IMPROVEMENT_METRICS)  # fmt: skip
+    header = ["algorithm", *(f"P({ref} > algorithm): {m}" for m in IMPROVEMENT_METRICS)]
 
     def cell(p: dict[str, float]) -> str:
         if not math.isfinite(p["p"]):
@@ -359,17 +350,13 @@ def improvement_html(better: dict[str, Any]) -> str:
             return f"{p['p']:.2f}"  # one seed on a side: no interval
         return f"{p['p']:.2f} [{p['ci_low']:.2f}, {p['ci_high']:.2f}]"
 
-    body = "".join(
-        f"<tr><td>{html.escape(name)}</td>"
-        + "".join(f"<td>{cell(row[m])}</td>" for m in IMPROVEMENT_METRICS)
-        + "</tr>"
-        for name, row in better["rows"].items()
-    )
+    rows = [[name, *(cell(row[m]) for m in IMPROVEMENT_METRICS)]
+            for name, row in better["rows"].items()]  # fmt: skip
     return (
         "<h3>Probability of improvement over seeds [bootstrap 95% CI]</h3>"
         f'<p class="caption">The chance that a seed of {html.escape(ref)} scores above a seed '
         "of the algorithm (ties count one half; Agarwal et al. 2021).</p>"
-        f"<table><thead><tr><th>algorithm</th>{head}</tr></thead><tbody>{body}</tbody></table>"
+        + html_table(header, rows)
     )
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
-from spreadlab.analysis.report import build_report
+from spreadlab.analysis.report import build_report, html_table
 from spreadlab.analysis.runs import Run, load_run
 from spreadlab.common.provenance import provenance
 from spreadlab.compare import mpe2_scores, score_on_mpe2
@@ -231,10 +231,6 @@ def random_team_return(cfg: RunConfig, episodes: int = 1000) -> float:
 
 def claims_html(rows: list[list[str]], columns: list[str]) -> str:
     header = ["claim", "paper says", *(f"measured: {c}" for c in columns), "random policy"]
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
-    )
     notes = "".join(
         f"<li><b>{html.escape(c.name)}</b> ({html.escape(c.where)}): {html.escape(c.how)}</li>"
         for c in CLAIMS
@@ -244,8 +240,8 @@ def claims_html(rows: list[list[str]], columns: list[str]) -> str:
         '<p class="caption">Env: mpe2 simple_spread_v3 defaults (N = 3, 25-step episodes, '
         "local_ratio 0.5), rewards unscaled; budgets in episodes of 25 env steps. Measured values "
         "are mean ± std over seeds.</p>"
-        f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-        f'<ul class="caption">{notes}</ul>'
+        + html_table(header, rows)
+        + f'<ul class="caption">{notes}</ul>'
     )
 
 

@@ -46,6 +46,7 @@ def render(
     on axes that fit a world of half-width ``arena`` (``Run.arena``)."""
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
     from matplotlib.artist import Artist
+    from matplotlib.colors import to_rgba_array
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
@@ -90,7 +91,7 @@ def render(
             trails[i].set_offsets(episodes.agent_pos[e, start : t + 1, i])
             trails[i].set_alpha(None)
             fade = np.linspace(0.1, 0.6, t + 1 - start)
-            trails[i].set_facecolor([(*_rgb(color(i)), a) for a in fade])
+            trails[i].set_facecolor(to_rgba_array(color(i), alpha=fade).tolist())
         label.set_text(f"episode {e + 1}/{count}   step {t + 1}/{t_count}")
         mark.set_text("success" if ok[e, t] else "")
         return [*agents, *trails, label, mark]
@@ -107,8 +108,3 @@ def render(
     finally:
         tmp.unlink(missing_ok=True)
     return out
-
-
-def _rgb(hex_color: str) -> tuple[float, float, float]:
-    value = hex_color.lstrip("#")
-    return tuple(int(value[i : i + 2], 16) / 255 for i in (0, 2, 4))  # type: ignore[return-value]

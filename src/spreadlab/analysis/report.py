@@ -78,7 +78,8 @@ def metrics_table(groups: dict[str, list[Run]]) -> tuple[list[str], list[list[st
     return header, rows
 
 
-def _table_html(header: list[str], rows: list[list[str]]) -> str:
+def html_table(header: list[str], rows: list[list[str]]) -> str:
+    """An HTML table of plain-text cells (escaped here); every report page's tables."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(cell)}</td>" for cell in row) + "</tr>" for row in rows
@@ -100,7 +101,7 @@ def _runs_table(runs: list[Run]) -> str:
         ]
         for run in runs
     ]
-    return _table_html(header, rows)
+    return html_table(header, rows)
 
 
 def _count(value: float) -> str:
@@ -180,7 +181,7 @@ def build_report(
         "random policy scores about -27 per agent at N = 3, 25 steps, local_ratio 0.5. IQM: "
         "mean of the middle 50% of seeds; CI: percentile bootstrap of the IQM, "
         f"{BOOTSTRAP_RESAMPLES:,} resamples.</p>",
-        _table_html(header, rows),
+        html_table(header, rows),
         "<h2>Runs</h2>",
         '<p class="caption">Wall-clock counts rollouts and updates (evaluation excluded).</p>',
         _runs_table(runs),
