@@ -36,13 +36,18 @@ from spreadlab.eval.rollout import Policy
 
 @dataclass(frozen=True)
 class MADDPGConfig(ReplayConfig):
-    """MADDPG's settings: the replay learners' (``common/replay.py``) and these."""
+    """MADDPG's settings: the replay learners' (``common/replay.py``) and these, with the defaults
+    its search chose (results/tune_maddpg.json: seed 100, 2M env steps, success 0.004 -> 0.666):
+    a shorter horizon (gamma 0.95, shared by the search's three best points and by none of the
+    others), larger batches, a faster critic and a softer relaxed sample."""
 
+    gamma: float = 0.95
+    batch_size: int = 1024
     actor_lr: float = 5e-4
     """Adam learning rate of the actors."""
-    critic_lr: float = 1e-3
+    critic_lr: float = 3e-3
     """Adam learning rate of the critics."""
-    temperature: float = 1.0
+    temperature: float = 2.0
     """Gumbel-softmax temperature of the actor's relaxed sample."""
     logit_penalty: float = 1e-3
     """Weight of the mean squared logits in the actor loss (the reference code's regulariser)."""
