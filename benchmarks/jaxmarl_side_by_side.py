@@ -1,0 +1,173 @@
+"""Training speed like with like: JaxMARL's IPPO-FF and spreadlab's IPPO on the same schedule, one
+right after the other, with their ratio.
+
+    bash benchmarks/jaxmarl/setup.sh      # once: .venv-jaxmarl (JAX and JaxMARL 0.2.0)
+    python benchmarks/jaxmarl_side_by_side.py --jaxmarl-src PATH [--schedules wide fast jaxmarl]
+        [--env-steps 4000000] [--out runs/bench/jaxmarl.json]
+
+``PATH`` is a JaxMARL source checkout (``git clone https://github.com/FLAIROx/JaxMARL``): its IPPO
+baseline, ``baselines/IPPO/ippo_ff_mpe.py``, ships in neither JaxMARL's wheel nor its sdist, and
+it is run unchanged from there (benchmarks/jaxmarl/ippo_ff.py, in .venv-jaxmarl).
+
+A schedule is envs x rollout steps per update, epochs x minibatches per update, and the lr:
+``wide`` and ``fast`` are those of spreadlab's presets (read from its config), ``jaxmarl`` is the
+baseline's own default (16 envs x 128 steps, 4 x 4, lr 2.5e-4). For each schedule both systems
+train for the same env steps (``--env-steps``, rounded up to whole updates), after compiling:
+JaxMARL's train function compiled ahead of time, spreadlab's first update (torch.compile, buffers)
+run before the clock starts. Each figure is joint env steps per second of training (rollouts and
+updates, no evaluation). spreadlab runs its preset as it is (a critic per agent on the joint
+view) and, like JaxMARL's IPPO, with the critic on the agent's own observation
+(``algo.centralized_critic=false``). Nothing else should run beside it: the figures are
+wall-clock. Prints each row as it is measured and writes the results file ``--out`` (with the
+command, commit, date, machine and the JaxMARL checkout's commit), which the docs'
+``jaxmarl`` table renders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+from spreadlab.common.provenance import write_results
+from spreadlab.config import resolve
+from spreadlab.training import build_trainer
+
+ROOT = Path(__file__).resolve().parent.parent
+PEER_PYTHON = ROOT / ".venv-jaxmarl" / "bin" / "python"
+PEER_SCRIPT = ROOT / "benchmarks" / "jaxmarl" / "ippo_ff.py"
+
+JAXMARL_DEFAULT = {
+    "num_envs": 16, "rollout_steps": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
+}  # fmt: skip
+"""The schedule in JaxMARL's baselines/IPPO/config/ippo_ff_mpe.yaml (checked against the checkout
+at run time)."""
+
+
+def preset_schedule(preset: str) -> dict[str, Any]:
+    """A spreadlab preset's schedule, from its config."""
+    algo = resolve({}, [f"preset={preset}"]).algo
+    keys = ("num_envs", "rollout_steps", "epochs", "minibatches", "lr")
+    return {key: getattr(algo, key) for key in keys}
+
+
+def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
+    return [f"algo.{key}={value}" for key, value in schedule.items()]
+
+
+def spreadlab_rate(overrides: list[str], updates: int) -> dict[str, Any]:
+    """Train ``updates`` iterations after a first, untimed one: env steps/s of training."""
+    cfg = resolve({}, [*overrides, "train.env_steps=1000000000000"])
+    trainer = build_trainer(cfg)
+    start = time.perf_counter()
+    trainer.iterate()  # compile, allocate
+    first_s = time.perf_counter() - start
+    steps0, start = trainer.env_steps, time.perf_counter()
+    for _ in range(updates):
+        trainer.iterate()
+    train_s = time.perf_counter() - start
+    steps = trainer.env_steps - steps0
+    return {"env_steps": steps, "train_s": train_s, "steps_per_s": steps / train_s,
+            "first_update_s": first_s, "overrides": overrides}  # fmt: skip
+
+
+def jaxmarl_rate(src: Path, schedule: dict[str, Any], updates: int) -> dict[str, Any]:
+    """JaxMARL's IPPO-FF for ``updates`` updates of ``schedule``, in its own process and env."""
+    command = [
+        str(PEER_PYTHON), str(PEER_SCRIPT), "--jaxmarl-src", str(src),
+        "--num-envs", str(schedule["num_envs"]), "--num-steps", str(schedule["rollout_steps"]),
+        "--epochs", str(schedule["epochs"]), "--minibatches", str(schedule["minibatches"]),
+        "--lr", str(schedule["lr"]), "--updates", str(updates),
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True)
+    lines = done.stdout.strip().splitlines()
+    if done.returncode or not lines:
+        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        raise SystemExit(f"jaxmarl_side_by_side.py: JaxMARL's run failed: {tail}")
+    return dict(json.loads(lines[-1]))
+
+
+def checkout_commit(src: Path) -> str:
+    done = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True,
+                          text=True)  # fmt: skip
+    return done.stdout.strip() if done.returncode == 0 else "unknown (not a git checkout)"
+
+
+def check_default(src: Path) -> None:
+    """Refuse a checkout whose baseline default is not the schedule the ``jaxmarl`` row names."""
+    text = (src / "baselines" / "IPPO" / "config" / "ippo_ff_mpe.yaml").read_text()
+    keys = {"NUM_ENVS": "num_envs", "NUM_STEPS": "rollout_steps", "UPDATE_EPOCHS": "epochs",
+            "NUM_MINIBATCHES": "minibatches", "LR": "lr"}  # fmt: skip
+    found: dict[str, float] = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip().strip('"') in keys and value.strip():
+            found[keys[key.strip().strip('"')]] = float(value.split("#")[0])
+    if found != {k: float(v) for k, v in JAXMARL_DEFAULT.items()}:
+        raise SystemExit(
+            f"jaxmarl_side_by_side.py: {src}'s ippo_ff_mpe.yaml has schedule {found}, not "
+            f"{JAXMARL_DEFAULT}: leave the 'jaxmarl' schedule out"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jaxmarl-src", type=Path, required=True, help="a JaxMARL checkout")
+    parser.add_argument(
+        "--schedules", nargs="+", default=["wide", "fast", "jaxmarl"],
+        choices=["wide", "fast", "jaxmarl"], help="the schedules compared (all three)",
+    )  # fmt: skip
+    parser.add_argument("--env-steps", type=int, default=4_000_000,
+                        help="env steps timed per system and schedule (4,000,000)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/jaxmarl.json"),
+                        help="the results file (runs/bench/jaxmarl.json)")  # fmt: skip
+    args = parser.parse_args()
+    script = args.jaxmarl_src / "baselines" / "IPPO" / "ippo_ff_mpe.py"
+    if not script.is_file():
+        parser.error(f"--jaxmarl-src {args.jaxmarl_src}: no baselines/IPPO/ippo_ff_mpe.py there")
+    if not PEER_PYTHON.is_file():
+        parser.error("no .venv-jaxmarl: run bash benchmarks/jaxmarl/setup.sh first")
+    if args.env_steps < 1:
+        parser.error("--env-steps must be >= 1")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out}: a folder; name the results file")
+    if "jaxmarl" in args.schedules:
+        check_default(args.jaxmarl_src)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+
+    rows: list[dict[str, Any]] = []
+    print("| schedule | system | env steps timed | training env steps/s | x JaxMARL |")
+    print("|---|---|---:|---:|---:|", flush=True)
+    for name in args.schedules:
+        schedule = JAXMARL_DEFAULT if name == "jaxmarl" else preset_schedule(name)
+        base = ["preset=fast"] if name == "jaxmarl" else [f"preset={name}"]
+        per_update = schedule["num_envs"] * schedule["rollout_steps"]
+        updates = max(1, math.ceil(args.env_steps / per_update))
+        peer = jaxmarl_rate(args.jaxmarl_src, schedule, updates)
+        systems = [("JaxMARL IPPO-FF", peer)]
+        print(f"| {name} | JaxMARL IPPO-FF | {peer['env_steps']:,} | "
+              f"{peer['steps_per_s']:,.0f} | 1.00 |", flush=True)  # fmt: skip
+        for label, extra in (
+            (f"spreadlab preset={name}" if name != "jaxmarl" else "spreadlab", []),
+            ("spreadlab, critic on own obs", ["algo.centralized_critic=false"]),
+        ):
+            ours = spreadlab_rate([*base, *schedule_overrides(schedule), *extra], updates)
+            systems.append((label, ours))
+            ratio = ours["steps_per_s"] / peer["steps_per_s"]
+            print(f"| {name} | {label} | {ours['env_steps']:,} | {ours['steps_per_s']:,.0f} | "
+                  f"{ratio:.2f} |", flush=True)  # fmt: skip
+        rows.append({
+            "schedule": name, **schedule, "updates": updates,
+            "systems": [{"system": label, **figures} for label, figures in systems],
+        })  # fmt: skip
+    figures = {"rows": rows, "jaxmarl_src_commit": checkout_commit(args.jaxmarl_src),
+               "env_steps": args.env_steps}  # fmt: skip
+    print(write_results(args.out, figures))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""benchmarks/jaxmarl_side_by_side.py hands JaxMARL the schedule it names and refuses what it cannot
+run in one line (JAX itself is not installed here: the peer is stood in for by a script that
+reports its arguments)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "jaxmarl_side_by_side.py"
+
+
+def bench() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("jaxmarl_bench", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def checkout(root: Path, yaml: str) -> Path:
+    (root / "baselines" / "IPPO" / "config").mkdir(parents=True)
+    (root / "baselines" / "IPPO" / "ippo_ff_mpe.py").write_text("")
+    (root / "baselines" / "IPPO" / "config" / "ippo_ff_mpe.yaml").write_text(yaml)
+    return root
+
+
+DEFAULT_YAML = '"LR": 2.5e-4\n"NUM_ENVS": 16\n"NUM_STEPS": 128\n"TOTAL_TIMESTEPS": 1e7\n'
+DEFAULT_YAML += '"UPDATE_EPOCHS": 4\n"NUM_MINIBATCHES": 4\n"GAMMA": 0.99\n'
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+
+
+def test_no_checkout_is_a_one_line_error(tmp_path):
+    done = run("--jaxmarl-src", str(tmp_path), "--out", str(tmp_path / "x.json"))
+    assert done.returncode == 2
+    assert (
+        done.stderr.strip()
+        .splitlines()[-1]
+        .endswith(f"--jaxmarl-src {tmp_path}: no baselines/IPPO/ippo_ff_mpe.py there")
+    )
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_the_baseline_default_schedule_is_read_from_the_checkout(tmp_path):
+    module = bench()
+    module.check_default(checkout(tmp_path / "a", DEFAULT_YAML))  # the default: accepted
+    other = checkout(tmp_path / "b", DEFAULT_YAML.replace('"NUM_ENVS": 16', '"NUM_ENVS": 64'))
+    with pytest.raises(SystemExit, match="leave the 'jaxmarl' schedule out"):
+        module.check_default(other)
+
+
+def test_the_peer_gets_the_schedule_it_is_compared_on(tmp_path, monkeypatch):
+    module = bench()
+    echo = tmp_path / "echo.py"
+    echo.write_text(
+        "import json, sys\nprint('compiling...')\n"
+        "print(json.dumps({'argv': sys.argv[1:], 'steps_per_s': 1.0}))\n"
+    )
+    monkeypatch.setattr(module, "PEER_PYTHON", Path(sys.executable))
+    monkeypatch.setattr(module, "PEER_SCRIPT", echo)
+    schedule = module.preset_schedule("wide")
+    assert schedule == {"num_envs": 4096, "rollout_steps": 25, "epochs": 1, "minibatches": 4,
+                        "lr": 2e-3}  # fmt: skip
+    argv = module.jaxmarl_rate(tmp_path, schedule, 7)["argv"]
+    flags = dict(zip(argv[::2], argv[1::2], strict=True))
+    assert flags == {"--jaxmarl-src": str(tmp_path), "--num-envs": "4096", "--num-steps": "25",
+                     "--epochs": "1", "--minibatches": "4", "--lr": "0.002",
+                     "--updates": "7"}  # fmt: skip
+
+
+def test_a_failing_peer_stops_the_run_with_its_last_error_line(tmp_path, monkeypatch):
+    module = bench()
+    broken = tmp_path / "broken.py"
+    broken.write_text(
+        "import sys\nprint('Traceback ...', file=sys.stderr)\n"
+        "print('ValueError: no jax here', file=sys.stderr)\nsys.exit(1)\n"
+    )
+    monkeypatch.setattr(module, "PEER_PYTHON", Path(sys.executable))
+    monkeypatch.setattr(module, "PEER_SCRIPT", broken)
+    with pytest.raises(SystemExit, match="JaxMARL's run failed: ValueError: no jax here"):
+        module.jaxmarl_rate(tmp_path, module.JAXMARL_DEFAULT, 1)
+
+
+def test_spreadlab_times_the_updates_after_the_first(tmp_path):
+    figures = bench().spreadlab_rate(
+        ["preset=fast", "algo.num_envs=4", "algo.rollout_steps=5", "env.compile=false"], 2
+    )
+    assert figures["env_steps"] == 2 * 4 * 5  # the first update is not counted
+    assert figures["steps_per_s"] == pytest.approx(figures["env_steps"] / figures["train_s"])
+    json.dumps(figures)  # the results file takes it as it is
