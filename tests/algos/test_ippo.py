@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -192,3 +193,48 @@ def test_per_agent_credit_trains_and_needs_per_agent_values(credit):
         IPPOConfig(credit=credit, agent_ids=False)
     with pytest.raises(ValueError, match="credit must be one of"):
         IPPOConfig(credit="shapley")
+
+
+@pytest.mark.parametrize("centralized", [True, False])
+def test_the_rollout_values_are_the_critic_of_each_state_and_of_each_final_one(centralized):
+    """collect() evaluates the critic once, over every visited state and the one after the last
+    step, and bootstraps an ended episode from its final observation: the same values as asking
+    the critic for each state the env showed, step by step."""
+    from spreadlab.algos.ippo import collect
+    from spreadlab.common.returns import gae
+
+    env_cfg = SpreadConfig(n_agents=3)
+    cfg = IPPOConfig(num_envs=4, rollout_steps=30, centralized_critic=centralized)
+    env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=3, check_actions=False)
+    trainer = IPPOTrainer(env, cfg, env_steps=10_000, seed=0)
+    agent = trainer.agent
+    for _ in range(7):  # episodes of 25 steps: this rollout's ends fall at its step 18
+        env.step(torch.zeros(cfg.num_envs, 3, dtype=torch.long))
+    seen = []
+    real_step = env.step
+
+    def recording_step(actions):
+        before = env.observations().clone()
+        out = real_step(actions)
+        seen.append((before, out))
+        return out
+
+    env.step = recording_step  # type: ignore[method-assign]
+    before = copy.deepcopy(agent)  # collect() merges the rollout into the obs statistics after
+    batch = collect(agent, env, cfg, torch.Generator().manual_seed(5))
+    agent = before
+    with torch.no_grad():
+        values = torch.stack([agent.value(agent.normalize(obs)) for obs, _ in seen])
+        next_values = torch.stack(
+            [agent.value(agent.normalize(out[4]["final_obs"])) for _, out in seen]
+        )
+    rewards = torch.stack([out[1] for _, out in seen])
+    terminated = torch.stack([out[2] for _, out in seen]).unsqueeze(-1).expand_as(rewards)
+    ended = torch.stack([out[2] | out[3] for _, out in seen]).unsqueeze(-1).expand_as(rewards)
+    assert ended.any(), "the rollout should cross an episode end"
+    advantages, returns = gae(
+        rewards, values, next_values, terminated, ended, cfg.gamma, cfg.gae_lambda
+    )
+    torch.testing.assert_close(batch.values, values)
+    torch.testing.assert_close(batch.advantages, advantages)
+    torch.testing.assert_close(batch.returns, returns)

@@ -388,7 +388,7 @@ def collect(
     """Run ``rollout_steps`` steps in every env and compute the advantage targets."""
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
-    obs_l, act_l, logp_l, val_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(9))
+    obs_l, act_l, logp_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(8))
     where_l: list[tuple[Tensor, Tensor]] = []
     with torch.no_grad():
         for _ in range(t_len):
@@ -399,7 +399,6 @@ def collect(
             act_l.append(actions)
             log_probs = torch.log_softmax(logits, dim=-1)
             logp_l.append(log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1))
-            val_l.append(agent.value(obs_n))
             obs_raw, reward, terminated, truncated, info = env.step(actions)
             if cfg.credit == "difference":
                 reward = difference_rewards(
@@ -415,10 +414,17 @@ def collect(
             return_l.append(info["episode_return"])
         final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
         shape = (t_len, env.num_envs, env.n_agents)
-        next_values = agent.value(agent.normalize(final.flatten(0, 1))).view(shape)
-        values = torch.stack(val_l)
         truncations = torch.stack(trunc_l)  # [T, E]
         terminations = torch.stack(term_l)
+        # The values of the states visited and of the one after the last step, in one batch (the
+        # rollout's actions need none of them); the state a step reached is the next step's
+        # state except where an episode ended there: those take V(final obs).
+        obs_n = torch.cat((torch.stack(obs_l).flatten(0, 1), agent.normalize(obs_raw)))
+        visited = agent.value(obs_n).view(t_len + 1, env.num_envs, env.n_agents)
+        values, next_values = visited[:-1], visited[1:].clone()
+        ends = (terminations | truncations).nonzero(as_tuple=True)
+        if ends[0].numel():
+            next_values[ends] = agent.value(agent.normalize(final[ends]))
         ended = (terminations | truncations).unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
         terminated = terminations.unsqueeze(-1).expand(shape)
@@ -502,18 +508,17 @@ def ppo_update(
     count = 0
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
+        # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
+        # and epoch, not one per minibatch); the same minibatches as indexing by order's chunks.
+        e_obs, e_act, e_logp, e_adv, e_ret = (
+            part[order] for part in (obs, actions, old_logp, adv_all, ret_all)
+        )
         for start in range(0, size - mb + 1, mb):
-            idx = order[start : start + mb]
+            part = slice(start, start + mb)
             loss, stats = ppo_loss(
-                agent,
-                obs[idx],
-                actions[idx],
-                old_logp[idx],
-                adv_all[idx],
-                ret_all[idx],
-                entropy_coef,
-                cfg,
-            )
+                agent, e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part],
+                entropy_coef, cfg,
+            )  # fmt: skip
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.clip_per_network:
@@ -550,7 +555,11 @@ class IPPOTrainer:
         self.env_cfg = env.config
         torch.manual_seed(seed)  # network initialisation
         self.agent = IPPOAgent(env.config, cfg).to(env.device)
-        self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5)
+        # foreach: one kernel per step for all parameters (CUDA's default; on the CPU the same
+        # values as the per-parameter loop, measured bit for bit, in fewer ops).
+        self.optimizer = torch.optim.Adam(
+            self.agent.parameters(), lr=cfg.lr, eps=1e-5, foreach=True
+        )
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps
