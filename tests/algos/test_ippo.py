@@ -238,3 +238,42 @@ def test_the_rollout_values_are_the_critic_of_each_state_and_of_each_final_one(c
     torch.testing.assert_close(batch.values, values)
     torch.testing.assert_close(batch.advantages, advantages)
     torch.testing.assert_close(batch.returns, returns)
+
+
+def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
+    """algo.compile: the rollout's policy pass and the loss compiled (tanh written through
+    sigmoid there) give the eager trainer's updates to float rounding, and a schedule that moves
+    the entropy weight every iteration compiles nothing more after the first iteration."""
+    import torch._dynamo
+
+    env_cfg = SpreadConfig(n_agents=3)
+    base = IPPOConfig(num_envs=16, epochs=2, minibatches=2, entropy_coef_final=0.001)
+    trainers = []
+    for compiled in (False, True):
+        cfg = dataclasses.replace(base, compile=compiled)
+        env = SpreadEnv(env_cfg, num_envs=cfg.num_envs, seed=0, check_actions=False)
+        trainers.append(IPPOTrainer(env, cfg, env_steps=16 * 25 * 4, seed=0))
+    eager, fast = trainers
+    rows = [eager.iterate(), fast.iterate()]
+    with torch._dynamo.config.patch(error_on_recompile=True):  # fails on a recompilation
+        for _ in range(2):
+            rows += [eager.iterate(), fast.iterate()]
+    assert fast.iteration == 3 and rows[-1]["train/entropy_coef"] != rows[1]["train/entropy_coef"]
+    for (name, a), b in zip(
+        eager.agent.state_dict().items(), fast.agent.state_dict().values(), strict=True
+    ):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4, msg=name)
+    assert rows[-2]["loss/policy"] == pytest.approx(rows[-1]["loss/policy"], abs=1e-4)
+
+
+def test_the_compiled_tanh_is_tanh():
+    from spreadlab.common.nets import Tanh
+
+    x = torch.linspace(-60, 60, 2001, requires_grad=True)
+    torch.testing.assert_close(Tanh()(x), torch.tanh(x), atol=0, rtol=0)  # eager: torch.tanh
+    compiled = torch.compile(Tanh())
+    y = compiled(x)
+    torch.testing.assert_close(y, torch.tanh(x), atol=3e-7, rtol=0)
+    (grad,) = torch.autograd.grad(y.sum(), x)
+    torch.testing.assert_close(grad, 1 - torch.tanh(x).detach() ** 2, atol=1e-6, rtol=0)
+    assert torch.isfinite(grad).all()  # no overflow at |x| = 60

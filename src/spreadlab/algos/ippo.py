@@ -151,6 +151,10 @@ class IPPOConfig:
     """Gradient-norm clip; None for no clipping."""
     clip_per_network: bool = True
     """Clip the actor's and the critic's gradients separately instead of their joint norm."""
+    compile: bool = False
+    """torch.compile the update's loss (forward and backward) and the rollout's policy pass
+    (the first iteration then compiles, tens of seconds, cached for later runs); the same
+    function, fused into fewer passes over memory."""
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
@@ -382,18 +386,28 @@ def assignment_rewards(
     return _own_coverage(reward, dist, own_t, weight)
 
 
+def policy_pass(agent: IPPOAgent, obs: Tensor) -> tuple[Tensor, Tensor]:
+    """What the rollout asks the policy at each step: ``(normalised obs, logits)``."""
+    obs_n = agent.normalize(obs)
+    return obs_n, agent.logits(obs_n)
+
+
 def collect(
-    agent: IPPOAgent, env: BatchedEnv, cfg: IPPOConfig, generator: torch.Generator
+    agent: IPPOAgent,
+    env: BatchedEnv,
+    cfg: IPPOConfig,
+    generator: torch.Generator,
+    forward: Callable[[IPPOAgent, Tensor], tuple[Tensor, Tensor]] = policy_pass,
 ) -> Rollout:
-    """Run ``rollout_steps`` steps in every env and compute the advantage targets."""
+    """Run ``rollout_steps`` steps in every env and compute the advantage targets
+    (``forward``: ``policy_pass``, or a compiled version of it)."""
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
     obs_l, act_l, logp_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(8))
     where_l: list[tuple[Tensor, Tensor]] = []
     with torch.no_grad():
         for _ in range(t_len):
-            obs_n = agent.normalize(obs_raw)
-            logits = agent.logits(obs_n)
+            obs_n, logits = forward(agent, obs_raw)
             actions = sample(logits, generator)
             obs_l.append(obs_n)
             act_l.append(actions)
@@ -465,7 +479,7 @@ def ppo_loss(
     old_logp: Tensor,
     adv: Tensor,
     returns: Tensor,
-    entropy_coef: float,
+    entropy_coef: float | Tensor,
     cfg: IPPOConfig,
 ) -> tuple[Tensor, Tensor]:
     """The PPO loss of one minibatch and its ``STAT_NAMES`` values (one tensor: no host sync)."""
@@ -495,8 +509,11 @@ def ppo_update(
     cfg: IPPOConfig,
     entropy_coef: float,
     generator: torch.Generator,
+    loss_fn: Callable[..., tuple[Tensor, Tensor]] | None = None,
 ) -> dict[str, float]:
-    """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks."""
+    """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks;
+    ``loss_fn``: a compiled ``ppo_loss`` (it gets the entropy weight as a tensor, so a schedule
+    does not recompile it), or None for ``ppo_loss`` itself."""
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
     actions, old_logp = batch.actions.flatten(0, 1), batch.logp.flatten(0, 1)
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
@@ -506,6 +523,8 @@ def ppo_update(
     mb = max(1, size // cfg.minibatches)
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
+    loss = ppo_loss if loss_fn is None else loss_fn
+    coef: float | Tensor = entropy_coef if loss_fn is None else obs.new_tensor(entropy_coef)
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
@@ -515,12 +534,11 @@ def ppo_update(
         )
         for start in range(0, size - mb + 1, mb):
             part = slice(start, start + mb)
-            loss, stats = ppo_loss(
-                agent, e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part],
-                entropy_coef, cfg,
-            )  # fmt: skip
+            total, stats = loss(
+                agent, e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part], coef, cfg
+            )
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            total.backward()
             if cfg.clip_per_network:
                 # Actor and critic are separate networks: clipping them apart keeps a large value
                 # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
@@ -563,6 +581,9 @@ class IPPOTrainer:
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps
+        # Fixed shapes (a rollout's envs, a minibatch's rows): compiled once, never again.
+        self.policy_pass = torch.compile(policy_pass, dynamic=False) if cfg.compile else policy_pass
+        self.loss_fn = torch.compile(ppo_loss, dynamic=False) if cfg.compile else None
         self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
         self.iteration = 0
         self.anneal_from: int | None = 0
@@ -600,9 +621,11 @@ class IPPOTrainer:
             group["lr"] = lr
         entropy_coef = cfg.entropy_coef + (cfg.entropy_coef_final - cfg.entropy_coef) * progress
         t0 = time.perf_counter()
-        batch = collect(self.agent, self.env, cfg, self.action_generator)
+        batch = collect(self.agent, self.env, cfg, self.action_generator, self.policy_pass)
         t1 = time.perf_counter()
-        row = ppo_update(self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator)
+        row = ppo_update(
+            self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator, self.loss_fn
+        )
         t2 = time.perf_counter()
         self.iteration += 1
         if batch.episode_returns.numel():

@@ -8,8 +8,9 @@ MAPPO's choices as defaults. The fast IPPO preset already shares its networks an
 IPPO does (section 3.3), feeds the global state to the critic, so the one part that differs from
 ``algo=ippo`` is value normalization (``value_norm``): the critic learns standardised returns.
 Its schedule (envs, epochs, minibatches, clip, entropy, GAE lambda, width) is the one its search
-chose (``spreadlab tune mappo``). The literature's IPPO (de Witt et al. 2020: each critic on its own observation) is
-``algo=ippo algo.centralized_critic=false``; ``spreadlab compare`` lists it as ``ippo-local``.
+chose (``spreadlab tune mappo``). The literature's IPPO (de Witt et al. 2020: each critic on its
+own observation) is ``algo=ippo algo.centralized_critic=false``; ``spreadlab compare`` lists it
+as ``ippo-local``.
 """
 
 from __future__ import annotations

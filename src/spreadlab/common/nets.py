@@ -17,7 +17,20 @@ from torch import Tensor, nn
 
 from spreadlab.envs.spread import SpreadConfig
 
-ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+class Tanh(nn.Module):
+    """tanh. Under ``torch.compile`` it is written ``2 sigmoid(2x) - 1`` (the same function, within
+    2e-7 in float32), which the compiler fuses into one loop with what surrounds it: ATen's CPU
+    tanh takes about three times its sigmoid's time (AVX2, torch 2.13), and the compiler's own
+    tanh is no faster. Eager runs keep ``torch.tanh``."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if torch.compiler.is_compiling():
+            return 2.0 * torch.sigmoid(2.0 * x) - 1.0
+        return torch.tanh(x)
+
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh, "relu": nn.ReLU}
 
 
 class GroupedLinear(nn.Module):

@@ -1,0 +1,167 @@
+"""Where one IPPO/MAPPO training iteration spends its time, part by part.
+
+    python benchmarks/profile_iteration.py [--case NAME=OVERRIDES ...] [--iterations 5]
+        [--out runs/bench/profile_iteration.json]
+
+Each case (default: the fast and wide presets at N = 3, and the many preset's k-nearest view at
+N = 12 and 48 in a grown world) builds its trainer, runs one untimed iteration (compilation,
+allocation), then ``--iterations`` timed ones with a clock on each part: in the rollout the
+observation preparation (sorting, normalisation), the policy's forward pass, sampling, the env
+step, the critic, and the rest (GAE, stacking, the obs statistics); in the update the forward
+pass and loss, the gradient clip, the optimizer step, and the rest (the backward pass, the
+minibatch gathers, the stats read back). A part's time excludes the parts it calls (the update's
+forward pass calls the policy; that time is the forward's; with ``algo.compile=true`` the
+compiled policy pass is the policy's forward, observation preparation included). On CUDA every
+clock waits for the device. Prints a table per case (ms per iteration, share of it, env steps/s of the timed
+iterations) and writes the results file ``--out``. Nothing else should run beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from spreadlab.algos import ippo
+from spreadlab.common.provenance import write_results
+from spreadlab.config import resolve
+from spreadlab.training import build_trainer
+
+CASES = {
+    "fast": ["preset=fast"],
+    "wide": ["preset=wide"],
+    "many-n12": ["preset=many", "env.n_agents=12", "env.scale_world=true", "train.curriculum="],
+    "many-n48": ["preset=many", "env.n_agents=48", "env.scale_world=true", "train.curriculum="],
+}
+ROLLOUT = ("prepare obs", "policy forward", "sample", "env step", "critic", "rollout rest")
+UPDATE = ("forward + loss", "grad clip", "optimizer step", "update rest")
+
+
+class Clock:
+    """Exclusive wall time per named part: a part's clock stops while a part it calls runs."""
+
+    def __init__(self, sync: Callable[[], None]) -> None:
+        self.sync = sync
+        self.total: dict[str, float] = defaultdict(float)
+        self.stack: list[list[Any]] = []  # [name, start, time in called parts]
+
+    def wrap(self, name: str, fn: Callable[..., Any], within: str = "") -> Callable[..., Any]:
+        """``fn`` timed as ``name``; called from inside the part ``within``, it is that part's."""
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            if within and any(frame[0] == within for frame in self.stack):
+                return fn(*args, **kwargs)
+            self.sync()
+            self.stack.append([name, time.perf_counter(), 0.0])
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.sync()
+                _, start, inner = self.stack.pop()
+                spent = time.perf_counter() - start
+                self.total[name] += spent - inner
+                if self.stack:
+                    self.stack[-1][2] += spent
+
+        return timed
+
+
+def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
+    cfg = resolve({}, [*overrides, "train.env_steps=1000000000000"])
+    trainer = build_trainer(cfg)
+    if not isinstance(trainer, ippo.IPPOTrainer):
+        raise SystemExit(f"profile_iteration.py: {overrides}: not an IPPO/MAPPO trainer")
+    cuda = trainer.env.device.type == "cuda" if hasattr(trainer.env, "device") else False
+    clock = Clock(torch.cuda.synchronize if cuda else lambda: None)
+    trainer.iterate()  # compile, allocate
+    agent, env, optimizer = trainer.agent, trainer.env, trainer.optimizer
+    patches = [
+        (agent, "normalize", "prepare obs"), (agent, "logits", "policy forward"),
+        (agent, "value", "critic"), (env, "step", "env step"),
+        (optimizer, "step", "optimizer step"),
+        (ippo, "sample", "sample"), (ippo, "ppo_loss", "forward + loss"),
+        (ippo, "clip_grad_norm", "grad clip"), (ippo, "collect", "rollout rest"),
+        (ippo, "ppo_update", "update rest"),
+    ]  # fmt: skip
+    patches += [(trainer, "policy_pass", "policy forward")]
+    if cfg.algo.compile:  # compiled code calls the agent's methods: clock the compiled calls only
+        patches = [p for p in patches if p[1] not in ("normalize", "logits")]
+        patches += [(trainer, "loss_fn", "forward + loss")]
+    saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in patches]
+    for owner, attr, name in patches:
+        within = "forward + loss" if owner is agent else ""  # the update's passes are its own
+        setattr(owner, attr, clock.wrap(name, getattr(owner, attr), within))
+    try:
+        start, steps0 = time.perf_counter(), trainer.env_steps
+        for _ in range(iterations):
+            trainer.iterate()
+        wall = time.perf_counter() - start
+    finally:
+        for owner, attr, fn in saved:
+            if owner is ippo or owner is trainer:
+                setattr(owner, attr, fn)
+            else:
+                delattr(owner, attr)  # back to the class's method
+    parts = [{"part": name, "phase": "rollout" if name in ROLLOUT else "update",
+              "ms_per_iteration": 1e3 * clock.total[name] / iterations,
+              "share": clock.total[name] / wall} for name in (*ROLLOUT, *UPDATE)]  # fmt: skip
+    counted = sum(clock.total.values())
+    return {
+        "overrides": overrides, "iterations": iterations, "n_agents": cfg.env.n_agents,
+        "num_envs": cfg.algo.num_envs, "rollout_steps": cfg.algo.rollout_steps,
+        "epochs": cfg.algo.epochs, "minibatches": cfg.algo.minibatches,
+        "ms_per_iteration": 1e3 * wall / iterations,
+        "other_ms_per_iteration": 1e3 * (wall - counted) / iterations,
+        "steps_per_s": (trainer.env_steps - steps0) / wall, "parts": parts,
+    }  # fmt: skip
+
+
+def print_case(name: str, row: dict[str, Any]) -> None:
+    print(f"\n{name}: N = {row['n_agents']}, {row['num_envs']:,} envs x {row['rollout_steps']} "
+          f"steps, {row['epochs']} x {row['minibatches']}; {row['ms_per_iteration']:,.0f} ms per "
+          f"iteration, {row['steps_per_s']:,.0f} env steps/s")  # fmt: skip
+    print("| phase | part | ms / iteration | share |\n|---|---|---:|---:|")
+    for part in row["parts"]:
+        print(f"| {part['phase']} | {part['part']} | {part['ms_per_iteration']:,.1f} | "
+              f"{part['share']:.1%} |")  # fmt: skip
+    print(f"| - | outside both (logging, schedules) | {row['other_ms_per_iteration']:,.1f} | - |",
+          flush=True)  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", action="append", default=[], metavar="NAME=OVERRIDES",
+                        help="a case, e.g. 'mine=preset=fast algo.num_envs=512' (default: "
+                        + ", ".join(CASES) + ")")  # fmt: skip
+    parser.add_argument("--iterations", type=int, default=5, help="timed iterations per case")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/profile_iteration.json"),
+                        help="the results file")  # fmt: skip
+    args = parser.parse_args()
+    if args.iterations < 1:
+        parser.error("--iterations must be >= 1")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out}: a folder; name the results file")
+    cases = dict(CASES)
+    if args.case:
+        cases = {}
+        for case in args.case:
+            name, sep, overrides = case.partition("=")
+            if not sep or not name or not overrides.strip():
+                parser.error(f"--case {case!r}: expected NAME=OVERRIDES")
+            cases[name] = overrides.split()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name, overrides in cases.items():
+        row = profile(overrides, args.iterations)
+        print_case(name, row)
+        rows.append({"case": name, **row})
+    print(write_results(args.out, {"cases": rows}))
+
+
+if __name__ == "__main__":
+    main()
