@@ -12,8 +12,9 @@ pass and loss, the gradient clip, the optimizer step, and the rest (the backward
 minibatch gathers, the stats read back). A part's time excludes the parts it calls (the update's
 forward pass calls the policy; that time is the forward's; with ``algo.compile=true`` the
 compiled policy pass is the policy's forward, observation preparation included). On CUDA every
-clock waits for the device. Prints a table per case (ms per iteration, share of it, env steps/s of the timed
-iterations) and writes the results file ``--out``. Nothing else should run beside it.
+clock waits for the device. Prints a table per case (ms per iteration, share of it, env steps/s
+of the timed iterations) and writes the results file ``--out``. Nothing else should run beside
+it.
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ Measures here, one after the other (nothing else should run beside it):
    (checked every ``--eval-every`` iterations), and the final success.
 Prints both as it goes and writes them to the results file ``--out`` (with the command, commit,
 date and machine), which the docs' ``train-throughput`` and ``train-to-success`` tables render.
+Beside a peer on the same schedule: benchmarks/jaxmarl_side_by_side.py.
 """
 
 from __future__ import annotations
@@ -24,11 +25,6 @@ from typing import Any
 from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer, evaluate
-
-JAXMARL = 49_000
-"""JaxMARL 0.2.0's feed-forward IPPO on MPE_simple_spread_v3, joint env steps/s end to end on this
-2-core machine, measured by hand with JaxMARL's own ``baselines/IPPO/ippo_ff_mpe.py`` and its
-default schedule (a reference figure, not re-measured here: JAX is not a dependency)."""
 
 
 def throughput(overrides: list[str], seconds: float) -> tuple[float, int]:
@@ -152,18 +148,18 @@ def main() -> None:
             ["algo.num_envs=2048", "algo.epochs=4", "algo.critic_heads=true", "algo.lr=2e-3"],
         ),
         (
-            "JaxMARL's IPPO update (4 epochs x 4 minibatches, critic on own obs), 2,048 envs",
+            "2,048 envs, 4 epochs x 4 minibatches, critic on own obs (JaxMARL's update shape)",
             ["algo.num_envs=2048", "algo.epochs=4", "algo.centralized_critic=false"],
         ),
     ]
-    figures: dict[str, Any] = {"jaxmarl_steps_per_s": JAXMARL, "seconds": args.seconds}
+    figures: dict[str, Any] = {"seconds": args.seconds}
     if not args.skip_throughput:
-        print(f"| configuration | training env steps/s | x JaxMARL ({JAXMARL:,}) | steps timed |")
-        print("|---|---:|---:|---:|")
+        print("| configuration | training env steps/s | steps timed |")
+        print("|---|---:|---:|")
         figures["throughput"] = []
         for name, overrides in rows:
             rate, steps = throughput(overrides, args.seconds)
-            print(f"| {name} | {rate:,.0f} | {rate / JAXMARL:.2f} | {steps:,} |", flush=True)
+            print(f"| {name} | {rate:,.0f} | {steps:,} |", flush=True)
             figures["throughput"].append({"configuration": name, "overrides": overrides,
                                           "steps_per_s": rate, "steps_timed": steps})  # fmt: skip
     if not args.skip_success:

@@ -223,7 +223,6 @@ def test_the_env_throughput_table_and_its_targets(tmp_path):
 
 def test_the_training_benchmark_tables(tmp_path):
     figures = {
-        "jaxmarl_steps_per_s": 49_000,
         "throughput": [{"configuration": "fast preset", "steps_per_s": 19553.2,
                         "steps_timed": 301_056}],
         "to_success": {"preset": "fast", "reached": [
@@ -235,7 +234,7 @@ def test_the_training_benchmark_tables(tmp_path):
                       {"env_steps": 2_000_000, "seconds": 110.0, "success": 0.864}]},
     }  # fmt: skip
     assert body_of(tmp_path, "train-throughput", figures)[2:] == [
-        "| fast preset | 19,553 | 0.40 | 301,056 |"  # 19,553 / 49,000
+        "| fast preset | 19,553 | 301,056 |"
     ]
     # Levels in order, whatever order the file lists them; then the best and the last check.
     assert body_of(tmp_path, "train-to-success", figures)[2:] == [
@@ -322,4 +321,23 @@ def test_the_scaling_env_training_and_workers_tables(tmp_path):
     assert body_of(tmp_path, "scaling-workers", figures)[2:] == [
         "| 1 | 4 | 100,000 | 32.9 | 1.00x |",
         "| 2 | 4 | 100,000 | 29.8 | 1.10x |",  # 32.9 / 29.8
+    ]
+
+
+def test_the_jaxmarl_table_gives_each_system_its_ratio_to_the_peer_on_its_schedule(tmp_path):
+    peer = {"system": "JaxMARL IPPO-FF", "env_steps": 4_096_000, "steps_per_s": 128_000.0}
+    ours = {"system": "spreadlab preset=wide", "env_steps": 4_096_000, "steps_per_s": 172_480.0}
+    slow = {"system": "spreadlab", "env_steps": 20_480, "steps_per_s": 5_000.0}
+    rows = [
+        {"schedule": "wide", "num_envs": 4096, "rollout_steps": 25, "epochs": 1,
+         "minibatches": 4, "lr": 0.002, "systems": [peer, ours]},
+        {"schedule": "jaxmarl", "num_envs": 16, "rollout_steps": 128, "epochs": 4,
+         "minibatches": 4, "lr": 0.00025,
+         "systems": [{**peer, "steps_per_s": 40_000.0, "env_steps": 20_480}, slow]},
+    ]  # fmt: skip
+    assert body_of(tmp_path, "jaxmarl", {"rows": rows})[2:] == [
+        "| wide | 4,096 x 25, 1 x 4, 0.002 | JaxMARL IPPO-FF | 4,096,000 | 128,000 | 1.00 |",
+        "| wide | 4,096 x 25, 1 x 4, 0.002 | spreadlab preset=wide | 4,096,000 | 172,480 | 1.35 |",
+        "| jaxmarl | 16 x 128, 4 x 4, 0.00025 | JaxMARL IPPO-FF | 20,480 | 40,000 | 1.00 |",
+        "| jaxmarl | 16 x 128, 4 x 4, 0.00025 | spreadlab | 20,480 | 5,000 | 0.12 |",
     ]

@@ -314,18 +314,33 @@ def _reached(row: dict[str, Any], level: float) -> dict[str, Any] | None:
 
 
 def train_throughput(data: dict[str, Any]) -> list[str]:
-    """``benchmarks/train_throughput.py``: training env steps/s per configuration, with its
-    ratio to JaxMARL's IPPO (a figure measured by hand, which the results file records)."""
-    jax = data["jaxmarl_steps_per_s"]
-    lines = [
-        f"| configuration | training env steps/s | x JaxMARL ({jax:,}) | env steps timed |",
-        "|---|---:|---:|---:|",
-    ]
+    """``benchmarks/train_throughput.py``: training env steps/s per configuration (beside a peer:
+    the ``jaxmarl`` table)."""
+    lines = ["| configuration | training env steps/s | env steps timed |", "|---|---:|---:|"]
     for r in data["throughput"]:
-        rate = r["steps_per_s"]
-        lines.append(f"| {r['configuration']} | {_num(rate, ',.0f')} | "
-                     f"{_num(None if rate is None else rate / jax, '.2f')} | "
+        lines.append(f"| {r['configuration']} | {_num(r['steps_per_s'], ',.0f')} | "
                      f"{r['steps_timed']:,} |")  # fmt: skip
+    return lines
+
+
+def jaxmarl_side_by_side(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/jaxmarl_side_by_side.py``: per schedule, JaxMARL's IPPO-FF and spreadlab's
+    training env steps/s over the same env steps, and each spreadlab row's ratio to JaxMARL's."""
+    lines = [
+        "| schedule | envs x steps, epochs x minibatches, lr | system | env steps timed | "
+        "training env steps/s | x JaxMARL |",
+        "|---|---|---|---:|---:|---:|",
+    ]
+    for row in data["rows"]:
+        shape = (f"{row['num_envs']:,} x {row['rollout_steps']}, {row['epochs']} x "
+                 f"{row['minibatches']}, {row['lr']:g}")  # fmt: skip
+        peer = row["systems"][0]["steps_per_s"]
+        for system in row["systems"]:
+            rate = system["steps_per_s"]
+            lines.append(
+                f"| {row['schedule']} | {shape} | {system['system']} | "
+                f"{system['env_steps']:,} | {rate:,.0f} | {rate / peer:.2f} |"
+            )
     return lines
 
 
@@ -532,6 +547,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "algos-success": ("to_success", algos_success),
     "parity-drift": ("drift", parity_drift),
     "benchmarl": ("rows", benchmarl_side_by_side),
+    "jaxmarl": ("rows", jaxmarl_side_by_side),
     "reproduce": ("claims", reproduce_claims),
     "scaling-env": ("env", scaling_env),
     "scaling-training": ("training", scaling_training),
