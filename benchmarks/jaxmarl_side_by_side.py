@@ -3,7 +3,7 @@ right after the other, with their ratio.
 
     bash benchmarks/jaxmarl/setup.sh      # once: .venv-jaxmarl (JAX and JaxMARL 0.2.0)
     python benchmarks/jaxmarl_side_by_side.py --jaxmarl-src PATH [--schedules wide fast jaxmarl]
-        [--env-steps 4000000] [--out runs/bench/jaxmarl.json]
+        [--seconds 30] [--out runs/bench/jaxmarl.json]
 
 ``PATH`` is a JaxMARL source checkout (``git clone https://github.com/FLAIROx/JaxMARL``): its IPPO
 baseline, ``baselines/IPPO/ippo_ff_mpe.py``, ships in neither JaxMARL's wheel nor its sdist, and
@@ -11,23 +11,22 @@ it is run unchanged from there (benchmarks/jaxmarl/ippo_ff.py, in .venv-jaxmarl)
 
 A schedule is envs x rollout steps per update, epochs x minibatches per update, and the lr:
 ``wide`` and ``fast`` are those of spreadlab's presets (read from its config), ``jaxmarl`` is the
-baseline's own default (16 envs x 128 steps, 4 x 4, lr 2.5e-4). For each schedule both systems
-train for the same env steps (``--env-steps``, rounded up to whole updates), after compiling:
-JaxMARL's train function compiled ahead of time, spreadlab's first update (torch.compile, buffers)
-run before the clock starts. Each figure is joint env steps per second of training (rollouts and
-updates, no evaluation). spreadlab runs its preset as it is (a critic per agent on the joint
-view) and, like JaxMARL's IPPO, with the critic on the agent's own observation
-(``algo.centralized_critic=false``). Nothing else should run beside it: the figures are
-wall-clock. Prints each row as it is measured and writes the results file ``--out`` (with the
-command, commit, date, machine and the JaxMARL checkout's commit), which the docs'
-``jaxmarl`` table renders.
+baseline's own default (16 envs x 128 steps, 4 x 4, lr 2.5e-4). For each schedule every system
+trains the same number of updates (as many as spreadlab's preset fits in ``--seconds``), after
+compiling: JaxMARL's train function compiled ahead of time, spreadlab's first update
+(torch.compile, buffers) run before the clock starts. Each figure is joint env steps per second
+of training (rollouts and updates, no evaluation). spreadlab runs its preset as it is (a critic
+per agent on the joint view), compiled (``algo.compile=true``), and compiled with the critic on
+the agent's own observation as JaxMARL's IPPO has it (``algo.centralized_critic=false``).
+Nothing else should run beside it: the figures are wall-clock. Prints each row as it is measured
+and writes the results file ``--out`` (with the command, commit, date, machine and the JaxMARL
+checkout's commit), which the docs' ``jaxmarl`` table renders.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import time
 from pathlib import Path
@@ -48,6 +47,14 @@ JAXMARL_DEFAULT = {
 at run time)."""
 
 
+OWN_OBS = ["algo.centralized_critic=false", "algo.compile=true"]
+VARIANTS = [
+    ("algo.compile=true", ["algo.compile=true"]),
+    ("critic on own obs, algo.compile=true", OWN_OBS),
+]
+"""spreadlab's other rows of each schedule: compiled, and compiled with JaxMARL's critic input."""
+
+
 def preset_schedule(preset: str) -> dict[str, Any]:
     """A spreadlab preset's schedule, from its config."""
     algo = resolve({}, [f"preset={preset}"]).algo
@@ -59,20 +66,27 @@ def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
     return [f"algo.{key}={value}" for key, value in schedule.items()]
 
 
-def spreadlab_rate(overrides: list[str], updates: int) -> dict[str, Any]:
-    """Train ``updates`` iterations after a first, untimed one: env steps/s of training."""
+def spreadlab_rate(
+    overrides: list[str], updates: int | None = None, seconds: float | None = None
+) -> dict[str, Any]:
+    """Train ``updates`` iterations, or as many as fit in about ``seconds``, after a first,
+    untimed one: env steps/s of training."""
     cfg = resolve({}, [*overrides, "train.env_steps=1000000000000"])
     trainer = build_trainer(cfg)
     start = time.perf_counter()
     trainer.iterate()  # compile, allocate
     first_s = time.perf_counter() - start
-    steps0, start = trainer.env_steps, time.perf_counter()
-    for _ in range(updates):
+    steps0, done, start = trainer.env_steps, 0, time.perf_counter()
+    while done < (updates or 1) or (seconds is not None and time.perf_counter() - start < seconds):
         trainer.iterate()
+        done += 1
+        if updates is not None and done == updates:
+            break
     train_s = time.perf_counter() - start
     steps = trainer.env_steps - steps0
-    return {"env_steps": steps, "train_s": train_s, "steps_per_s": steps / train_s,
-            "first_update_s": first_s, "overrides": overrides}  # fmt: skip
+    return {"env_steps": steps, "updates": done, "train_s": train_s,
+            "steps_per_s": steps / train_s, "first_update_s": first_s,
+            "overrides": overrides}  # fmt: skip
 
 
 def jaxmarl_rate(src: Path, schedule: dict[str, Any], updates: int) -> dict[str, Any]:
@@ -121,8 +135,9 @@ def main() -> None:
         "--schedules", nargs="+", default=["wide", "fast", "jaxmarl"],
         choices=["wide", "fast", "jaxmarl"], help="the schedules compared (all three)",
     )  # fmt: skip
-    parser.add_argument("--env-steps", type=int, default=4_000_000,
-                        help="env steps timed per system and schedule (4,000,000)")  # fmt: skip
+    parser.add_argument("--seconds", type=float, default=30.0,
+                        help="about how long spreadlab's first row of a schedule trains; every "
+                        "system then trains its number of updates (30)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path("runs/bench/jaxmarl.json"),
                         help="the results file (runs/bench/jaxmarl.json)")  # fmt: skip
     args = parser.parse_args()
@@ -131,8 +146,8 @@ def main() -> None:
         parser.error(f"--jaxmarl-src {args.jaxmarl_src}: no baselines/IPPO/ippo_ff_mpe.py there")
     if not PEER_PYTHON.is_file():
         parser.error("no .venv-jaxmarl: run bash benchmarks/jaxmarl/setup.sh first")
-    if args.env_steps < 1:
-        parser.error("--env-steps must be >= 1")
+    if not args.seconds > 0:
+        parser.error("--seconds must be > 0")
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")
     if "jaxmarl" in args.schedules:
@@ -145,27 +160,26 @@ def main() -> None:
     for name in args.schedules:
         schedule = JAXMARL_DEFAULT if name == "jaxmarl" else preset_schedule(name)
         base = ["preset=fast"] if name == "jaxmarl" else [f"preset={name}"]
-        per_update = schedule["num_envs"] * schedule["rollout_steps"]
-        updates = max(1, math.ceil(args.env_steps / per_update))
+        base += schedule_overrides(schedule)
+        label = f"spreadlab preset={name}" if name != "jaxmarl" else "spreadlab"
+        # The first spreadlab row sets the env steps (about --seconds of it); the others, JaxMARL
+        # included, train the same number of updates.
+        first = spreadlab_rate(base, seconds=args.seconds)
+        updates = first["updates"]
         peer = jaxmarl_rate(args.jaxmarl_src, schedule, updates)
-        systems = [("JaxMARL IPPO-FF", peer)]
-        print(f"| {name} | JaxMARL IPPO-FF | {peer['env_steps']:,} | "
-              f"{peer['steps_per_s']:,.0f} | 1.00 |", flush=True)  # fmt: skip
-        for label, extra in (
-            (f"spreadlab preset={name}" if name != "jaxmarl" else "spreadlab", []),
-            ("spreadlab, critic on own obs", ["algo.centralized_critic=false"]),
-        ):
-            ours = spreadlab_rate([*base, *schedule_overrides(schedule), *extra], updates)
-            systems.append((label, ours))
-            ratio = ours["steps_per_s"] / peer["steps_per_s"]
-            print(f"| {name} | {label} | {ours['env_steps']:,} | {ours['steps_per_s']:,.0f} | "
-                  f"{ratio:.2f} |", flush=True)  # fmt: skip
+        systems = [("JaxMARL IPPO-FF", peer), (label, first)]
+        for extra_label, extra in VARIANTS:
+            systems.append((f"{label}, {extra_label}", spreadlab_rate([*base, *extra], updates)))
+        for system, figures in systems:
+            ratio = figures["steps_per_s"] / peer["steps_per_s"]
+            print(f"| {name} | {system} | {figures['env_steps']:,} | "
+                  f"{figures['steps_per_s']:,.0f} | {ratio:.2f} |", flush=True)  # fmt: skip
         rows.append({
             "schedule": name, **schedule, "updates": updates,
-            "systems": [{"system": label, **figures} for label, figures in systems],
+            "systems": [{"system": system, **figures} for system, figures in systems],
         })  # fmt: skip
     figures = {"rows": rows, "jaxmarl_src_commit": checkout_commit(args.jaxmarl_src),
-               "env_steps": args.env_steps}  # fmt: skip
+               "seconds": args.seconds}  # fmt: skip
     print(write_results(args.out, figures))
 
 

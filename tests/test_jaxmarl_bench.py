@@ -98,3 +98,12 @@ def test_spreadlab_times_the_updates_after_the_first(tmp_path):
     assert figures["env_steps"] == 2 * 4 * 5  # the first update is not counted
     assert figures["steps_per_s"] == pytest.approx(figures["env_steps"] / figures["train_s"])
     json.dumps(figures)  # the results file takes it as it is
+
+
+def test_by_time_spreadlab_reports_the_updates_the_others_then_train():
+    figures = bench().spreadlab_rate(
+        ["preset=fast", "algo.num_envs=4", "algo.rollout_steps=5", "env.compile=false"],
+        seconds=0.05,
+    )
+    assert figures["updates"] >= 1
+    assert figures["env_steps"] == figures["updates"] * 4 * 5
