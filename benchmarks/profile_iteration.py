@@ -3,18 +3,18 @@
     python benchmarks/profile_iteration.py [--case NAME=OVERRIDES ...] [--iterations 5]
         [--out runs/bench/profile_iteration.json]
 
-Each case (default: the fast and wide presets at N = 3, and the many preset's k-nearest view at
-N = 12 and 48 in a grown world) builds its trainer, runs one untimed iteration (compilation,
-allocation), then ``--iterations`` timed ones with a clock on each part: in the rollout the
-observation preparation (sorting, normalisation), the policy's forward pass, sampling, the env
-step, the critic, and the rest (GAE, stacking, the obs statistics); in the update the forward
-pass and loss, the gradient clip, the optimizer step, and the rest (the backward pass, the
-minibatch gathers, the stats read back). A part's time excludes the parts it calls (the update's
-forward pass calls the policy; that time is the forward's; with ``algo.compile=true`` the
-compiled policy pass is the policy's forward, observation preparation included). On CUDA every
-clock waits for the device. Prints a table per case (ms per iteration, share of it, env steps/s
-of the timed iterations) and writes the results file ``--out``. Nothing else should run beside
-it.
+Each case (default: the fast and wide presets at N = 3, eager and compiled, and the many
+preset's k-nearest view at N = 12 and 48 in a grown world) builds its trainer, runs one untimed
+iteration (compilation, allocation), then ``--iterations`` timed ones with a clock on each part:
+in the rollout the observation preparation (sorting, normalisation), the policy's forward pass,
+sampling, the env step, the critic, and the rest (GAE, stacking, the obs statistics); in the
+update the forward pass and loss, the gradient clip, the optimizer step, and the rest (the
+backward pass, the minibatch gathers, the stats read back). A part's time excludes the parts it
+calls (the update's forward pass calls the policy; that time is the forward's; with
+``algo.compile=true`` the compiled policy pass is the policy's forward, observation preparation
+included). On CUDA every clock waits for the device. Prints a table per case (ms per iteration,
+share of it, env steps/s of the timed iterations) and writes the results file ``--out``. Nothing
+else should run beside it.
 """
 
 from __future__ import annotations
@@ -35,7 +35,9 @@ from spreadlab.training import build_trainer
 
 CASES = {
     "fast": ["preset=fast"],
+    "fast, compiled": ["preset=fast", "algo.compile=true"],
     "wide": ["preset=wide"],
+    "wide, compiled": ["preset=wide", "algo.compile=true"],
     "many-n12": ["preset=many", "env.n_agents=12", "env.scale_world=true", "train.curriculum="],
     "many-n48": ["preset=many", "env.n_agents=48", "env.scale_world=true", "train.curriculum="],
 }
@@ -90,9 +92,10 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         (ippo, "ppo_update", "update rest"),
     ]  # fmt: skip
     patches += [(trainer, "policy_pass", "policy forward")]
-    if cfg.algo.compile:  # compiled code calls the agent's methods: clock the compiled calls only
+    if getattr(cfg.algo, "compile", False):  # compiled code calls the agent: clock its calls only
         patches = [p for p in patches if p[1] not in ("normalize", "logits")]
         patches += [(trainer, "loss_fn", "forward + loss")]
+    patches = [p for p in patches if hasattr(p[0], p[1])]  # (an older trainer has fewer parts)
     saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in patches]
     for owner, attr, name in patches:
         within = "forward + loss" if owner is agent else ""  # the update's passes are its own
