@@ -341,3 +341,26 @@ def test_the_jaxmarl_table_gives_each_system_its_ratio_to_the_peer_on_its_schedu
         "| jaxmarl | 16 x 128, 4 x 4, 0.00025 | JaxMARL IPPO-FF | 20,480 | 40,000 | 1.00 |",
         "| jaxmarl | 16 x 128, 4 x 4, 0.00025 | spreadlab | 20,480 | 5,000 | 0.12 |",
     ]
+
+
+def test_the_profile_table_gives_every_part_of_every_case(tmp_path):
+    def case(name, ms, parts):
+        return {"case": name, "n_agents": 3, "num_envs": 256, "rollout_steps": 25, "epochs": 10,
+                "minibatches": 4, "ms_per_iteration": ms, "steps_per_s": 6400 / ms * 1e3,
+                "parts": [{"part": k, "phase": "update", "ms_per_iteration": v, "share": v / ms}
+                          for k, v in parts.items()]}  # fmt: skip
+
+    cases = [
+        case("fast", 320.0, {"env step": 20.4, "forward + loss": 299.6}),
+        case("fast, compiled", 200.0, {"env step": 20.0, "forward + loss": 180.0}),
+    ]
+    lines = body_of(tmp_path, "profile-iteration", {"cases": cases})
+    assert lines[:2] == [
+        "| case | N | envs x steps, epochs x minibatches | ms / iteration | env steps/s | "
+        "env step | forward + loss |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    assert lines[2:] == [
+        "| fast | 3 | 256 x 25, 10 x 4 | 320 | 20,000 | 20 | 300 |",
+        "| fast, compiled | 3 | 256 x 25, 10 x 4 | 200 | 32,000 | 20 | 180 |",
+    ]

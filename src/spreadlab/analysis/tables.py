@@ -422,6 +422,28 @@ def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def profile_iteration(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/profile_iteration.py``: per case, ms per iteration, env steps/s and the ms of
+    each part (exclusive; the update's rest is mostly the backward pass)."""
+    parts = [p["part"] for p in data["cases"][0]["parts"]]
+    lines = [
+        "| case | N | envs x steps, epochs x minibatches | ms / iteration | env steps/s | "
+        + " | ".join(parts)
+        + " |",
+        "|---|---:|---|---:|---:|" + "---:|" * len(parts),
+    ]
+    for case in data["cases"]:
+        ms = {p["part"]: p["ms_per_iteration"] for p in case["parts"]}
+        shape = (f"{case['num_envs']:,} x {case['rollout_steps']}, {case['epochs']} x "
+                 f"{case['minibatches']}")  # fmt: skip
+        cells = " | ".join(f"{ms[part]:,.0f}" for part in parts)
+        lines.append(
+            f"| {case['case']} | {case['n_agents']} | {shape} | "
+            f"{case['ms_per_iteration']:,.0f} | {case['steps_per_s']:,.0f} | {cells} |"
+        )
+    return lines
+
+
 def parity_drift(data: dict[str, Any]) -> list[str]:
     """``benchmarks/parity_drift.py``: the largest observation/reward gap to mpe2 over whole
     free-running episodes, and over single re-synced transitions."""
@@ -548,6 +570,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "parity-drift": ("drift", parity_drift),
     "benchmarl": ("rows", benchmarl_side_by_side),
     "jaxmarl": ("rows", jaxmarl_side_by_side),
+    "profile-iteration": ("cases", profile_iteration),
     "reproduce": ("claims", reproduce_claims),
     "scaling-env": ("env", scaling_env),
     "scaling-training": ("training", scaling_training),
