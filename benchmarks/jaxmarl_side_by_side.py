@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from spreadlab.common.provenance import write_results
-from spreadlab.config import resolve
+from spreadlab.config import ConfigError, resolve
 from spreadlab.training import build_trainer
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -47,7 +47,7 @@ JAXMARL_DEFAULT = {
 at run time)."""
 
 
-OWN_OBS = ["algo.centralized_critic=false", "algo.compile=true"]
+OWN_OBS = ["algo.centralized_critic=false", "algo.critic_heads=false", "algo.compile=true"]
 VARIANTS = [
     ("algo.compile=true", ["algo.compile=true"]),
     ("critic on own obs, algo.compile=true", OWN_OBS),
@@ -62,8 +62,12 @@ def preset_schedule(preset: str) -> dict[str, Any]:
     return {key: getattr(algo, key) for key in keys}
 
 
-def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
-    return [f"algo.{key}={value}" for key, value in schedule.items()]
+def base_overrides(name: str) -> list[str]:
+    """spreadlab's settings for schedule ``name``: its preset (the fast one for JaxMARL's default)
+    with the schedule's keys."""
+    schedule = JAXMARL_DEFAULT if name == "jaxmarl" else preset_schedule(name)
+    preset = "fast" if name == "jaxmarl" else name
+    return [f"preset={preset}", *(f"algo.{key}={value}" for key, value in schedule.items())]
 
 
 def spreadlab_rate(
@@ -152,6 +156,12 @@ def main() -> None:
         parser.error(f"--out {args.out}: a folder; name the results file")
     if "jaxmarl" in args.schedules:
         check_default(args.jaxmarl_src)
+    for name in args.schedules:  # every row's settings resolve before anything is measured
+        for _, extra in [("", []), *VARIANTS]:
+            try:
+                resolve({}, [*base_overrides(name), *extra])
+            except ConfigError as err:
+                parser.error(f"schedule {name}: {err}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
 
     rows: list[dict[str, Any]] = []
@@ -159,8 +169,7 @@ def main() -> None:
     print("|---|---|---:|---:|---:|", flush=True)
     for name in args.schedules:
         schedule = JAXMARL_DEFAULT if name == "jaxmarl" else preset_schedule(name)
-        base = ["preset=fast"] if name == "jaxmarl" else [f"preset={name}"]
-        base += schedule_overrides(schedule)
+        base = base_overrides(name)
         label = f"spreadlab preset={name}" if name != "jaxmarl" else "spreadlab"
         # The first spreadlab row sets the env steps (about --seconds of it); the others, JaxMARL
         # included, train the same number of updates.

@@ -12,14 +12,17 @@ update the forward pass and loss, the gradient clip, the optimizer step, and the
 backward pass, the minibatch gathers, the stats read back). A part's time excludes the parts it
 calls (the update's forward pass calls the policy; that time is the forward's; with
 ``algo.compile=true`` the compiled policy pass is the policy's forward, observation preparation
-included). On CUDA every clock waits for the device. Prints a table per case (ms per iteration,
-share of it, env steps/s of the timed iterations) and writes the results file ``--out``. Nothing
-else should run beside it.
+included). On CUDA every clock waits for the device. Each case runs in a process of its own.
+Prints a table per case (ms per iteration, share of it, env steps/s of the timed iterations) and
+writes the results file ``--out``. Nothing else should run beside it.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -84,28 +87,36 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
     trainer.iterate()  # compile, allocate
     agent, env, optimizer = trainer.agent, trainer.env, trainer.optimizer
     patches = [
-        (agent, "normalize", "prepare obs"), (agent, "logits", "policy forward"),
+        (agent, "normalize", "prepare obs"), (agent, "prepare", "prepare obs"),
+        (agent, "scale", "prepare obs"), (agent, "logits", "policy forward"),
         (agent, "value", "critic"), (env, "step", "env step"),
         (optimizer, "step", "optimizer step"),
         (ippo, "sample", "sample"), (ippo, "ppo_loss", "forward + loss"),
         (ippo, "clip_grad_norm", "grad clip"), (ippo, "collect", "rollout rest"),
         (ippo, "ppo_update", "update rest"),
     ]  # fmt: skip
-    patches += [(trainer, "policy_pass", "policy forward")]
-    if getattr(cfg.algo, "compile", False):  # compiled code calls the agent: clock its calls only
-        patches = [p for p in patches if p[1] not in ("normalize", "logits")]
+    compiled = getattr(cfg.algo, "compile", False)
+    if compiled:  # compiled code calls the agent: clock the compiled calls instead
+        patches = [p for p in patches if p[0] is not agent]
         patches += [(trainer, "loss_fn", "forward + loss")]
     patches = [p for p in patches if hasattr(p[0], p[1])]  # (an older trainer has fewer parts)
     saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in patches]
     for owner, attr, name in patches:
         within = "forward + loss" if owner is agent else ""  # the update's passes are its own
         setattr(owner, attr, clock.wrap(name, getattr(owner, attr), within))
+    passes = getattr(trainer, "passes", None)
+    if compiled and passes is not None:
+        trainer.passes = ippo.Passes(
+            clock.wrap("policy forward", passes.policy), clock.wrap("critic", passes.values)
+        )
     try:
         start, steps0 = time.perf_counter(), trainer.env_steps
         for _ in range(iterations):
             trainer.iterate()
         wall = time.perf_counter() - start
     finally:
+        if passes is not None:
+            trainer.passes = passes
         for owner, attr, fn in saved:
             if owner is ippo or owner is trainer:
                 setattr(owner, attr, fn)
@@ -143,6 +154,7 @@ def main() -> None:
                         help="a case, e.g. 'mine=preset=fast algo.num_envs=512' (default: "
                         + ", ".join(CASES) + ")")  # fmt: skip
     parser.add_argument("--iterations", type=int, default=5, help="timed iterations per case")
+    parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=Path("runs/bench/profile_iteration.json"),
                         help="the results file")  # fmt: skip
     args = parser.parse_args()
@@ -158,10 +170,24 @@ def main() -> None:
             if not sep or not name or not overrides.strip():
                 parser.error(f"--case {case!r}: expected NAME=OVERRIDES")
             cases[name] = overrides.split()
+    if args.one:  # one case, in this process: its figures as one JSON line
+        print(json.dumps(profile(cases[next(iter(cases))], args.iterations)))
+        return
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     for name, overrides in cases.items():
-        row = profile(overrides, args.iterations)
+        # Each case in a fresh process: a case after a compiled one ran up to 1.8x slower here
+        # in the same process (the compiler's worker processes and caches stay behind).
+        done = subprocess.run(
+            [sys.executable, __file__, "--one", "--iterations", str(args.iterations),
+             "--case", f"{name}={' '.join(overrides)}"],
+            capture_output=True, text=True,
+        )  # fmt: skip
+        lines = done.stdout.strip().splitlines()
+        if done.returncode or not lines:
+            tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+            raise SystemExit(f"profile_iteration.py: case {name}: {tail}")
+        row = json.loads(lines[-1])
         print_case(name, row)
         rows.append({"case": name, **row})
     print(write_results(args.out, {"cases": rows}))

@@ -57,13 +57,14 @@ def test_grouped_networks_keep_agents_apart_or_together(share):
 
 def test_critic_heads_give_every_agent_its_own_value_of_the_global_state():
     env_cfg = SpreadConfig(n_agents=3)
-    agent = IPPOAgent(env_cfg, IPPOConfig(critic_heads=True, normalize_obs=False))
+    cfg = IPPOConfig(critic_heads=True, normalize_obs=False)
+    agent = IPPOAgent(env_cfg, cfg)
     obs = torch.randn(4, 3, env_cfg.obs_dim)
     values = agent.value(obs)
     assert values.shape == (4, 3)
     # One trunk on the global state, one output row per agent.
-    assert tuple(agent.critic.net[0].weight.shape) == (1, 3 * env_cfg.obs_dim, 64)
-    assert tuple(agent.critic.net[-1].weight.shape) == (1, 64, 3)
+    assert tuple(agent.critic.net[0].weight.shape) == (1, 3 * env_cfg.obs_dim, cfg.hidden)
+    assert tuple(agent.critic.net[-1].weight.shape) == (1, cfg.hidden, 3)
     torch.testing.assert_close(values, agent.critic(obs.flatten(1))[:, 0])
     with pytest.raises(ValueError, match="critic_heads needs centralized_critic"):
         IPPOConfig(critic_heads=True, centralized_critic=False)
@@ -80,7 +81,8 @@ def test_ppo_loss_matches_torch_distributions():
     loss, stats = ppo_loss(agent, obs, actions, old_logp, adv, ret, 0.01, cfg)
     dist = torch.distributions.Categorical(logits=agent.logits(obs))
     ratio = (dist.log_prob(actions) - old_logp).exp()
-    policy = -torch.min(ratio * adv, ratio.clamp(0.8, 1.2) * adv).mean()
+    low, high = 1 - cfg.clip, 1 + cfg.clip
+    policy = -torch.min(ratio * adv, ratio.clamp(low, high) * adv).mean()
     value = 0.5 * (agent.value(obs) - ret).pow(2).mean()
     entropy = dist.entropy().mean()
     torch.testing.assert_close(loss, policy + 0.5 * value - 0.01 * entropy)
@@ -238,6 +240,10 @@ def test_the_rollout_values_are_the_critic_of_each_state_and_of_each_final_one(c
     torch.testing.assert_close(batch.values, values)
     torch.testing.assert_close(batch.advantages, advantages)
     torch.testing.assert_close(batch.returns, returns)
+    # The observation statistics take in the states the steps reached (final obs at an end).
+    before.update_obs_norm(torch.stack([out[4]["final_obs"] for _, out in seen]))
+    for stat in ("mean", "var", "count"):
+        assert torch.equal(getattr(trainer.agent.obs_norm, stat), getattr(before.obs_norm, stat))
 
 
 def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():

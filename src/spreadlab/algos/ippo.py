@@ -47,7 +47,8 @@ from spreadlab.roles import Role
 
 @dataclass(frozen=True)
 class IPPOConfig:
-    """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset)."""
+    """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; the schedule its search
+    chose, ``spreadlab tune ippo``)."""
 
     ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
         (
@@ -71,7 +72,7 @@ class IPPOConfig:
     )
     """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
 
-    num_envs: int = 256
+    num_envs: int = 512
     """Parallel envs per rollout."""
     rollout_steps: int = 25
     """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
@@ -83,7 +84,7 @@ class IPPOConfig:
     """Width of each entity token (net=attention)."""
     attention_heads: int = 4
     """Attention-pooling heads over the tokens (net=attention)."""
-    hidden: int = 64
+    hidden: int = 128
     """Width of each hidden layer, actor and critic."""
     layers: int = 2
     """Hidden layers, actor and critic."""
@@ -116,22 +117,22 @@ class IPPOConfig:
     anneal_lr: bool = True
     """Linear learning-rate decay to 0 over the budget (under a curriculum, over its last stage;
     the earlier ones hold the starting lr)."""
-    epochs: int = 10
+    epochs: int = 5
     """Passes over each rollout."""
-    minibatches: int = 4
+    minibatches: int = 8
     """Minibatches per pass."""
-    clip: float = 0.2
+    clip: float = 0.3
     """PPO ratio clip epsilon."""
     value_coef: float = 0.5
     """Weight of the value loss."""
-    entropy_coef: float = 0.01
+    entropy_coef: float = 0.03
     """Entropy bonus at the start (annealed linearly to ``entropy_coef_final``)."""
     entropy_coef_final: float = 0.0
     """Entropy bonus at the end of the budget (under a curriculum, annealed over its last
     stage)."""
     gamma: float = 0.99
     """Discount."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = 0.98
     """GAE lambda (used when ``advantage`` is gae)."""
     credit: str = "team"
     """What each agent learns from: team (the env's reward, whose coverage term is the whole
@@ -386,10 +387,31 @@ def assignment_rewards(
     return _own_coverage(reward, dist, own_t, weight)
 
 
-def policy_pass(agent: IPPOAgent, obs: Tensor) -> tuple[Tensor, Tensor]:
-    """What the rollout asks the policy at each step: ``(normalised obs, logits)``."""
-    obs_n = agent.normalize(obs)
-    return obs_n, agent.logits(obs_n)
+def policy_pass(agent: IPPOAgent, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """What the rollout asks the policy at each step: ``(prepared obs, normalised obs, logits)``
+    (``ObservationInput``: prepared is float32 with the entities in the networks' order)."""
+    prepared = agent.prepare(obs)
+    obs_n = agent.scale(prepared)
+    return prepared, obs_n, agent.logits(obs_n)
+
+
+def value_pass(agent: IPPOAgent, obs_n: Tensor) -> Tensor:
+    """The rollout's values of normalised observations ``[B, N, D] -> [B, N]``."""
+    return agent.value(obs_n)
+
+
+@dataclass(frozen=True)
+class Passes:
+    """The network passes ``collect`` makes, as written or compiled (``algo.compile``)."""
+
+    policy: Callable[[IPPOAgent, Tensor], tuple[Tensor, Tensor, Tensor]] = policy_pass
+    values: Callable[[IPPOAgent, Tensor], Tensor] = value_pass
+
+    @classmethod
+    def compiled(cls) -> Passes:
+        """Fixed shapes (a rollout's envs, and its steps + 1 for the values): compiled once."""
+        return cls(torch.compile(policy_pass, dynamic=False),
+                   torch.compile(value_pass, dynamic=False))  # fmt: skip
 
 
 def collect(
@@ -397,18 +419,19 @@ def collect(
     env: BatchedEnv,
     cfg: IPPOConfig,
     generator: torch.Generator,
-    forward: Callable[[IPPOAgent, Tensor], tuple[Tensor, Tensor]] = policy_pass,
+    passes: Passes = Passes(),
 ) -> Rollout:
-    """Run ``rollout_steps`` steps in every env and compute the advantage targets
-    (``forward``: ``policy_pass``, or a compiled version of it)."""
+    """Run ``rollout_steps`` steps in every env and compute the advantage targets."""
     t_len = cfg.rollout_steps
     obs_raw = env.observations()
     obs_l, act_l, logp_l, rew_l, term_l, trunc_l, final_l, return_l = ([] for _ in range(8))
+    prep_l: list[Tensor] = []
     where_l: list[tuple[Tensor, Tensor]] = []
     with torch.no_grad():
         for _ in range(t_len):
-            obs_n, logits = forward(agent, obs_raw)
+            prepared, obs_n, logits = passes.policy(agent, obs_raw)
             actions = sample(logits, generator)
+            prep_l.append(prepared)
             obs_l.append(obs_n)
             act_l.append(actions)
             log_probs = torch.log_softmax(logits, dim=-1)
@@ -433,12 +456,15 @@ def collect(
         # The values of the states visited and of the one after the last step, in one batch (the
         # rollout's actions need none of them); the state a step reached is the next step's
         # state except where an episode ended there: those take V(final obs).
-        obs_n = torch.cat((torch.stack(obs_l).flatten(0, 1), agent.normalize(obs_raw)))
-        visited = agent.value(obs_n).view(t_len + 1, env.num_envs, env.n_agents)
+        last = agent.prepare(obs_raw)
+        obs_n = torch.cat((torch.stack(obs_l).flatten(0, 1), agent.scale(last)))
+        visited = passes.values(agent, obs_n).view(t_len + 1, env.num_envs, env.n_agents)
         values, next_values = visited[:-1], visited[1:].clone()
+        reached = torch.stack((*prep_l[1:], last))  # prepared, as the next step's states are
         ends = (terminations | truncations).nonzero(as_tuple=True)
         if ends[0].numel():
-            next_values[ends] = agent.value(agent.normalize(final[ends]))
+            reached[ends] = agent.prepare(final[ends])
+            next_values[ends] = agent.value(agent.scale(reached[ends]))
         ended = (terminations | truncations).unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
         terminated = terminations.unsqueeze(-1).expand(shape)
@@ -454,7 +480,7 @@ def collect(
         else:
             returns = discounted_returns(rewards, next_values, terminal, ended, cfg.gamma)
             advantages = returns - values
-    agent.update_obs_norm(final)
+    agent.update_obs_norm(reached, prepared=True)  # the states the steps reached
     # The returns of the episodes that ended, step by step and env by env: selected once here,
     # not at every step (a selection waits for the device to say how many there are).
     episode_returns = torch.stack(return_l)[truncations]  # [K, N]
@@ -582,7 +608,7 @@ class IPPOTrainer:
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps
         # Fixed shapes (a rollout's envs, a minibatch's rows): compiled once, never again.
-        self.policy_pass = torch.compile(policy_pass, dynamic=False) if cfg.compile else policy_pass
+        self.passes = Passes.compiled() if cfg.compile else Passes()
         self.loss_fn = torch.compile(ppo_loss, dynamic=False) if cfg.compile else None
         self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
         self.iteration = 0
@@ -621,7 +647,7 @@ class IPPOTrainer:
             group["lr"] = lr
         entropy_coef = cfg.entropy_coef + (cfg.entropy_coef_final - cfg.entropy_coef) * progress
         t0 = time.perf_counter()
-        batch = collect(self.agent, self.env, cfg, self.action_generator, self.policy_pass)
+        batch = collect(self.agent, self.env, cfg, self.action_generator, self.passes)
         t1 = time.perf_counter()
         row = ppo_update(
             self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator, self.loss_fn

@@ -203,13 +203,17 @@ class ObservationInput:
         return obs if self.order is None else self.order(obs)
 
     def normalize(self, obs: Tensor) -> Tensor:
-        obs = self.prepare(obs)
-        return obs if self.obs_norm is None else self.obs_norm(obs)
+        return self.scale(self.prepare(obs))
 
-    def update_obs_norm(self, obs: Tensor) -> None:
-        """Merge raw observations ``[..., D]`` into the normalisation statistics (if any)."""
+    def scale(self, prepared: Tensor) -> Tensor:
+        """The running normalisation of an observation ``prepare`` gave."""
+        return prepared if self.obs_norm is None else self.obs_norm(prepared)
+
+    def update_obs_norm(self, obs: Tensor, prepared: bool = False) -> None:
+        """Merge raw observations ``[..., D]`` (or ones ``prepare`` gave: ``prepared``) into the
+        normalisation statistics (if any)."""
         if self.obs_norm is not None:
-            self.obs_norm.update(self.prepare(obs))
+            self.obs_norm.update(obs if prepared else self.prepare(obs))
 
 
 def entity_order(env_cfg: SpreadConfig, enabled: bool) -> EntityOrder | None:
