@@ -36,9 +36,13 @@ from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer
 
+OLD_FAST = ["algo.num_envs=256", "algo.epochs=10", "algo.minibatches=4", "algo.hidden=64"]
+"""The fast preset's schedule before its search (the one issue-era figures were measured on)."""
 CASES = {
     "fast": ["preset=fast"],
     "fast, compiled": ["preset=fast", "algo.compile=true"],
+    "fast (old schedule)": ["preset=fast", *OLD_FAST],
+    "fast (old schedule), compiled": ["preset=fast", *OLD_FAST, "algo.compile=true"],
     "wide": ["preset=wide"],
     "wide, compiled": ["preset=wide", "algo.compile=true"],
     "many-n12": ["preset=many", "env.n_agents=12", "env.scale_world=true", "train.curriculum="],
