@@ -37,7 +37,7 @@ from spreadlab.config import resolve
 from spreadlab.training import build_trainer
 
 OLD_FAST = ["algo.num_envs=256", "algo.epochs=10", "algo.minibatches=4", "algo.hidden=64"]
-"""The fast preset's schedule before its search (the one issue-era figures were measured on)."""
+"""The fast preset's schedule before its search (the earlier figures were measured on it)."""
 CASES = {
     "fast": ["preset=fast"],
     "fast, compiled": ["preset=fast", "algo.compile=true"],
