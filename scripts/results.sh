@@ -16,6 +16,9 @@
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (hours)
 #             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
+#   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
+#             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
+#   profile   benchmarks/profile_iteration.py              -> results/profile_iteration.json (minutes)
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
 # results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce and
 # benchmarl keep their runs (or rows) under runs/ and resume after a stop: rerun the same part to
@@ -23,14 +26,14 @@
 # defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
-if [ "$1" = all ]; then set -- env parity train wide algos scaling tune compare reproduce benchmarl; fi
+[ "$#" -gt 0 ] || { sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+if [ "$1" = all ]; then set -- env parity train wide algos scaling profile tune compare reproduce benchmarl jaxmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
 [ -x "$SL" ] || { echo "results.sh: no .venv here: run bash scripts/test.sh (or scripts/run.sh) first" >&2; exit 2; }
 for part in "$@"; do  # every part known before anything runs
   case "$part" in
-    env|parity|train|wide|algos|scaling|tune|compare|reproduce|benchmarl) ;;
+    env|parity|train|wide|algos|scaling|profile|tune|compare|reproduce|benchmarl|jaxmarl) ;;
     *) echo "results.sh: unknown part '$part' (see: bash scripts/results.sh)" >&2; exit 2 ;;
   esac
 done
@@ -63,6 +66,11 @@ for part in "$@"; do
     reproduce)
       "$SL" reproduce --jobs 2 --long-paper-seeds 2 --out runs/reproduce
       cp runs/reproduce/results.json results/reproduce.json ;;
+    jaxmarl)
+      [ -n "${JAXMARL_SRC:-}" ] || { echo "results.sh: jaxmarl: set JAXMARL_SRC to a JaxMARL checkout (git clone https://github.com/FLAIROx/JaxMARL)" >&2; exit 2; }
+      bash benchmarks/jaxmarl/setup.sh
+      "$PY" benchmarks/jaxmarl_side_by_side.py --jaxmarl-src "$JAXMARL_SRC" --out results/jaxmarl.json ;;
+    profile) "$PY" benchmarks/profile_iteration.py --out results/profile_iteration.json ;;
     benchmarl)
       bash benchmarks/benchmarl/setup.sh
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 --out runs/results/benchmarl.json
