@@ -369,19 +369,11 @@ def section_roles() -> dict[str, Role]:
     return out
 
 
-PRE_SEARCH_PPO: dict[str, Any] = {
-    "hidden": 64, "clip": 0.2, "entropy_coef": 0.01, "gae_lambda": 0.95,
-}  # fmt: skip
-"""The fast IPPO's settings that ``spreadlab tune ippo`` changed, as they were before it: the
-presets measured with them (wide, many) keep them."""
-
 PRESETS: dict[str, dict[str, Any]] = {
     # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
     "fast": {"algo": {"name": "ippo"}},
     # The fast IPPO for throughput: 4,096 envs and one pass of 4 minibatches over each rollout
-    # (about 6x the fast preset's env steps/s here, and 30x the samples to the same success),
-    # with the fast IPPO's settings from before its search (the ones this schedule was measured
-    # with; docs/training.md).
+    # (about 6x the fast preset's env steps/s here, and 30x the samples to the same success).
     "wide": {
         "algo": {
             "name": "ippo",
@@ -390,7 +382,6 @@ PRESETS: dict[str, dict[str, Any]] = {
             "minibatches": 4,
             "critic_heads": True,
             "lr": 2e-3,
-            **PRE_SEARCH_PPO,
         },
         "train": {"env_steps": 60_000_000},
     },
@@ -403,10 +394,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "many": {
         "algo": {
             "name": "ippo",
-            **PRE_SEARCH_PPO,  # as its targets were measured (docs/scaling.md)
-            "num_envs": 256,
-            "epochs": 10,
-            "minibatches": 4,
             "agent_ids": False,
             "centralized_critic": False,
             "credit": "assignment",

@@ -47,8 +47,8 @@ from spreadlab.roles import Role
 
 @dataclass(frozen=True)
 class IPPOConfig:
-    """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; the schedule its search
-    chose, ``spreadlab tune ippo``)."""
+    """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; its search's choice on
+    seed 100 did not learn on seed 0, so they are not that choice: docs/algorithms.md)."""
 
     ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
         (
@@ -72,7 +72,7 @@ class IPPOConfig:
     )
     """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
 
-    num_envs: int = 512
+    num_envs: int = 256
     """Parallel envs per rollout."""
     rollout_steps: int = 25
     """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
@@ -84,7 +84,7 @@ class IPPOConfig:
     """Width of each entity token (net=attention)."""
     attention_heads: int = 4
     """Attention-pooling heads over the tokens (net=attention)."""
-    hidden: int = 128
+    hidden: int = 64
     """Width of each hidden layer, actor and critic."""
     layers: int = 2
     """Hidden layers, actor and critic."""
@@ -117,22 +117,22 @@ class IPPOConfig:
     anneal_lr: bool = True
     """Linear learning-rate decay to 0 over the budget (under a curriculum, over its last stage;
     the earlier ones hold the starting lr)."""
-    epochs: int = 5
+    epochs: int = 10
     """Passes over each rollout."""
-    minibatches: int = 8
+    minibatches: int = 4
     """Minibatches per pass."""
-    clip: float = 0.3
+    clip: float = 0.2
     """PPO ratio clip epsilon."""
     value_coef: float = 0.5
     """Weight of the value loss."""
-    entropy_coef: float = 0.03
+    entropy_coef: float = 0.01
     """Entropy bonus at the start (annealed linearly to ``entropy_coef_final``)."""
     entropy_coef_final: float = 0.0
     """Entropy bonus at the end of the budget (under a curriculum, annealed over its last
     stage)."""
     gamma: float = 0.99
     """Discount."""
-    gae_lambda: float = 0.98
+    gae_lambda: float = 0.95
     """GAE lambda (used when ``advantage`` is gae)."""
     credit: str = "team"
     """What each agent learns from: team (the env's reward, whose coverage term is the whole

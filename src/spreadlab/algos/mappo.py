@@ -7,8 +7,8 @@ switch of this package's PPO (``spreadlab.algos.ippo``), so MAPPO here is that t
 MAPPO's choices as defaults. The fast IPPO preset already shares its networks and, as the
 paper's IPPO does (section 3.3), feeds the global state to the critic, so the one part that
 differs from ``algo=ippo`` is value normalization (``value_norm``): the critic learns
-standardised returns. Its search (``spreadlab tune mappo``) chose the schedule IPPO's chose (the
-two share the search space and its draw), IPPO's defaults. The literature's IPPO (de Witt et al.
+standardised returns. Its schedule (envs, epochs, minibatches, clip, entropy, GAE lambda, width)
+is the one its search chose (``spreadlab tune mappo``). The literature's IPPO (de Witt et al.
 2020: each critic on its own observation) is ``algo=ippo algo.centralized_critic=false``;
 ``spreadlab compare`` lists it as ``ippo-local``."""
 
@@ -30,6 +30,23 @@ class MAPPOConfig(IPPOConfig):
     """The critic sees the global state (must stay true: it is what makes MAPPO)."""
     value_norm: bool = True
     """Critics learn standardised returns (running statistics of the targets)."""
+    # The settings its search chose (spreadlab tune mappo; docs/algorithms.md): more envs per
+    # rollout, fewer passes in smaller minibatches, a wider clip, more entropy, a longer GAE
+    # horizon and wider networks than IPPO's fast preset.
+    num_envs: int = 512
+    """Parallel envs per rollout."""
+    epochs: int = 5
+    """Passes over each rollout."""
+    minibatches: int = 8
+    """Minibatches per pass."""
+    clip: float = 0.3
+    """PPO ratio clip epsilon."""
+    entropy_coef: float = 0.03
+    """Entropy bonus at the start (annealed linearly to ``entropy_coef_final``)."""
+    gae_lambda: float = 0.98
+    """GAE lambda (used when ``advantage`` is gae)."""
+    hidden: int = 128
+    """Width of each hidden layer, actor and critic."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
