@@ -59,15 +59,22 @@ def test_the_baseline_default_schedule_is_read_from_the_checkout(tmp_path):
         module.check_default(other)
 
 
-def test_the_peer_gets_the_schedule_it_is_compared_on(tmp_path, monkeypatch):
+def with_peer(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, script: str) -> ModuleType:
+    """The benchmark with JaxMARL's driver replaced by ``script`` (run by this Python)."""
     module = bench()
-    echo = tmp_path / "echo.py"
-    echo.write_text(
-        "import json, sys\nprint('compiling...')\n"
-        "print(json.dumps({'argv': sys.argv[1:], 'steps_per_s': 1.0}))\n"
-    )
+    peer = tmp_path / "peer.py"
+    peer.write_text(script)
     monkeypatch.setattr(module, "PEER_PYTHON", Path(sys.executable))
-    monkeypatch.setattr(module, "PEER_SCRIPT", echo)
+    monkeypatch.setattr(module, "PEER_SCRIPT", peer)
+    return module
+
+
+def test_the_peer_gets_the_schedule_it_is_compared_on(tmp_path, monkeypatch):
+    module = with_peer(
+        tmp_path, monkeypatch,
+        "import json, sys\nprint('compiling...')\n"
+        "print(json.dumps({'argv': sys.argv[1:], 'steps_per_s': 1.0}))\n",
+    )  # fmt: skip
     schedule = module.preset_schedule("wide")
     assert schedule == {"num_envs": 4096, "rollout_steps": 25, "epochs": 1, "minibatches": 4,
                         "lr": 2e-3}  # fmt: skip
@@ -79,14 +86,11 @@ def test_the_peer_gets_the_schedule_it_is_compared_on(tmp_path, monkeypatch):
 
 
 def test_a_failing_peer_stops_the_run_with_its_last_error_line(tmp_path, monkeypatch):
-    module = bench()
-    broken = tmp_path / "broken.py"
-    broken.write_text(
+    module = with_peer(
+        tmp_path, monkeypatch,
         "import sys\nprint('Traceback ...', file=sys.stderr)\n"
-        "print('ValueError: no jax here', file=sys.stderr)\nsys.exit(1)\n"
-    )
-    monkeypatch.setattr(module, "PEER_PYTHON", Path(sys.executable))
-    monkeypatch.setattr(module, "PEER_SCRIPT", broken)
+        "print('ValueError: no jax here', file=sys.stderr)\nsys.exit(1)\n",
+    )  # fmt: skip
     with pytest.raises(SystemExit, match="JaxMARL's run failed: ValueError: no jax here"):
         module.jaxmarl_rate(tmp_path, module.JAXMARL_DEFAULT, 1)
 
