@@ -48,7 +48,7 @@ from spreadlab.roles import Role
 @dataclass(frozen=True)
 class IPPOConfig:
     """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; its search's choice on
-    seed 100 did not learn on seed 0, so they are not that choice: docs/algorithms.md)."""
+    seed 100 did not learn on seeds 0 and 1, so they are not that choice: docs/algorithms.md)."""
 
     ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
         (
@@ -153,9 +153,10 @@ class IPPOConfig:
     clip_per_network: bool = True
     """Clip the actor's and the critic's gradients separately instead of their joint norm."""
     compile: bool = False
-    """torch.compile the update's loss (forward and backward) and the rollout's policy pass
-    (the first iteration then compiles, tens of seconds, cached for later runs); the same
-    function, fused into fewer passes over memory."""
+    """torch.compile the update's loss (forward and backward) and the rollout's policy and value
+    passes (the first iteration then compiles, tens of seconds, cached for later runs); the same
+    function, fused into fewer passes over memory. Faster on some schedules, not all (the
+    compiled backward can be slower: docs/training.md, Throughput)."""
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
