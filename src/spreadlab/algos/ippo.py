@@ -462,11 +462,12 @@ def collect(
         visited = passes.values(agent, obs_n).view(t_len + 1, env.num_envs, env.n_agents)
         values, next_values = visited[:-1], visited[1:].clone()
         reached = torch.stack((*prep_l[1:], last))  # prepared, as the next step's states are
-        ends = (terminations | truncations).nonzero(as_tuple=True)
+        episode_ends = terminations | truncations  # [T, E]
+        ends = episode_ends.nonzero(as_tuple=True)
         if ends[0].numel():
             reached[ends] = agent.prepare(final[ends])
             next_values[ends] = agent.value(agent.scale(reached[ends]))
-        ended = (terminations | truncations).unsqueeze(-1).expand(shape)
+        ended = episode_ends.unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
         terminated = terminations.unsqueeze(-1).expand(shape)
         terminal = terminated if cfg.bootstrap_truncation else ended

@@ -32,21 +32,15 @@ class MAPPOConfig(IPPOConfig):
     """Critics learn standardised returns (running statistics of the targets)."""
     # The settings its search chose (spreadlab tune mappo; docs/algorithms.md): more envs per
     # rollout, fewer passes in smaller minibatches, a wider clip, more entropy, a longer GAE
-    # horizon and wider networks than IPPO's fast preset.
+    # horizon and wider networks than IPPO's fast preset. (Their docs are IPPOConfig's:
+    # field_docs reads them through the class's bases.)
     num_envs: int = 512
-    """Parallel envs per rollout."""
     epochs: int = 5
-    """Passes over each rollout."""
     minibatches: int = 8
-    """Minibatches per pass."""
     clip: float = 0.3
-    """PPO ratio clip epsilon."""
     entropy_coef: float = 0.03
-    """Entropy bonus at the start (annealed linearly to ``entropy_coef_final``)."""
     gae_lambda: float = 0.98
-    """GAE lambda (used when ``advantage`` is gae)."""
     hidden: int = 128
-    """Width of each hidden layer, actor and critic."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
