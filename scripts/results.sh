@@ -61,7 +61,7 @@ for part in "$@"; do
         cp "runs/tune/$algo/tune.json" "results/tune_$algo.json"
       done ;;
     compare)
-      "$SL" compare --seeds 5 --budget 3000000 --jobs 2 --out runs/compare
+      "$SL" compare --seeds 5 --budget 2000000 --jobs 2 --out runs/compare
       cp runs/compare/results.json results/compare.json ;;
     reproduce)
       "$SL" reproduce --jobs 2 --long-paper-seeds 2 --out runs/reproduce

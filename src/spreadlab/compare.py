@@ -39,10 +39,10 @@ MPE2 = "env.backend=pettingzoo"
 REFERENCES = ("scripted", "random")
 """Algorithms that train nothing (no budget, no learning curve)."""
 DEFAULT_ALGOS = ("ippo", "mappo", "qmix", "vdn", "iql", "maddpg", "scripted", "random")
-DEFAULT_BUDGET = 3_000_000
-"""Env steps per learning run: the default comparison (5 seeds of 6 learners) takes about an hour
-on 2 cores with ``--jobs 2`` (65.7 min measured), and IPPO's success is well above 0 by then
-(0.54), where 2M left every learner below 0.13 (docs/algorithms.md)."""
+DEFAULT_BUDGET = 2_000_000
+"""Env steps per learning run: as many as each point of ``spreadlab tune``'s searches trained
+for (``tune.DEFAULT_BUDGET`` is this), so the defaults are compared at the budget they were
+chosen at."""
 EVAL_EVERY_STEPS = 100_000
 THRESHOLDS = (0.8, 0.9)
 FINAL_METRICS = (

@@ -30,6 +30,7 @@ import numpy as np
 from spreadlab.algos import ALGOS
 from spreadlab.analysis.runs import load_run
 from spreadlab.common.provenance import provenance
+from spreadlab.compare import DEFAULT_BUDGET as COMPARE_BUDGET
 from spreadlab.compare import check_overrides, eval_cadence, run_metrics
 from spreadlab.config import ConfigError, resolve
 from spreadlab.jobs import Job, run_jobs
@@ -99,11 +100,12 @@ results/tune_ALGO.json, the same ones for PPO and for the Q-learners but QMIX's 
 step. Kept here, not read from the defaults, which a search may since have changed."""
 DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
-"""One selection seed: 8 points x 2M env steps is already 16M env steps per learner, a second
-seed doubles it, and the seed-to-seed spread of a point (QMIX's defaults: 0.162 and 0.126
-success at seeds 100 and 101) is small beside the spread between points. More seeds:
-``--seeds 100,101``."""
-DEFAULT_BUDGET = 2_000_000
+"""One selection seed: 8 points x 2M env steps is already 16M env steps per learner, and a second
+seed doubles it. One seed can mislead: IPPO's best point at seed 100 (0.922 success) scored 0.000
+at seeds 0 and 1 (docs/algorithms.md), so a chosen point is checked on the comparison's seeds
+before it becomes a default. More seeds: ``--seeds 100,101``."""
+DEFAULT_BUDGET = COMPARE_BUDGET
+"""Env steps per run of a point: as many as ``spreadlab compare`` trains its runs for."""
 DEFAULT_EPISODES = 500
 SAMPLE_SEED = 0
 """The draw of points is fixed: the same command searches the same points (while ``SPACES``
