@@ -422,6 +422,37 @@ def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+COMPILE_FRACTIONS = (0.25, 0.5, 1.0)
+"""Where ``compile-learning`` reads each curve: the last check at or before these shares of the
+budget."""
+
+
+def compile_learning(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/compile_learning.py``: each preset and seed trained eager and compiled, the
+    greedy success at shares of the budget, the first check at 0.8, training seconds and env
+    steps/s."""
+    shares = " | ".join(f"success at {f:.0%}" for f in COMPILE_FRACTIONS)
+    lines = [
+        f"| preset | seed | passes | env steps | {shares} | first >= 0.8 (env steps) "
+        "| training s | env steps/s |",
+        "|---|---:|---|---:|" + "---:|" * (len(COMPILE_FRACTIONS) + 3),
+    ]
+    for r in data["runs"]:
+        curve = r["curve"]
+        cells = []
+        for share in COMPILE_FRACTIONS:
+            seen = [c for c in curve if c["env_steps"] <= share * r["env_steps"]]
+            cells.append(_num(seen[-1]["success"], ".3f") if seen else "n/a")
+        first = next((c for c in curve if (c["success"] or 0.0) >= 0.8), None)
+        lines.append(
+            f"| {r['preset']} | {r['seed']} | {r['variant']} | {r['env_steps']:,} | "
+            + " | ".join(cells)
+            + f" | {'not reached' if first is None else format(first['env_steps'], ',')} | "
+            f"{r['train_s']:,.0f} | {r['steps_per_s']:,.0f} |"
+        )
+    return lines
+
+
 def profile_iteration(data: dict[str, Any]) -> list[str]:
     """``benchmarks/profile_iteration.py``: per case, ms per iteration, env steps/s and the ms of
     each part (exclusive; the update's rest is mostly the backward pass)."""
@@ -571,6 +602,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "benchmarl": ("rows", benchmarl_side_by_side),
     "jaxmarl": ("rows", jaxmarl_side_by_side),
     "profile-iteration": ("cases", profile_iteration),
+    "compile-learning": ("runs", compile_learning),
     "reproduce": ("claims", reproduce_claims),
     "scaling-env": ("env", scaling_env),
     "scaling-training": ("training", scaling_training),
