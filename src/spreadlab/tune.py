@@ -102,8 +102,7 @@ DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
 """One selection seed: 8 points x 2M env steps is already 16M env steps per learner, and a second
 seed doubles it. One seed can mislead: IPPO's best point at seed 100 (0.922 success) scored 0.000
-at seeds 0 and 1 (docs/algorithms.md), so a chosen point is checked on the comparison's seeds
-before it becomes a default. More seeds: ``--seeds 100,101``."""
+at seeds 0 and 1 (docs/algorithms.md). More selection seeds: ``--seeds 100,101``."""
 DEFAULT_BUDGET = COMPARE_BUDGET
 """Env steps per run of a point: as many as ``spreadlab compare`` trains its runs for."""
 DEFAULT_EPISODES = 500
