@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 import torch
@@ -25,6 +28,7 @@ from spreadlab.envs.pettingzoo import (
     draw_frame,
 )
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+from spreadlab.eval.rollout import rollout_episodes
 
 
 @pytest.mark.parametrize("continuous", [False, True])
@@ -228,3 +232,27 @@ def test_reference_state_dict_resumes_exactly_through_a_weights_only_load():
     restored.load_state_dict(saved)
     for a, want in zip(actions[7:], expected, strict=True):
         torch.testing.assert_close(restored.step(a)[0], want, rtol=0, atol=0)
+
+
+def test_an_evaluation_on_mpe2_lets_its_envs_go(monkeypatch):
+    # SuperSuit's unbounded per-wrapper space caches kept every mpe2 env alive: a process
+    # scoring run after run on mpe2 grew until the kernel killed it.
+    made: list[weakref.ref] = []
+    make = spread_pettingzoo.make_reference_env
+
+    def recorded(config):
+        env = make(config)
+        made.append(weakref.ref(env.unwrapped))
+        return env
+
+    monkeypatch.setattr(spread_pettingzoo, "make_reference_env", recorded)
+
+    def stay(obs):
+        return torch.zeros(obs.shape[:2], dtype=torch.int64), None
+
+    episodes = rollout_episodes(stay, SpreadConfig(max_cycles=3), 4, backend="pettingzoo")
+    assert episodes.rewards.shape == (4, 3, 3)
+    gc.collect()
+    assert len(made) == 4 and all(ref() is None for ref in made)
+    # The surface mpe2 draws on is dropped: the env never renders through it.
+    assert make(SpreadConfig()).unwrapped.screen is None

@@ -68,6 +68,9 @@ def make_reference_env(config: SpreadConfig) -> Any:
     )
     if config.arena != 1.0:
         grow_world(env.unwrapped.scenario, config.arena)
+    # mpe2 draws every env onto its own 700 x 700 surface (1.9 MB) even without a render mode,
+    # where it never renders; the env is ours to draw (``draw_frame``), so the surface goes.
+    env.unwrapped.screen = None
     env = ss.pad_observations_v0(env)
     env = ss.pad_action_space_v0(env)
     # Heterogeneous agents are mpe2's own per-agent accel and max_speed.
@@ -83,6 +86,26 @@ def make_reference_env(config: SpreadConfig) -> Any:
         ):
             agent.max_speed = speed
     return env
+
+
+def release_reference_envs(envs: list[Any]) -> None:
+    """Let reference envs go. SuperSuit caches each wrapper's ``observation_space`` and
+    ``action_space`` in an unbounded ``functools.lru_cache`` on the wrapper's class, keyed by
+    the wrapper itself, so every env it ever wrapped stays alive for the whole process: a
+    process evaluating run after run on mpe2 grew by about 2 MB per env and episode slot until
+    it was killed. Clearing those caches (every wrapper class in the envs' chains) frees them;
+    envs still in use refill their entries on their next call."""
+    classes: set[type] = set()
+    for env in envs:
+        layer = env
+        while layer is not None and type(layer) not in classes:
+            classes.add(type(layer))
+            layer = getattr(layer, "env", None) or getattr(layer, "aec_env", None)
+    for cls in classes:
+        for klass in cls.__mro__:
+            for attr in vars(klass).values():
+                if hasattr(attr, "cache_clear"):
+                    attr.cache_clear()
 
 
 def grow_world(scenario: Any, arena: float) -> None:
@@ -165,6 +188,11 @@ class PettingZooSpreadEnv(BatchedEnv):
         self._episode_return.zero_()
         self._obs = self._tensor(np.stack(rows))
         return self._obs
+
+    def close(self) -> None:
+        """Let the mpe2 envs go (``release_reference_envs``); the env is not stepped after it."""
+        release_reference_envs(self.envs)
+        self.envs = []
 
     def state_dict(self) -> dict[str, Any]:
         """The mpe2 worlds, their generators and our counters (for checkpoints)."""

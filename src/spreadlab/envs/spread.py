@@ -572,6 +572,10 @@ class BatchedEnv:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         raise NotImplementedError
 
+    def close(self) -> None:
+        """Release what the env holds beyond its tensors (the pettingzoo backend's mpe2 envs);
+        nothing to do for the batched env. The env is not stepped after it."""
+
 
 class SpreadEnv(BatchedEnv):
     """E simple_spread worlds stepped at once, with auto-reset.

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from spreadlab.envs import make_env
-from spreadlab.envs.spread import SpreadConfig
+from spreadlab.envs.spread import BatchedEnv, SpreadConfig
 from spreadlab.eval.metrics import Episodes
 
 Policy = Callable[[Tensor], tuple[Tensor, Tensor | None]]
@@ -37,6 +37,13 @@ def rollout_episodes(
     """Play ``episodes`` whole episodes (``max_cycles`` steps each) in one batched env of
     ``backend`` (``make_env``'s)."""
     env = make_env(env_cfg, backend, num_envs=episodes, device=device, seed=seed + EVAL_SEED_OFFSET)
+    try:
+        return _play(policy, env, env_cfg)
+    finally:
+        env.close()  # mpe2's envs would outlive the call (PettingZooSpreadEnv.close)
+
+
+def _play(policy: Policy, env: BatchedEnv, env_cfg: SpreadConfig) -> Episodes:
     obs = env.reset()
     moving = bool(env_cfg.landmark_speed) or env_cfg.delivery_hold is not None
     fixed = env.state.landmark_pos.cpu().numpy().copy()
