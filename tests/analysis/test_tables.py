@@ -169,7 +169,7 @@ def test_the_compare_tables_from_a_compare_results_file(tmp_path):
     none = {"mean": None, "std": None, "iqm": None, "ci_low": None, "ci_high": None, "n": 0}
     ippo = {"success": stats(0.8554, 0.011), "success_mpe2": stats(0.85, 0.01),
             "coverage": stats(0.937, 0.005), "agent_return": stats(-7.861, 0.16),
-            "env_steps_to_0.8": stats(614400, 102400, n=1), "seconds_to_0.8": stats(55, 8, n=1),
+            "env_steps_to_0.8": stats(614400, 102400, n=1.0), "seconds_to_0.8": stats(55, 8, n=1),
             "env_steps_per_s": stats(11516.4, 502), "train_minutes": stats(4.34, 0.2)}  # fmt: skip
     rand = {**{k: stats(0.0, 0.0) for k in ippo}, "env_steps_to_0.8": none}
     p = {"p": 1.0, "ci_low": 0.75, "ci_high": 1.0}

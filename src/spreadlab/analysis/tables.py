@@ -196,7 +196,7 @@ def _mean_std(s: dict[str, Any] | None, digits: int, seeds: int) -> str:
     if not s or not s.get("n"):
         return "n/a"
     text = f"{s['mean']:,.{digits}f} ± {s['std']:,.{digits}f}"
-    return text + (f" ({s['n']}/{seeds})" if s["n"] < seeds else "")
+    return text + (f" ({int(s['n'])}/{seeds})" if s["n"] < seeds else "")
 
 
 def _interval(center: float | None, low: float | None, high: float | None, digits: int) -> str:
