@@ -12,6 +12,7 @@
 #   algos     benchmarks/algos.py                          -> results/algos.json            (minutes)
 #   scaling   benchmarks/scaling.py env, training, workers -> results/scaling_env.json      (minutes)
 #   tune      spreadlab tune, every learner                -> results/tune_ALGO.json        (hours)
+#             (IPPO's: results/search_ippo_seed100.json, docs/algorithms.md says why)
 #   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (hours)
@@ -26,7 +27,7 @@
 # defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+[ "$#" -gt 0 ] || { sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
 if [ "$1" = all ]; then set -- env parity train wide algos scaling profile tune compare reproduce benchmarl jaxmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
@@ -60,7 +61,8 @@ for part in "$@"; do
         "$SL" tune "$algo" --seeds 100 --jobs 2 --out "runs/tune/$algo" || [ "$?" -eq 1 ]
         # IPPO's choice at seed 100 failed at seeds 0 and 1 (docs/algorithms.md): its search is
         # published under a name the defaults test does not hold the defaults to.
-        dest="results/tune_$algo.json"; [ "$algo" = ippo ] && dest=results/search_ippo_seed100.json
+        dest="results/tune_$algo.json"
+        if [ "$algo" = ippo ]; then dest=results/search_ippo_seed100.json; fi
         cp "runs/tune/$algo/tune.json" "$dest"
       done ;;
     compare)

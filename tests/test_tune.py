@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from spreadlab import tune
+from spreadlab import compare, tune
 from spreadlab.algos import ALGOS
 from spreadlab.config import ConfigError
 
@@ -126,3 +126,10 @@ def test_each_learner_s_defaults_are_the_settings_its_search_chose(path):
     assert set(chosen) == set(tune.SPACES[data["algo"]])
     defaults = ALGOS[data["algo"]].config()
     assert {key: getattr(defaults, key) for key in chosen} == chosen
+
+
+def test_the_searches_and_the_comparison_train_for_the_published_budget():
+    # The comparison is held at the budget the defaults were chosen at: a change to either
+    # default leaves the published searches (and so the defaults) measured at another one.
+    budgets = {json.loads(p.read_text())["budget"] for p in TUNED}
+    assert budgets == {tune.DEFAULT_BUDGET} == {compare.DEFAULT_BUDGET}

@@ -84,10 +84,13 @@ def bench_reference_backend(
     """Our pettingzoo backend (mpe2 + SuperSuit behind the batched API)."""
     env = PettingZooSpreadEnv(SpreadConfig(n_agents=n_agents), num_envs=num_envs, seed=seed)
     pool = _action_pool(num_envs, n_agents, 5, torch.device("cpu"), seed)
-    t0 = time.perf_counter()
-    env.step(pool[0])
-    warm = time.perf_counter() - t0
-    rate = time_steps(lambda i: env.step(pool[i % ACTION_POOL]), num_envs, seconds)
+    try:
+        t0 = time.perf_counter()
+        env.step(pool[0])
+        warm = time.perf_counter() - t0
+        rate = time_steps(lambda i: env.step(pool[i % ACTION_POOL]), num_envs, seconds)
+    finally:
+        env.close()
     return Measurement("spreadlab pettingzoo backend", n_agents, num_envs, rate, warm)
 
 

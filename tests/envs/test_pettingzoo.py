@@ -255,4 +255,6 @@ def test_an_evaluation_on_mpe2_lets_its_envs_go(monkeypatch):
     gc.collect()
     assert len(made) == 4 and all(ref() is None for ref in made)
     # The surface mpe2 draws on is dropped: the env never renders through it.
-    assert make(SpreadConfig()).unwrapped.screen is None
+    plain = make(SpreadConfig())
+    assert plain.unwrapped.screen is None
+    spread_pettingzoo.release_reference_envs([plain])

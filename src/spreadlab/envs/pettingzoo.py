@@ -96,9 +96,11 @@ def release_reference_envs(envs: list[Any]) -> None:
     it was killed. Clearing those caches (every wrapper class in the envs' chains) frees them;
     envs still in use refill their entries on their next call."""
     classes: set[type] = set()
+    seen: set[int] = set()
     for env in envs:
         layer = env
-        while layer is not None and type(layer) not in classes:
+        while layer is not None and id(layer) not in seen:
+            seen.add(id(layer))
             classes.add(type(layer))
             layer = getattr(layer, "env", None) or getattr(layer, "aec_env", None)
     for cls in classes:
