@@ -367,8 +367,10 @@ def test_the_profile_table_gives_every_part_of_every_case(tmp_path):
 
 
 def test_the_compile_learning_table_reads_each_curve_at_shares_of_its_budget(tmp_path):
-    curve = [{"env_steps": s, "seconds": s / 1e4, "success": v}
-             for s, v in ((250_000, 0.1), (500_000, 0.79), (750_000, 0.81), (1_000_000, 0.85))]
+    curve = [
+        {"env_steps": s, "seconds": s / 1e4, "success": v}
+        for s, v in ((250_000, 0.1), (500_000, 0.79), (750_000, 0.81), (1_000_000, 0.85))
+    ]
     runs = [
         {"preset": "fast", "seed": 0, "variant": "eager", "env_steps": 1_000_000,
          "train_s": 100.0, "steps_per_s": 10_000.0, "final_success": 0.85, "curve": curve},
