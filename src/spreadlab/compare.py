@@ -220,14 +220,14 @@ def score_on_mpe2(jobs: list[Job], say: Callable[[str], None]) -> None:
     as ``eval/greedy_<episodes>_env.backend=pettingzoo.json``). A run mpe2 cannot play (a
     torch-only scenario) or whose evaluation fails is said in one line and left out (NaN): the
     finished comparison is never lost to it."""
-    from spreadlab.envs.pettingzoo import make_reference_env, release_reference_envs
+    from spreadlab.envs.pettingzoo import check_reference_supports
 
     for job in jobs:
         cfg = job.cfg
         if cfg.env.backend != "torch" or _mpe2_path(job.run_dir, cfg.to_dict()).is_file():
             continue
         try:
-            release_reference_envs([make_reference_env(cfg.env.task())])  # can mpe2 run it?
+            check_reference_supports(cfg.env.task())
             say(f"scoring {job.run_dir} on mpe2 ({cfg.train.final_eval_episodes:,} episodes)")
             evaluate_run(job.run_dir, cfg.train.final_eval_episodes, True, [MPE2])
         except (RunError, ValueError, RuntimeError, MemoryError) as err:

@@ -41,8 +41,8 @@ from spreadlab.envs.spread import (
 )
 
 
-def make_reference_env(config: SpreadConfig) -> Any:
-    """mpe2 ``simple_spread_v3.parallel_env`` with the paper's SuperSuit padding."""
+def check_reference_supports(config: SpreadConfig) -> None:
+    """A ValueError saying why, where mpe2 cannot run ``config`` (nothing is built)."""
     unsupported = [n for n in config.scenarios if n not in ("accel_spread", "max_speed")]
     if unsupported:
         raise ValueError(
@@ -54,6 +54,11 @@ def make_reference_env(config: SpreadConfig) -> Any:
             f"n_landmarks must equal n_agents ({config.n_agents}) for the pettingzoo backend: "
             f"mpe2's simple_spread has one landmark per agent, got {config.num_landmarks}"
         )
+
+
+def make_reference_env(config: SpreadConfig) -> Any:
+    """mpe2 ``simple_spread_v3.parallel_env`` with the paper's SuperSuit padding."""
+    check_reference_supports(config)
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # mpe2 imports pygame
     import supersuit as ss
     from mpe2 import simple_spread_v3
