@@ -272,14 +272,20 @@ def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
     assert rows[-2]["loss/policy"] == pytest.approx(rows[-1]["loss/policy"], abs=1e-4)
 
 
-def test_the_compiled_tanh_is_tanh():
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
+    """tanh through the sigmoid (eager float32 on the CPU, and compiled): tanh's values and
+    gradient to float rounding, finite where the sigmoid saturates; float64 is torch.tanh."""
     from spreadlab.common.nets import Tanh
 
+    layer = torch.compile(Tanh()) if compiled else Tanh()
     x = torch.linspace(-60, 60, 2001, requires_grad=True)
-    torch.testing.assert_close(Tanh()(x), torch.tanh(x), atol=0, rtol=0)  # eager: torch.tanh
-    compiled = torch.compile(Tanh())
-    y = compiled(x)
+    y = layer(x)
     torch.testing.assert_close(y, torch.tanh(x), atol=3e-7, rtol=0)
     (grad,) = torch.autograd.grad(y.sum(), x)
     torch.testing.assert_close(grad, 1 - torch.tanh(x).detach() ** 2, atol=1e-6, rtol=0)
     assert torch.isfinite(grad).all()  # no overflow at |x| = 60
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), y.detach(), atol=0, rtol=0)
+    wide = x.detach().double()
+    assert torch.equal(Tanh()(wide), torch.tanh(wide))

@@ -366,21 +366,21 @@ def test_the_profile_table_gives_every_part_of_every_case(tmp_path):
     ]
 
 
-def test_the_compile_learning_table_reads_each_curve_at_shares_of_its_budget(tmp_path):
+def test_the_learning_ab_table_reads_each_curve_at_shares_of_its_budget(tmp_path):
     curve = [
         {"env_steps": s, "seconds": s / 1e4, "success": v}
         for s, v in ((250_000, 0.1), (500_000, 0.79), (750_000, 0.81), (1_000_000, 0.85))
     ]
     runs = [
-        {"preset": "fast", "seed": 0, "variant": "eager", "env_steps": 1_000_000,
+        {"preset": "fast", "seed": 0, "variant": "before (ab12)", "env_steps": 1_000_000,
          "train_s": 100.0, "steps_per_s": 10_000.0, "final_success": 0.85, "curve": curve},
         # A check that scored nothing (NaN, saved as null) and a curve that never reaches 0.8.
-        {"preset": "fast", "seed": 0, "variant": "compiled", "env_steps": 1_000_000,
+        {"preset": "fast", "seed": 0, "variant": "now", "env_steps": 1_000_000,
          "train_s": 80.0, "steps_per_s": 12_500.0, "final_success": 0.5,
          "curve": [{"env_steps": 300_000, "seconds": 24.0, "success": None},
                    {"env_steps": 1_000_000, "seconds": 80.0, "success": 0.5}]},
     ]  # fmt: skip
-    assert body_of(tmp_path, "compile-learning", {"runs": runs})[2:] == [
-        "| fast | 0 | eager | 1,000,000 | 0.100 | 0.790 | 0.850 | 750,000 | 100 | 10,000 |",
-        "| fast | 0 | compiled | 1,000,000 | n/a | n/a | 0.500 | not reached | 80 | 12,500 |",
+    assert body_of(tmp_path, "learning-ab", {"runs": runs})[2:] == [
+        "| fast | 0 | before (ab12) | 1,000,000 | 0.100 | 0.790 | 0.850 | 750,000 | 100 | 10,000 |",
+        "| fast | 0 | now | 1,000,000 | n/a | n/a | 0.500 | not reached | 80 | 12,500 |",
     ]

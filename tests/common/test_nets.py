@@ -46,6 +46,34 @@ def test_one_input_for_all_agents_equals_the_same_input_given_to_each(groups, id
     assert net(state).shape == (5, 3, 2)
 
 
+@pytest.mark.parametrize(
+    ("groups", "ids", "shape"),
+    [(1, 0, (5, 3, 4)), (1, 3, (5, 3, 4)), (3, 0, (5, 3, 4)), (2, 0, (5, 4))],
+)
+def test_a_layer_is_its_product_plus_its_biases_with_the_bias_inside_the_product(
+    groups, ids, shape
+):
+    """Written out: x[b, i] @ W[g(i)] + c[g(i)] (+ e[i]), for a shared layer (the bias added in
+    the product), one with ids, independent groups and one input for all groups."""
+    torch.manual_seed(0)
+    layer = GroupedLinear(groups, 4, 6, agent_ids=ids)
+    with torch.no_grad():  # nonzero biases (they start at zero)
+        layer.bias.normal_()
+    x = torch.randn(*shape)
+    if x.dim() == 2:
+        expected = torch.stack([x @ layer.weight[g] + layer.bias[g, 0] for g in range(groups)], 1)
+    else:
+        expected = torch.stack(
+            [x[:, i] @ layer.weight[i % groups] + layer.bias[i % groups, 0] for i in range(3)], 1
+        )
+    if ids:
+        expected = expected + layer.agent_bias
+    torch.testing.assert_close(layer(x), expected)
+    strided = x.transpose(0, -1).contiguous().transpose(0, -1)  # the same values, not contiguous
+    assert not strided.is_contiguous()
+    torch.testing.assert_close(layer(strided), expected)
+
+
 def test_shared_weights_are_one_group_with_ids_and_independent_ones_a_group_per_agent():
     assert agent_groups(3, share_parameters=True, agent_ids=True) == (1, 3)
     assert agent_groups(3, share_parameters=True, agent_ids=False) == (1, 0)

@@ -601,11 +601,9 @@ class IPPOTrainer:
         self.env_cfg = env.config
         torch.manual_seed(seed)  # network initialisation
         self.agent = IPPOAgent(env.config, cfg).to(env.device)
-        # foreach: one kernel per step for all parameters (CUDA's default; on the CPU the same
-        # values as the per-parameter loop, measured bit for bit, in fewer ops).
-        self.optimizer = torch.optim.Adam(
-            self.agent.parameters(), lr=cfg.lr, eps=1e-5, foreach=True
-        )
+        # fused: each parameter's whole Adam step in one kernel, on the CPU as on CUDA (the
+        # foreach version ran about a dozen small ops per parameter: docs/training.md).
+        self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5, fused=True)
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps

@@ -422,25 +422,25 @@ def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
     return lines
 
 
-COMPILE_FRACTIONS = (0.25, 0.5, 1.0)
-"""Where ``compile-learning`` reads each curve: the last check at or before these shares of the
+LEARNING_FRACTIONS = (0.25, 0.5, 1.0)
+"""Where ``learning-ab`` reads each curve: the last check at or before these shares of the
 budget."""
 
 
-def compile_learning(data: dict[str, Any]) -> list[str]:
-    """``benchmarks/compile_learning.py``: each preset and seed trained eager and compiled, the
-    greedy success at shares of the budget, the first check at 0.8, training seconds and env
-    steps/s."""
-    shares = " | ".join(f"success at {f:.0%}" for f in COMPILE_FRACTIONS)
+def learning_ab(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/learning_ab.py``: each preset and seed trained both ways (the code before a
+    commit and now, or without and with some settings), the greedy success at shares of the
+    budget, the first check at 0.8, training seconds and env steps/s."""
+    shares = " | ".join(f"success at {f:.0%}" for f in LEARNING_FRACTIONS)
     lines = [
-        f"| preset | seed | passes | env steps | {shares} | first >= 0.8 (env steps) "
+        f"| preset | seed | trained | env steps | {shares} | first >= 0.8 (env steps) "
         "| training s | env steps/s |",
-        "|---|---:|---|---:|" + "---:|" * (len(COMPILE_FRACTIONS) + 3),
+        "|---|---:|---|---:|" + "---:|" * (len(LEARNING_FRACTIONS) + 3),
     ]
     for r in data["runs"]:
         curve = r["curve"]
         cells = []
-        for share in COMPILE_FRACTIONS:
+        for share in LEARNING_FRACTIONS:
             seen = [c for c in curve if c["env_steps"] <= share * r["env_steps"]]
             cells.append(_num(seen[-1]["success"], ".3f") if seen else "n/a")
         first = next((c for c in curve if (c["success"] or 0.0) >= 0.8), None)
@@ -602,7 +602,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "benchmarl": ("rows", benchmarl_side_by_side),
     "jaxmarl": ("rows", jaxmarl_side_by_side),
     "profile-iteration": ("cases", profile_iteration),
-    "compile-learning": ("runs", compile_learning),
+    "learning-ab": ("runs", learning_ab),
     "reproduce": ("claims", reproduce_claims),
     "scaling-env": ("env", scaling_env),
     "scaling-training": ("training", scaling_training),

@@ -36,7 +36,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from spreadlab.common.nets import GroupedMLP
+from spreadlab.common.nets import GroupedMLP, tanh
 from spreadlab.envs.config import COMM_DIM, SpreadConfig
 
 
@@ -245,7 +245,7 @@ class EntityCritic(nn.Module):
 
     def forward(self, obs: Tensor) -> Tensor:
         pos = obs[..., 2:4]  # [B, N, 2] (normalised positions)
-        h = torch.tanh(self.embed(self.encoder(obs)))  # [B, N, Hd]
+        h = tanh(self.embed(self.encoder(obs)))  # [B, N, Hd]
         q = self.query(h)  # [B, N, d]
         k = self.key(torch.cat((h, pos), dim=-1))  # [B, N, d]
         v = self.value(h) + self.value_position(pos)  # [B, N, Hd]

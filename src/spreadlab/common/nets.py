@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -18,16 +19,41 @@ from torch import Tensor, nn
 from spreadlab.envs.spread import SpreadConfig
 
 
+class _SigmoidTanh(torch.autograd.Function):
+    """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about three times as
+    long as ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the
+    same function within 2e-7 in float32. The backward is tanh's own, ``g (1 - y^2)`` from the
+    output."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor) -> Tensor:
+        y = x * 2.0  # then in place (in place on sigmoid's own output ran up to 3x slower here)
+        y.sigmoid_().mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+def tanh(x: Tensor) -> Tensor:
+    """tanh, through the sigmoid where that is faster (float32 on the CPU; ``_SigmoidTanh``) and
+    under ``torch.compile``, which fuses ``2 sigmoid(2x) - 1`` into one loop with what surrounds
+    it (the compiler's own tanh is no faster). Elsewhere ``torch.tanh``."""
+    if torch.compiler.is_compiling():
+        return 2.0 * torch.sigmoid(2.0 * x) - 1.0
+    if x.device.type == "cpu" and x.dtype == torch.float32:
+        return _SigmoidTanh.apply(x)
+    return torch.tanh(x)
+
+
 class Tanh(nn.Module):
-    """tanh. Under ``torch.compile`` it is written ``2 sigmoid(2x) - 1`` (the same function, within
-    2e-7 in float32), which the compiler fuses into one loop with what surrounds it: ATen's CPU
-    tanh takes about three times its sigmoid's time (AVX2, torch 2.13), and the compiler's own
-    tanh is no faster. Eager runs keep ``torch.tanh``."""
+    """``tanh`` (above) as a layer."""
 
     def forward(self, x: Tensor) -> Tensor:
-        if torch.compiler.is_compiling():
-            return 2.0 * torch.sigmoid(2.0 * x) - 1.0
-        return torch.tanh(x)
+        return tanh(x)
 
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh, "relu": nn.ReLU}
@@ -61,12 +87,13 @@ class GroupedLinear(nn.Module):
                 self.agent_bias.data.copy_(full[:, n_in:].T)
 
     def forward(self, x: Tensor) -> Tensor:
+        g, n_in, n_out = self.weight.shape
         if x.dim() == 2:  # one input for every agent: [B, in] -> [B, G, out]
-            g, n_in, n_out = self.weight.shape
             w = self.weight.transpose(0, 1).reshape(n_in, g * n_out)
-            y = (x @ w).view(x.shape[0], g, n_out) + self.bias.transpose(0, 1)
-        elif self.groups == 1:
-            y = x @ self.weight[0] + self.bias[0]
+            y = torch.addmm(self.bias.reshape(g * n_out), x, w).view(x.shape[0], g, n_out)
+        elif self.groups == 1:  # the bias added inside the product (one pass fewer)
+            rows = x.reshape(-1, n_in)
+            y = torch.addmm(self.bias[0, 0], rows, self.weight[0]).view(*x.shape[:-1], n_out)
         else:  # [B, N, in] -> [N, B, in] @ [N, in, out] -> [N, B, out] -> [B, N, out]
             y = torch.baddbmm(self.bias, x.transpose(0, 1), self.weight).transpose(0, 1)
         return y if self.agent_bias is None else y + self.agent_bias

@@ -1,0 +1,153 @@
+"""Does a change alter what a preset learns? Each preset trained both ways, seed by seed.
+
+    python benchmarks/learning_ab.py (--before COMMIT | --set KEY=VALUE [KEY=VALUE ...])
+        [--presets fast wide] [--seeds 0 1] [--budgets 3000000 20000000] [--eval-every 10]
+        [--episodes 1000] [--out runs/bench/learning_ab.json]
+
+Two sides, for each preset and seed:
+- ``--before COMMIT``: the library as it was at COMMIT (its ``src/`` exported from this
+  repository's history into a temporary folder) against the working tree's: does a code change
+  (a faster update, say) learn what the code before it learnt?
+- ``--set KEY=VALUE ...``: the working tree's library without and with those overrides (e.g.
+  ``--set algo.compile=true``): does a setting that should only change the speed change the
+  learning?
+Each run trains in a process of its own (this script, ``--worker``, with the side's library
+first on the path: the same measuring code for both), for its budget (one ``--budgets`` entry
+per preset), with a greedy check on ``--episodes`` episodes every ``--eval-every`` iterations.
+Every check (env steps, training seconds, success), the final success and the training
+throughput go to ``--out`` with the command, commit, date and machine (the docs' ``learning-ab``
+table). The two sides may compute in another order of float operations, so their runs need not
+be bit-equal: the question is whether they learn alike within the spread between seeds. Run it
+alone on the machine: the training seconds are wall-clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+
+
+def worker(spec: dict[str, Any]) -> None:
+    """One run (``spec``: overrides, eval_every, episodes): its curve as one JSON line on stdout,
+    progress on stderr."""
+    import spreadlab
+    from train_throughput import train_to_success  # the sibling script (same folder)
+
+    print(f"  library {Path(spreadlab.__file__).parent}", file=sys.stderr, flush=True)
+    curve: list[dict[str, float]] = []
+    with contextlib.redirect_stdout(sys.stderr):  # the progress lines
+        _, success, seconds, steps = train_to_success(
+            spec["overrides"], spec["eval_every"], spec["episodes"], progress=True, curve=curve
+        )
+    print(json.dumps({"env_steps": steps, "train_s": seconds, "final_success": success,
+                      "curve": curve}))  # fmt: skip
+
+
+def export_src(commit: str, into: Path) -> Path:
+    """The repository's ``src/`` at ``commit``, written under ``into``; a one-line error if git
+    does not know the commit."""
+    root = HERE.parent
+    archive = into / "src.tar"
+    with archive.open("wb") as f:
+        done = subprocess.run(["git", "-C", str(root), "archive", commit, "src"], stdout=f,
+                              stderr=subprocess.PIPE, text=False)  # fmt: skip
+    if done.returncode:
+        message = done.stderr.decode(errors="replace").strip().splitlines()
+        sys.exit(f"learning_ab.py: --before {commit}: {message[-1] if message else 'git failed'}")
+    with tarfile.open(archive) as tar:
+        tar.extractall(into, filter="data")
+    return into / "src"
+
+
+def run_side(src: Path, overrides: list[str], eval_every: int, episodes: int) -> dict[str, Any]:
+    spec = {"overrides": overrides, "eval_every": eval_every, "episodes": episodes}
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]),
+    }
+    done = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)],
+        env=env, stdout=subprocess.PIPE, text=True, check=False,
+    )  # fmt: skip
+    if done.returncode:
+        sys.exit(f"learning_ab.py: a run failed (exit {done.returncode}): {' '.join(overrides)}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sides = parser.add_mutually_exclusive_group(required=True)
+    sides.add_argument("--before", metavar="COMMIT", help="the library at COMMIT against now")
+    sides.add_argument("--set", nargs="+", metavar="KEY=VALUE", help="now, without and with these")
+    parser.add_argument("--presets", nargs="+", default=["fast", "wide"], help="(fast wide)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="(0 1)")
+    parser.add_argument(
+        "--budgets",
+        nargs="+",
+        type=int,
+        default=[3_000_000, 20_000_000],
+        help="env steps per run, one per preset (3,000,000 20,000,000: past where each "
+        "reached 0.8 at seeds 0 and 1)",
+    )
+    parser.add_argument("--eval-every", type=int, default=10, help="iterations between checks")
+    parser.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/bench/learning_ab.json"),
+        help="the results file (runs/bench/learning_ab.json)",
+    )
+    args = parser.parse_args()
+    if len(args.budgets) != len(args.presets):
+        parser.error(f"--budgets: {len(args.presets)} presets need as many budgets")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out}: a folder; name the results file")
+    import spreadlab
+    from spreadlab.common.provenance import write_results
+    from spreadlab.config import ConfigError, resolve
+
+    now = Path(spreadlab.__file__).resolve().parent.parent
+    for preset in args.presets:  # every run's settings known before anything trains
+        try:
+            resolve({}, [f"preset={preset}", *(args.set or [])])
+        except ConfigError as error:
+            parser.error(str(error))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="learning_ab-") as tmp:
+        if args.before:
+            before_src = export_src(args.before, Path(tmp))
+            plan = [(f"before ({args.before})", before_src, []), ("now", now, [])]
+        else:
+            plan = [("without", now, []), (f"with {' '.join(args.set)}", now, list(args.set))]
+        runs: list[dict[str, Any]] = []
+        for preset, budget in zip(args.presets, args.budgets, strict=True):
+            for seed in args.seeds:
+                for variant, src, extra in plan:
+                    overrides = [f"preset={preset}", f"seed={seed}",
+                                 f"train.env_steps={budget}", *extra]  # fmt: skip
+                    print(f"{preset} preset, seed {seed}, {variant}, {budget:,} env steps",
+                          flush=True)  # fmt: skip
+                    run = run_side(src, overrides, args.eval_every, args.episodes)
+                    runs.append({"preset": preset, "seed": seed, "variant": variant,
+                                 "overrides": overrides, **run,
+                                 "steps_per_s": run["env_steps"] / run["train_s"]})  # fmt: skip
+    figures = {"before": args.before, "set": args.set, "eval_every": args.eval_every,
+               "episodes": args.episodes, "runs": runs}  # fmt: skip
+    print(write_results(args.out, figures))
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--worker"]:  # one run, in its own process (run_side)
+        worker(json.loads(sys.argv[2]))
+    else:
+        main()
