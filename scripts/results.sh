@@ -20,6 +20,9 @@
 #   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
 #             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
 #   profile   benchmarks/profile_iteration.py              -> results/profile_iteration.json (minutes)
+#   learning  benchmarks/learning_ab.py: the update before   -> results/learning_update.json  (an hour)
+#             its speed-up (commit ca5dc7b) and now, and      results/learning_compile.json
+#             eager against algo.compile=true
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
 # results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce and
 # benchmarl keep their runs (or rows) under runs/ and resume after a stop: rerun the same part to
@@ -27,14 +30,14 @@
 # defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
-if [ "$1" = all ]; then set -- env parity train wide algos scaling profile tune compare reproduce benchmarl jaxmarl; fi
+[ "$#" -gt 0 ] || { sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+if [ "$1" = all ]; then set -- env parity train wide algos scaling profile learning tune compare reproduce benchmarl jaxmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
 [ -x "$SL" ] || { echo "results.sh: no .venv here: run bash scripts/test.sh (or scripts/run.sh) first" >&2; exit 2; }
 for part in "$@"; do  # every part known before anything runs
   case "$part" in
-    env|parity|train|wide|algos|scaling|profile|tune|compare|reproduce|benchmarl|jaxmarl) ;;
+    env|parity|train|wide|algos|scaling|profile|learning|tune|compare|reproduce|benchmarl|jaxmarl) ;;
     *) echo "results.sh: unknown part '$part' (see: bash scripts/results.sh)" >&2; exit 2 ;;
   esac
 done
@@ -76,6 +79,9 @@ for part in "$@"; do
       bash benchmarks/jaxmarl/setup.sh
       "$PY" benchmarks/jaxmarl_side_by_side.py --jaxmarl-src "$JAXMARL_SRC" --out results/jaxmarl.json ;;
     profile) "$PY" benchmarks/profile_iteration.py --out results/profile_iteration.json ;;
+    learning)
+      "$PY" benchmarks/learning_ab.py --before ca5dc7b --out results/learning_update.json
+      "$PY" benchmarks/learning_ab.py --set algo.compile=true --out results/learning_compile.json ;;
     benchmarl)
       bash benchmarks/benchmarl/setup.sh
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 --out runs/results/benchmarl.json
