@@ -124,6 +124,7 @@ def main() -> None:
             parser.error(str(error))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="learning_ab-") as tmp:
+        plan: list[tuple[str, Path, list[str]]]  # (side, its library, its extra overrides)
         if args.before:
             before_src = export_src(args.before, Path(tmp))
             plan = [(f"before ({args.before})", before_src, []), ("now", now, [])]
