@@ -39,10 +39,19 @@ HERE = Path(__file__).resolve().parent
 
 def worker(spec: dict[str, Any]) -> None:
     """One run (``spec``: overrides, eval_every, episodes): its curve as one JSON line on stdout,
-    progress on stderr."""
+    progress on stderr. With ``check`` in the spec, only whether this library can run each of
+    ``spec["check"]`` (the overrides of every run of its side): imports and settings."""
     import spreadlab
+    from spreadlab.config import ConfigError, resolve
     from train_throughput import train_to_success  # the sibling script (same folder)
 
+    if "check" in spec:
+        for overrides in spec["check"]:
+            try:
+                resolve({}, overrides)
+            except ConfigError as error:
+                sys.exit(f"{' '.join(overrides)}: {error}")
+        return
     print(f"  library {Path(spreadlab.__file__).parent}", file=sys.stderr, flush=True)
     curve: list[dict[str, float]] = []
     with contextlib.redirect_stdout(sys.stderr):  # the progress lines
@@ -64,21 +73,35 @@ def export_src(commit: str, into: Path) -> Path:
     if done.returncode:
         message = done.stderr.decode(errors="replace").strip().splitlines()
         sys.exit(f"learning_ab.py: --before {commit}: {message[-1] if message else 'git failed'}")
-    with tarfile.open(archive) as tar:
-        tar.extractall(into, filter="data")
+    with tarfile.open(archive) as tar:  # this repository's own files
+        if hasattr(tarfile, "data_filter"):  # Python 3.11.4 on
+            tar.extractall(into, filter="data")
+        else:
+            tar.extractall(into)
     return into / "src"
+
+
+def in_process(src: Path, spec: dict[str, Any], stderr: int | None = None) -> Any:
+    """This script as a worker (``spec``), ``src``'s library first on its path."""
+    path = os.pathsep.join(p for p in (str(src), os.environ.get("PYTHONPATH")) if p)
+    return subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)],
+        env={**os.environ, "PYTHONPATH": path}, stdout=subprocess.PIPE, stderr=stderr,
+        text=True, check=False,
+    )  # fmt: skip
+
+
+def check_side(side: str, src: Path, runs: list[list[str]]) -> None:
+    """Every run of a side can start with its library (found before an hour of runs, not in)."""
+    done = in_process(src, {"check": runs}, stderr=subprocess.PIPE)
+    if done.returncode:
+        lines = done.stderr.strip().splitlines()
+        sys.exit(f"learning_ab.py: {side} cannot run: {lines[-1] if lines else 'it failed'}")
 
 
 def run_side(src: Path, overrides: list[str], eval_every: int, episodes: int) -> dict[str, Any]:
     spec = {"overrides": overrides, "eval_every": eval_every, "episodes": episodes}
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]),
-    }
-    done = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)],
-        env=env, stdout=subprocess.PIPE, text=True, check=False,
-    )  # fmt: skip
+    done = in_process(src, spec)
     if done.returncode:
         sys.exit(f"learning_ab.py: a run failed (exit {done.returncode}): {' '.join(overrides)}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -112,11 +135,10 @@ def main() -> None:
         parser.error(f"--budgets: {len(args.presets)} presets need as many budgets")
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")
-    import spreadlab
     from spreadlab.common.provenance import write_results
     from spreadlab.config import ConfigError, resolve
 
-    now = Path(spreadlab.__file__).resolve().parent.parent
+    now = HERE.parent / "src"  # this checkout's library, whatever the interpreter imports first
     for preset in args.presets:  # every run's settings known before anything trains
         try:
             resolve({}, [f"preset={preset}", *(args.set or [])])
@@ -130,6 +152,11 @@ def main() -> None:
             plan = [(f"before ({args.before})", before_src, []), ("now", now, [])]
         else:
             plan = [("without", now, []), (f"with {' '.join(args.set)}", now, list(args.set))]
+        planned = [[f"preset={preset}", f"seed={seed}", f"train.env_steps={budget}"]
+                   for preset, budget in zip(args.presets, args.budgets, strict=True)
+                   for seed in args.seeds]  # fmt: skip
+        for variant, src, extra in plan:
+            check_side(variant, src, [[*overrides, *extra] for overrides in planned])
         runs: list[dict[str, Any]] = []
         for preset, budget in zip(args.presets, args.budgets, strict=True):
             for seed in args.seeds:

@@ -54,3 +54,9 @@ def test_an_unknown_commit_or_key_is_a_one_line_error(tmp_path):
         assert done.returncode != 0
         assert message in done.stderr and "Traceback" not in done.stderr, done.stderr
     assert not (tmp_path / "ab.json").exists()
+
+
+def test_a_side_whose_library_cannot_run_a_setting_says_so_before_anything_trains():
+    done = learning_ab("--worker", json.dumps({"check": [["preset=fast"], ["preset=no_such"]]}))
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert done.stderr.strip().startswith("preset=no_such: preset: unknown preset")

@@ -281,6 +281,8 @@ def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
     layer = torch.compile(Tanh()) if compiled else Tanh()
     x = torch.linspace(-60, 60, 2001, requires_grad=True)
     y = layer(x)
+    if not compiled:  # the sigmoid's way, not torch.tanh's
+        assert type(y.grad_fn).__name__ == "_SigmoidTanhBackward"
     torch.testing.assert_close(y, torch.tanh(x), atol=3e-7, rtol=0)
     (grad,) = torch.autograd.grad(y.sum(), x)
     torch.testing.assert_close(grad, 1 - torch.tanh(x).detach() ** 2, atol=1e-6, rtol=0)

@@ -602,7 +602,8 @@ class IPPOTrainer:
         torch.manual_seed(seed)  # network initialisation
         self.agent = IPPOAgent(env.config, cfg).to(env.device)
         # fused: each parameter's whole Adam step in one kernel, on the CPU as on CUDA (the
-        # foreach version ran about a dozen small ops per parameter: docs/training.md).
+        # foreach version ran about a dozen small ops per parameter: docs/training.md). A run
+        # resumed from an earlier version's checkpoint keeps its saved foreach setting.
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5, fused=True)
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)

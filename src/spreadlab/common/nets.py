@@ -20,10 +20,11 @@ from spreadlab.envs.spread import SpreadConfig
 
 
 class _SigmoidTanh(torch.autograd.Function):
-    """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about three times as
-    long as ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the
-    same function within 2e-7 in float32. The backward is tanh's own, ``g (1 - y^2)`` from the
-    output."""
+    """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
+    ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
+    function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
+    The backward is tanh's own, ``g (1 - y^2)`` from the output. Not for ``torch.func``
+    transforms (nothing here uses them)."""
 
     @staticmethod
     def forward(ctx: Any, x: Tensor) -> Tensor:
