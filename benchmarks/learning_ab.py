@@ -136,14 +136,8 @@ def main() -> None:
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")
     from spreadlab.common.provenance import write_results
-    from spreadlab.config import ConfigError, resolve
 
     now = HERE.parent / "src"  # this checkout's library, whatever the interpreter imports first
-    for preset in args.presets:  # every run's settings known before anything trains
-        try:
-            resolve({}, [f"preset={preset}", *(args.set or [])])
-        except ConfigError as error:
-            parser.error(str(error))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="learning_ab-") as tmp:
         plan: list[tuple[str, Path, list[str]]]  # (side, its library, its extra overrides)
@@ -152,23 +146,24 @@ def main() -> None:
             plan = [(f"before ({args.before})", before_src, []), ("now", now, [])]
         else:
             plan = [("without", now, []), (f"with {' '.join(args.set)}", now, list(args.set))]
-        planned = [[f"preset={preset}", f"seed={seed}", f"train.env_steps={budget}"]
+        planned = [(preset, seed, budget)
                    for preset, budget in zip(args.presets, args.budgets, strict=True)
                    for seed in args.seeds]  # fmt: skip
-        for variant, src, extra in plan:
-            check_side(variant, src, [[*overrides, *extra] for overrides in planned])
+
+        def settings(preset: str, seed: int, budget: int, extra: list[str]) -> list[str]:
+            return [f"preset={preset}", f"seed={seed}", f"train.env_steps={budget}", *extra]
+
+        for variant, src, extra in plan:  # every run of each side can start, before any trains
+            check_side(variant, src, [settings(*run, extra) for run in planned])
         runs: list[dict[str, Any]] = []
-        for preset, budget in zip(args.presets, args.budgets, strict=True):
-            for seed in args.seeds:
-                for variant, src, extra in plan:
-                    overrides = [f"preset={preset}", f"seed={seed}",
-                                 f"train.env_steps={budget}", *extra]  # fmt: skip
-                    print(f"{preset} preset, seed {seed}, {variant}, {budget:,} env steps",
-                          flush=True)  # fmt: skip
-                    run = run_side(src, overrides, args.eval_every, args.episodes)
-                    runs.append({"preset": preset, "seed": seed, "variant": variant,
-                                 "overrides": overrides, **run,
-                                 "steps_per_s": run["env_steps"] / run["train_s"]})  # fmt: skip
+        for preset, seed, budget in planned:
+            for variant, src, extra in plan:
+                overrides = settings(preset, seed, budget, extra)
+                print(f"{preset} preset, seed {seed}, {variant}, {budget:,} env steps", flush=True)
+                run = run_side(src, overrides, args.eval_every, args.episodes)
+                runs.append({"preset": preset, "seed": seed, "variant": variant,
+                             "overrides": overrides, **run,
+                             "steps_per_s": run["env_steps"] / run["train_s"]})  # fmt: skip
     figures = {"before": args.before, "set": args.set, "eval_every": args.eval_every,
                "episodes": args.episodes, "runs": runs}  # fmt: skip
     print(write_results(args.out, figures))
