@@ -4,7 +4,7 @@
         [--out runs/bench/profile_iteration.json]
 
 Each case (default: the fast and wide presets at N = 3, eager and compiled, and the many
-preset's k-nearest view at N = 12 and 48 in a grown world) builds its trainer, runs one untimed
+preset's k-nearest view at N = 3, 12 and 48 in a grown world) builds its trainer, runs one untimed
 iteration (compilation, allocation), then ``--iterations`` timed ones with a clock on each part:
 in the rollout the observation preparation (sorting, normalisation), the policy's forward pass,
 sampling, the env step, the critic, and the rest (GAE, stacking, the obs statistics); in the
@@ -36,17 +36,14 @@ from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer
 
-OLD_FAST = ["algo.num_envs=256", "algo.epochs=10", "algo.minibatches=4", "algo.hidden=64"]
-"""The fast preset's schedule before its search (the earlier figures were measured on it)."""
+MANY = ["preset=many", "env.scale_world=true", "train.curriculum="]
+"""The many preset (the k-nearest view) in a world grown with N, without its curriculum."""
 CASES = {
     "fast": ["preset=fast"],
     "fast, compiled": ["preset=fast", "algo.compile=true"],
-    "fast (old schedule)": ["preset=fast", *OLD_FAST],
-    "fast (old schedule), compiled": ["preset=fast", *OLD_FAST, "algo.compile=true"],
     "wide": ["preset=wide"],
     "wide, compiled": ["preset=wide", "algo.compile=true"],
-    "many-n12": ["preset=many", "env.n_agents=12", "env.scale_world=true", "train.curriculum="],
-    "many-n48": ["preset=many", "env.n_agents=48", "env.scale_world=true", "train.curriculum="],
+    **{f"many-n{n}": [*MANY, f"env.n_agents={n}"] for n in (3, 12, 48)},
 }
 ROLLOUT = ("prepare obs", "policy forward", "sample", "env step", "critic", "rollout rest")
 UPDATE = ("forward + loss", "grad clip", "optimizer step", "update rest")
