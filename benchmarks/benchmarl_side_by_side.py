@@ -11,9 +11,10 @@ env steps and seeds:
   ``SpreadEnv`` through TorchRL);
 * the same two on BenchMARL's own VMAS simple_spread (3 agents, 25-step episodes here, where
   BenchMARL's task file says 100, so that episodes and success mean what they mean on mpe2);
-* spreadlab's own IPPO (the fast preset) and MAPPO.
+* spreadlab's own IPPO and MAPPO.
 
-Every run has the schedule of spreadlab's fast preset, read from its config (envs x rollout steps
+Every run has the schedule of spreadlab's fast preset (MAPPO's own defaults, chosen by its search,
+differ: its runs here are given the fast preset's), read from its config (envs x rollout steps
 per batch, epochs, minibatches, lr, gamma, GAE lambda, clip, entropy, a 2 x 64 tanh MLP), and
 discrete actions. BenchMARL keeps its own losses, networks and the rest of its defaults.
 Frames/s is joint env steps per second of training (collection and updates; no evaluation runs
@@ -180,8 +181,21 @@ def run_benchmarl(
             **score(act, seed, episodes)}  # fmt: skip
 
 
-def run_spreadlab(algo: str, seed: int, env_steps: int, episodes: int) -> dict[str, Any]:
-    cfg = resolve({}, [f"algo.name={algo}", f"train.env_steps={env_steps}", f"seed={seed}"])
+def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
+    """``schedule`` as spreadlab settings, so that a learner whose defaults differ from the fast
+    preset's (MAPPO's, chosen by its search) trains on the schedule BenchMARL's runs get."""
+    keys = ("num_envs", "rollout_steps", "epochs", "minibatches", "lr", "gamma", "gae_lambda",
+            "clip", "entropy_coef", "activation")  # fmt: skip
+    hidden = schedule["hidden"]
+    return [*(f"algo.{k}={schedule[k]}" for k in keys), f"algo.hidden={hidden[0]}",
+            f"algo.layers={len(hidden)}"]  # fmt: skip
+
+
+def run_spreadlab(
+    algo: str, seed: int, env_steps: int, episodes: int, schedule: dict[str, Any]
+) -> dict[str, Any]:
+    settings = [f"algo.name={algo}", *schedule_overrides(schedule)]
+    cfg = resolve({}, [*settings, f"train.env_steps={env_steps}", f"seed={seed}"])
     trainer = build_trainer(cfg)
     seconds = 0.0
     while trainer.iteration < trainer.iterations:
@@ -239,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
                 row = run_benchmarl(algo, env, seed, args.env_steps, args.episodes, schedule,
                                     folder)  # fmt: skip
             else:
-                row = run_spreadlab(algo, seed, args.env_steps, args.episodes)
+                row = run_spreadlab(algo, seed, args.env_steps, args.episodes, schedule)
             row = {"run": name, "system": system, "algo": algo, "env": env, "seed": seed, **row,
                    "env_steps_per_s": row["env_steps"] / row["train_seconds"]}  # fmt: skip
             rows.append(row)

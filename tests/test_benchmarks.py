@@ -71,3 +71,29 @@ def test_the_stage_curve_splits_the_training_evaluations_where_n_changes():
         {"n_agents": 12, "first_steps": 400, "last_steps": 600, "evaluations": 3,
          "first": 0.45, "best": 0.48, "last": 0.4},
     ]  # fmt: skip
+
+
+def load_benchmarl_bench():
+    import importlib.util
+
+    path = SCRIPT.parent / "benchmarl_side_by_side.py"
+    spec = importlib.util.spec_from_file_location("benchmarl_bench", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_benchmarl_s_spreadlab_runs_train_on_the_schedule_benchmarl_s_runs_get():
+    from spreadlab.config import resolve
+
+    bench = load_benchmarl_bench()
+    schedule = bench.fast_schedule()
+    settings = bench.schedule_overrides(schedule)
+    assert resolve({}, ["algo.name=ippo", *settings]).algo == resolve({}, ["preset=fast"]).algo
+    mappo = resolve({}, ["algo.name=mappo", *settings]).algo
+    assert mappo != resolve({}, ["algo.name=mappo"]).algo  # its searched defaults differ
+    assert {k: getattr(mappo, k) for k in ("num_envs", "epochs", "minibatches", "clip", "lr")} == {
+        k: schedule[k] for k in ("num_envs", "epochs", "minibatches", "clip", "lr")
+    }
+    assert [mappo.hidden] * mappo.layers == schedule["hidden"]
