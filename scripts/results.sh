@@ -84,7 +84,7 @@ for part in "$@"; do
       "$PY" benchmarks/learning_ab.py --set algo.compile=true --out results/learning_compile.json ;;
     benchmarl)
       bash benchmarks/benchmarl/setup.sh
-      .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 --out runs/results/benchmarl.json
+      .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 1 2 --out runs/results/benchmarl.json
       cp runs/results/benchmarl.json results/benchmarl.json ;;
   esac
 done
