@@ -11,7 +11,8 @@ env steps and seeds:
   ``SpreadEnv`` through TorchRL);
 * the same two on BenchMARL's own VMAS simple_spread (3 agents, 25-step episodes here, where
   BenchMARL's task file says 100, so that episodes and success mean what they mean on mpe2);
-* spreadlab's own IPPO and MAPPO.
+* spreadlab's own IPPO and MAPPO, and its IPPO with the entities in index order (as BenchMARL's
+  networks see them).
 
 Every run has the schedule of spreadlab's fast preset (MAPPO's own defaults, chosen by its search,
 differ: its runs here are given the fast preset's), read from its config (envs x rollout steps
@@ -52,7 +53,12 @@ RUNS = {
     "benchmarl-ippo-vmas": ("benchmarl", "ippo", "vmas"),
     "spreadlab-ippo": ("spreadlab", "ippo", "spreadlab"),
     "spreadlab-mappo": ("spreadlab", "mappo", "spreadlab"),
+    "spreadlab-ippo-index-order": ("spreadlab", "ippo", "spreadlab"),
 }
+SETTINGS = {"spreadlab-ippo-index-order": ["algo.sort_entities=false"]}
+"""spreadlab's runs with more than the schedule: IPPO seeing the entities in index order, as
+BenchMARL's networks do (spreadlab's sort them nearest first by default)."""
+LABELS = {"spreadlab-ippo-index-order": "ippo, entities in index order"}
 
 
 def fast_schedule() -> dict[str, Any]:
@@ -192,9 +198,10 @@ def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
 
 
 def run_spreadlab(
-    algo: str, seed: int, env_steps: int, episodes: int, schedule: dict[str, Any]
-) -> dict[str, Any]:
-    settings = [f"algo.name={algo}", *schedule_overrides(schedule)]
+    algo: str, seed: int, env_steps: int, episodes: int, schedule: dict[str, Any],
+    extra: list[str] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    settings = [f"algo.name={algo}", *schedule_overrides(schedule), *(extra or [])]
     cfg = resolve({}, [*settings, f"train.env_steps={env_steps}", f"seed={seed}"])
     trainer = build_trainer(cfg)
     seconds = 0.0
@@ -253,8 +260,10 @@ def main(argv: list[str] | None = None) -> int:
                 row = run_benchmarl(algo, env, seed, args.env_steps, args.episodes, schedule,
                                     folder)  # fmt: skip
             else:
-                row = run_spreadlab(algo, seed, args.env_steps, args.episodes, schedule)
-            row = {"run": name, "system": system, "algo": algo, "env": env, "seed": seed, **row,
+                row = run_spreadlab(algo, seed, args.env_steps, args.episodes, schedule,
+                                    SETTINGS.get(name))  # fmt: skip
+            label = LABELS.get(name, algo)
+            row = {"run": name, "system": system, "algo": label, "env": env, "seed": seed, **row,
                    "env_steps_per_s": row["env_steps"] / row["train_seconds"]}  # fmt: skip
             rows.append(row)
             print(f"[{name} seed {seed}] {row['env_steps']:,} steps in "
