@@ -266,7 +266,8 @@ def test_the_benchmarl_table_averages_each_run_over_its_seeds(tmp_path):
     rows = [row("b", "benchmarl", "vmas", 0, 4.0, 0.2), row("s", "spreadlab", "spreadlab", 0,
             1.0, 0.5), row("b", "benchmarl", "vmas", 1, 2.0, 0.4)]  # fmt: skip
     assert body_of(tmp_path, "benchmarl", {"rows": rows})[2:] == [
-        "| benchmarl | mappo | vmas | 2 | 6,400 | 3 | 2,400 | 0.300 | 0.400 | -20.0 |",
+        "| benchmarl | mappo | vmas | 2 | 6,400 | 3 | 2,400 | 0.300 ± 0.141 | 0.400 ± 0.141 "
+        "| -20.0 |",
         "| spreadlab | mappo | spreadlab | 1 | 6,400 | 1 | 6,400 | 0.500 | 0.600 | -20.0 |",
     ]
 

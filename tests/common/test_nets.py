@@ -91,6 +91,17 @@ def test_gradient_clipping_returns_the_norm_before_clipping_and_none_never_clips
     assert weight.grad.norm().item() == pytest.approx(1.0, rel=1e-5)
 
 
+def test_no_limit_leaves_every_gradient_as_it_is_even_an_infinite_one():
+    weight, bias, unused = (torch.nn.Parameter(torch.zeros(2)) for _ in range(3))
+    weight.grad = torch.tensor([3.0, 4.0])
+    bias.grad = torch.tensor([math.inf, 1.0])
+    norm = clip_grad_norm(iter([weight, bias, unused]), None)  # a generator, as .parameters() is
+    assert math.isinf(norm.item())
+    # Not scaled: an infinite limit would have multiplied each by inf / inf = NaN.
+    assert weight.grad.tolist() == [3.0, 4.0] and bias.grad.tolist() == [math.inf, 1.0]
+    assert clip_grad_norm([unused], None).item() == 0.0
+
+
 def test_all_finite_finds_one_bad_value_in_any_tensor():
     good = [torch.zeros(3), torch.ones(2, 2)]
     assert all_finite(good) and all_finite([])

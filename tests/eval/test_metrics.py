@@ -102,6 +102,10 @@ def test_episode_metrics_by_hand():
     assert s["entropy"] == pytest.approx(math.log(5)) and s["top1_prob"] == pytest.approx(0.2)
     assert m.action_hist.tolist() == [[1, 0, 1, 0, 1], [0, 1, 1, 0, 1]]
     assert m.visitation.sum() == 6
+    # A greedy policy's zeros add nothing (0 log 0 = 0), not NaN: half the steps certain.
+    probs[:, 0] = [1.0, 0.0, 0.0, 0.0, 0.0]
+    certain = compute_metrics(episodes_from(positions, rewards, actions, probs, landmarks))
+    assert certain.summary()["entropy"] == pytest.approx(math.log(5) / 2)
     # Agent 1 ends 0.4 from landmark 1, nearest to it, nobody shares: indecision.
     assert m.failure.tolist() == ["indecision"] and s["failure/indecision"] == 1.0
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -398,7 +399,8 @@ def algos_success(data: dict[str, Any]) -> list[str]:
 
 def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
     """``benchmarks/benchmarl_side_by_side.py``: per run (system, algorithm, env), the mean over
-    its seeds of training env steps/s and of the greedy success, coverage and agent return."""
+    its seeds of training env steps/s and of the greedy success, coverage and agent return
+    (success and coverage with their sample std where there are two seeds or more)."""
     lines = [
         "| system | algo | env | seeds | env steps | training s | env steps/s | success | "
         "coverage | agent return |",
@@ -411,12 +413,17 @@ def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
         first = rows[0]
 
         def mean(key: str, rows: list[dict[str, Any]] = rows) -> float:
-            return sum(r[key] for r in rows) / len(rows)
+            return statistics.fmean(r[key] for r in rows)
+
+        def spread(key: str, rows: list[dict[str, Any]] = rows) -> str:
+            values = [r[key] for r in rows]
+            std = f" ± {statistics.stdev(values):.3f}" if len(values) > 1 else ""
+            return f"{statistics.fmean(values):.3f}{std}"
 
         lines.append(
             f"| {first['system']} | {first['algo']} | {first['env']} | {len(rows)} | "
             f"{first['env_steps']:,} | {mean('train_seconds'):,.0f} | "
-            f"{mean('env_steps_per_s'):,.0f} | {mean('success'):.3f} | {mean('coverage'):.3f} | "
+            f"{mean('env_steps_per_s'):,.0f} | {spread('success')} | {spread('coverage')} | "
             f"{mean('agent_return'):.1f} |"
         )
     return lines

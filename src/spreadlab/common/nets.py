@@ -168,7 +168,7 @@ class RunningNorm(nn.Module):
         """Merge a batch ``[..., size]`` into the statistics."""
         flat = x.reshape(-1, x.shape[-1]).to(torch.float64)
         n = float(flat.shape[0])
-        batch_mean, batch_var = flat.mean(0), flat.var(0, unbiased=False)
+        batch_var, batch_mean = torch.var_mean(flat, 0, correction=0)
         total = self.count + n
         delta = batch_mean - self.mean
         self.mean += delta * n / total
@@ -324,6 +324,10 @@ def all_finite(parameters: Iterable[Tensor]) -> bool:
 
 def clip_grad_norm(parameters: Iterable[Tensor], max_norm: float | None) -> Tensor:
     """Clip the gradients' joint norm to ``max_norm`` (None: no clipping) and return the norm
-    before clipping, which is measured either way (the algorithms log it)."""
-    limit = max_norm if max_norm is not None else math.inf
-    return nn.utils.clip_grad_norm_(parameters, limit, foreach=True)
+    before clipping, which is measured either way (the algorithms log it). Without a limit the
+    gradients are left alone (``clip_grad_norm_`` with an infinite one would still scale every
+    gradient by 1, and by NaN where the norm is infinite)."""
+    if max_norm is None:
+        grads = [p.grad for p in parameters if p.grad is not None]
+        return nn.utils.get_total_norm(grads, foreach=True)
+    return nn.utils.clip_grad_norm_(parameters, max_norm, foreach=True)

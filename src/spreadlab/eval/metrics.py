@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import special
 from scipy.optimize import linear_sum_assignment
 
 from spreadlab.envs.config import AGENT_SIZE, N_ACTIONS
@@ -241,8 +242,7 @@ def compute_metrics(
 
     entropy = top1 = None
     if episodes.probs is not None:
-        p = np.clip(episodes.probs, 1e-12, 1.0)
-        entropy = -(episodes.probs * np.log(p)).sum(axis=-1).mean(axis=(1, 2))
+        entropy = special.entr(episodes.probs).sum(axis=-1).mean(axis=(1, 2))
         top1 = episodes.probs.max(axis=-1).mean(axis=(1, 2))
 
     action_hist = np.zeros((n, N_ACTIONS), dtype=np.int64)
