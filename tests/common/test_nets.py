@@ -95,7 +95,7 @@ def test_no_limit_leaves_every_gradient_as_it_is_even_an_infinite_one():
     weight, bias, unused = (torch.nn.Parameter(torch.zeros(2)) for _ in range(3))
     weight.grad = torch.tensor([3.0, 4.0])
     bias.grad = torch.tensor([math.inf, 1.0])
-    norm = clip_grad_norm(iter([weight, bias, unused]), None)  # a generator, as .parameters() is
+    norm = clip_grad_norm((p for p in (weight, bias, unused)), None)  # as .parameters()
     assert math.isinf(norm.item())
     # Not scaled: an infinite limit would have multiplied each by inf / inf = NaN.
     assert weight.grad.tolist() == [3.0, 4.0] and bias.grad.tolist() == [math.inf, 1.0]
