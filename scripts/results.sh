@@ -15,7 +15,7 @@
 #             (IPPO's: results/search_ippo_seed100.json, docs/algorithms.md says why)
 #   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
-#   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (hours)
+#   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (an hour)
 #             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
 #   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
 #             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
