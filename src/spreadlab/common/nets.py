@@ -168,7 +168,7 @@ class RunningNorm(nn.Module):
         """Merge a batch ``[..., size]`` into the statistics."""
         flat = x.reshape(-1, x.shape[-1]).to(torch.float64)
         n = float(flat.shape[0])
-        batch_var, batch_mean = torch.var_mean(flat, 0, correction=0)
+        batch_mean, batch_var = flat.mean(0), flat.var(0, unbiased=False)
         total = self.count + n
         delta = batch_mean - self.mean
         self.mean += delta * n / total
