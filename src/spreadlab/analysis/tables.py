@@ -416,9 +416,8 @@ def benchmarl_side_by_side(data: dict[str, Any]) -> list[str]:
             return statistics.fmean(r[key] for r in rows)
 
         def spread(key: str, rows: list[dict[str, Any]] = rows) -> str:
-            values = [r[key] for r in rows]
-            std = f" ± {statistics.stdev(values):.3f}" if len(values) > 1 else ""
-            return f"{statistics.fmean(values):.3f}{std}"
+            std = f" ± {statistics.stdev(r[key] for r in rows):.3f}" if len(rows) > 1 else ""
+            return f"{mean(key, rows):.3f}{std}"
 
         lines.append(
             f"| {first['system']} | {first['algo']} | {first['env']} | {len(rows)} | "
