@@ -16,8 +16,9 @@ trains the same number of updates (as many as spreadlab's preset fits in ``--sec
 compiling: JaxMARL's train function compiled ahead of time, spreadlab's first update
 (torch.compile, buffers) run before the clock starts. Each figure is joint env steps per second
 of training (rollouts and updates, no evaluation). spreadlab runs its preset as it is (a critic
-per agent on the joint view), compiled (``algo.compile=true``), and compiled with JaxMARL's
-networks (2 x 64 tanh, the critic on the agent's own observation).
+per agent on the joint view; compiled, as ``algo.compile=auto`` compiles a run this long),
+eager (``algo.compile=false``), and with JaxMARL's networks (2 x 64 tanh, the critic on the
+agent's own observation).
 Nothing else should run beside it: the figures are wall-clock. Prints each row as it is measured
 and writes the results file ``--out`` (with the command, commit, date, machine and the JaxMARL
 checkout's commit), which the docs' ``jaxmarl`` table renders.
@@ -49,15 +50,15 @@ at run time)."""
 
 JAXMARL_NETS = [
     "algo.centralized_critic=false", "algo.critic_heads=false", "algo.hidden=64",
-    "algo.layers=2", "algo.activation=tanh", "algo.compile=true",
+    "algo.layers=2", "algo.activation=tanh",
 ]  # fmt: skip
 """JaxMARL's IPPO-FF networks: an actor and a critic of 2 x 64 tanh, the critic on the agent's own
 observation."""
 VARIANTS = [
-    ("algo.compile=true", ["algo.compile=true"]),
-    ("JaxMARL's networks (2 x 64, critic on own obs), compiled", JAXMARL_NETS),
+    ("eager (algo.compile=false)", ["algo.compile=false"]),
+    ("JaxMARL's networks (2 x 64, critic on own obs)", JAXMARL_NETS),
 ]
-"""spreadlab's other rows of each schedule: compiled, and compiled with JaxMARL's networks."""
+"""spreadlab's other rows of each schedule: eager, and with JaxMARL's networks."""
 
 
 def preset_schedule(preset: str) -> dict[str, Any]:

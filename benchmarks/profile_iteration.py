@@ -3,16 +3,17 @@
     python benchmarks/profile_iteration.py [--case NAME=OVERRIDES ...] [--iterations 5]
         [--out runs/bench/profile_iteration.json]
 
-Each case (default: the fast and wide presets at N = 3, eager and compiled, and the many
-preset's k-nearest view at N = 3, 12 and 48 in a grown world) builds its trainer, runs one untimed
-iteration (compilation, allocation), then ``--iterations`` timed ones with a clock on each part:
-in the rollout the observation preparation (sorting, normalisation), the policy's forward pass,
-sampling, the env step, the critic, and the rest (GAE, stacking, the obs statistics); in the
-update the forward pass and loss, the gradient clip, the optimizer step, and the rest (the
-backward pass, the minibatch gathers, the stats read back). A part's time excludes the parts it
-calls (the update's forward pass calls the policy; that time is the forward's; with
-``algo.compile=true`` the compiled policy pass is the policy's forward, observation preparation
-included). On CUDA every clock waits for the device. Each case runs in a process of its own.
+Each case (default: the fast and wide presets at N = 3 as they run, compiled, and eager
+(``algo.compile=false``), and the many preset's k-nearest view at N = 3, 12 and 48 in a grown
+world) builds its trainer, runs one untimed iteration (compilation, allocation), then
+``--iterations`` timed ones with a clock on each part: in the rollout the observation
+preparation (sorting, normalisation), the policy's forward pass, sampling, the env step, the
+critic, and the rest (GAE, stacking, the obs statistics); in the update, eager, the forward pass
+and loss, the gradient clip, the optimizer step, and the rest (the backward pass, the minibatch
+gathers, the stats read back), or, compiled, the compiled step (all four in one graph) and the
+rest. A part's time excludes the parts it calls (the update's forward pass calls the policy;
+that time is the forward's; compiled, the policy pass is the policy's forward, observation
+preparation included). On CUDA every clock waits for the device. Each case runs in a process of its own.
 Prints a table per case (ms per iteration, share of it, env steps/s of the timed iterations) and
 writes the results file ``--out``. Nothing else should run beside it.
 """
@@ -40,13 +41,13 @@ MANY = ["preset=many", "env.scale_world=true", "train.curriculum="]
 """The many preset (the k-nearest view) in a world grown with N, without its curriculum."""
 CASES = {
     "fast": ["preset=fast"],
-    "fast, compiled": ["preset=fast", "algo.compile=true"],
+    "fast, eager": ["preset=fast", "algo.compile=false"],
     "wide": ["preset=wide"],
-    "wide, compiled": ["preset=wide", "algo.compile=true"],
+    "wide, eager": ["preset=wide", "algo.compile=false"],
     **{f"many-n{n}": [*MANY, f"env.n_agents={n}"] for n in (3, 12, 48)},
 }
 ROLLOUT = ("prepare obs", "policy forward", "sample", "env step", "critic", "rollout rest")
-UPDATE = ("forward + loss", "grad clip", "optimizer step", "update rest")
+UPDATE = ("forward + loss", "grad clip", "optimizer step", "compiled step", "update rest")
 
 
 class Clock:
@@ -96,10 +97,11 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         (ippo, "clip_grad_norm", "grad clip"), (ippo, "collect", "rollout rest"),
         (ippo, "ppo_update", "update rest"),
     ]  # fmt: skip
-    compiled = getattr(cfg.algo, "compile", False)
+    compiled = getattr(trainer, "compiled", getattr(cfg.algo, "compile", False) is True)
     if compiled:  # compiled code calls the agent: clock the compiled calls instead
         patches = [p for p in patches if p[0] is not agent]
-        patches += [(trainer, "loss_fn", "forward + loss")]
+        patches += [(trainer, "loss_fn", "forward + loss"), (trainer, "compiled_step",
+                                                              "compiled step")]  # fmt: skip
     patches = [p for p in patches if hasattr(p[0], p[1])]  # (an older trainer has fewer parts)
     saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in patches]
     for owner, attr, name in patches:

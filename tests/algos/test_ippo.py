@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from spreadlab.algos.ippo import (
+    COMPILE_ITERATIONS,
     IPPOAgent,
     IPPOConfig,
     IPPOTrainer,
@@ -17,6 +18,7 @@ from spreadlab.algos.ippo import (
     difference_rewards,
     ppo_loss,
     sample,
+    sample_weights,
 )
 from spreadlab.config import resolve
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
@@ -247,9 +249,10 @@ def test_the_rollout_values_are_the_critic_of_each_state_and_of_each_final_one(c
 
 
 def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
-    """algo.compile: the rollout's policy pass and the loss compiled (tanh written through
-    sigmoid there) give the eager trainer's updates to float rounding, and a schedule that moves
-    the entropy weight every iteration compiles nothing more after the first iteration."""
+    """algo.compile: the rollout's passes and each minibatch's whole step compiled (tanh written
+    through sigmoid, the entities ordered by comparisons, Adam's functional form) give the eager
+    trainer's weights and Adam state to float rounding, and schedules that move the lr and the
+    entropy weight every iteration compile nothing more after the first iteration."""
     import torch._dynamo
 
     env_cfg = SpreadConfig(n_agents=3)
@@ -265,11 +268,83 @@ def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
         for _ in range(2):
             rows += [eager.iterate(), fast.iterate()]
     assert fast.iteration == 3 and rows[-1]["train/entropy_coef"] != rows[1]["train/entropy_coef"]
+    assert rows[-1]["train/lr"] != rows[1]["train/lr"]
+    assert fast.compiled and fast.compiled_step is not None and not eager.compiled
     for (name, a), b in zip(
         eager.agent.state_dict().items(), fast.agent.state_dict().values(), strict=True
     ):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4, msg=name)
-    assert rows[-2]["loss/policy"] == pytest.approx(rows[-1]["loss/policy"], abs=1e-4)
+    for p, q in zip(eager.agent.parameters(), fast.agent.parameters(), strict=True):
+        mine, theirs = eager.optimizer.state[p], fast.optimizer.state[q]
+        assert float(mine["step"]) == float(theirs["step"]) == 3 * 2 * 2  # epochs x minibatches
+        for key in ("exp_avg", "exp_avg_sq"):
+            torch.testing.assert_close(theirs[key], mine[key], atol=1e-6, rtol=1e-3)
+    for key in ("loss/policy", "loss/value", "loss/grad_norm"):
+        assert rows[-2][key] == pytest.approx(rows[-1][key], abs=1e-4, rel=1e-3), key
+    # The compiled trainer's checkpoint resumes eagerly, and the other way round, to rounding.
+    again = IPPOTrainer(SpreadEnv(env_cfg, num_envs=16, seed=0, check_actions=False),
+                        base, env_steps=16 * 25 * 4, seed=0)  # fmt: skip
+    again.load_state_dict(copy.deepcopy(fast.state_dict()))
+    fast.load_state_dict(copy.deepcopy(eager.state_dict()))
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        again.iterate(), fast.iterate(), eager.iterate()
+    for p, q, r in zip(eager.agent.parameters(), fast.agent.parameters(),
+                       again.agent.parameters(), strict=True):  # fmt: skip
+        torch.testing.assert_close(q, p, atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(r, p, atol=1e-5, rtol=1e-4)
+
+
+def test_compile_auto_compiles_long_runs_on_the_cpu_only():
+    env = SpreadEnv(SpreadConfig(n_agents=3), num_envs=8, seed=0, check_actions=False)
+    cfg = IPPOConfig(num_envs=8)
+    per_iteration = 8 * cfg.rollout_steps
+    short = IPPOTrainer(env, cfg, env_steps=per_iteration * (COMPILE_ITERATIONS - 1), seed=0)
+    long = IPPOTrainer(env, cfg, env_steps=per_iteration * COMPILE_ITERATIONS, seed=0)
+    never = IPPOTrainer(env, dataclasses.replace(cfg, compile=False), 10**12, seed=0)
+    always = IPPOTrainer(env, dataclasses.replace(cfg, compile=True), per_iteration, seed=0)
+    assert cfg.compile == "auto"
+    assert (short.compiled, long.compiled, never.compiled, always.compiled) == (
+        False, True, False, True,
+    )  # fmt: skip
+    assert short.compiled_step is None and long.compiled_step is not None
+
+
+def test_where_torch_cannot_compile_the_trainer_warns_and_runs_eagerly(monkeypatch, caplog):
+    """A compiler that fails on the first call (no C++ toolchain, ...): one warning per
+    compiled part, and the run is the eager run, bit for bit."""
+
+    def broken(fn, **_):
+        def call(*args, **kwargs):
+            raise RuntimeError("no working C++ compiler found\n(details)")
+
+        return call
+
+    def trainer(compile: bool) -> IPPOTrainer:
+        env = SpreadEnv(SpreadConfig(n_agents=3), num_envs=8, seed=0, check_actions=False)
+        cfg = IPPOConfig(num_envs=8, epochs=2, minibatches=2, compile=compile)
+        return IPPOTrainer(env, cfg, env_steps=8 * 25 * 2, seed=0)
+
+    eager = trainer(False)
+    monkeypatch.setattr(torch, "compile", broken)
+    failing = trainer(True)
+    with caplog.at_level("WARNING"):
+        for _ in range(2):
+            assert eager.iterate()["loss/policy"] == failing.iterate()["loss/policy"]
+    warnings = [r.getMessage() for r in caplog.records if "torch.compile failed" in r.getMessage()]
+    assert len(warnings) == 3, warnings  # the policy pass, the value pass, the update
+    assert all("no working C++ compiler found)" in w and "(details)" not in w for w in warnings)
+    for p, q in zip(eager.agent.parameters(), failing.agent.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_the_rollout_samples_from_its_log_probabilities_as_sample_does_from_logits():
+    """sample_weights(exp(log_softmax)) draws sample(logits)'s actions for the same generator
+    (the weights differ from softmax's by rounding only)."""
+    torch.manual_seed(0)
+    logits = torch.randn(20_000, 3, 5) * 3
+    drawn = sample(logits, torch.Generator().manual_seed(7))
+    again = sample_weights(torch.log_softmax(logits, -1).exp(), torch.Generator().manual_seed(7))
+    assert (drawn == again).float().mean() > 0.9999
 
 
 @pytest.mark.parametrize("compiled", [False, True])

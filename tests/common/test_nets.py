@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
 import torch
+from torch import nn
 
 from spreadlab.common.nets import (
     EntityOrder,
     GroupedLinear,
     GroupedMLP,
+    RunningNorm,
     agent_groups,
     all_finite,
     clip_grad_norm,
+    column_major,
     entity_order,
+    nearest_first,
+    state_like_parameters,
 )
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
@@ -148,3 +154,74 @@ def test_entity_order_moves_whole_slots():
     assert out[:4].tolist() == [9.0, 8.0, 7.0, 6.0]
     assert out[4:10].tolist() == [0.0, 1.0, -2.0, 0.0, 3.0, 0.0]
     assert out[10:14].tolist() == [0.5, 0.5, 0.0, -5.0] and out[14:].abs().sum() == 0
+
+
+@pytest.mark.parametrize(("groups", "ids", "shape"), [(1, 3, (5, 3, 4)), (3, 0, (5, 3, 4)),
+                                                      (2, 0, (5, 4))])  # fmt: skip
+def test_column_major_keeps_the_values_and_the_function(groups, ids, shape):
+    """The weights laid out [out, in] in memory: the same values and shapes, the same outputs
+    and gradients to float rounding, and the gradients laid out as the weights."""
+    torch.manual_seed(0)
+    rows = GroupedMLP(groups, 4, 5, hidden=16, layers=2, agent_ids=ids)
+    cols = copy.deepcopy(rows)
+    assert column_major(cols) is cols
+    for a, b in zip(rows.parameters(), cols.parameters(), strict=True):
+        assert torch.equal(a, b)
+    weights = [m.weight for m in cols.modules() if isinstance(m, GroupedLinear)]
+    assert all(w.transpose(1, 2).is_contiguous() and not w.is_contiguous() for w in weights)
+    x = torch.randn(*shape)
+    torch.testing.assert_close(cols(x), rows(x))
+    rows(x).square().sum().backward()
+    cols(x).square().sum().backward()
+    for a, b in zip(rows.parameters(), cols.parameters(), strict=True):
+        assert a.grad is not None and b.grad is not None
+        torch.testing.assert_close(b.grad, a.grad)
+        assert b.grad.stride() == b.stride()
+
+
+def test_optimizer_state_is_laid_out_as_its_parameters_after_a_load():
+    """A row-major checkpoint's Adam state loaded for column-major weights: fused Adam would
+    mix up its elements; laid out as the parameters, the step is the row-major one."""
+    torch.manual_seed(0)
+    value, grad = torch.randn(64, 5), torch.randn(64, 5)
+    rows = nn.Parameter(value.clone())
+    cols = nn.Parameter(value.t().contiguous().t())
+    saved = torch.optim.Adam([rows], lr=0.1, fused=True)
+    rows.grad = grad.clone()
+    saved.step()
+    with torch.no_grad():
+        cols.copy_(rows)
+    loaded = torch.optim.Adam([cols], lr=0.1, fused=True)
+    loaded.load_state_dict(copy.deepcopy(saved.state_dict()))  # as from a checkpoint
+    assert loaded.state[cols]["exp_avg"].stride() != cols.stride()  # as the checkpoint had it
+    state_like_parameters(loaded)
+    assert all(loaded.state[cols][k].stride() == cols.stride() for k in ("exp_avg", "exp_avg_sq"))
+    rows.grad, cols.grad = grad.clone(), grad.t().contiguous().t()
+    saved.step()
+    loaded.step()
+    torch.testing.assert_close(cols, rows)
+
+
+@pytest.mark.parametrize("shape", [(4096, 3, 3), (64, 3, 2), (50, 7)])
+def test_nearest_first_compiled_is_the_stable_argsort(shape):
+    """The compiled order from comparisons is argsort's, ties in listed order included."""
+    torch.manual_seed(0)
+    compiled = torch.compile(nearest_first, dynamic=False)
+    spread = torch.rand(shape)
+    spread[..., 0] = spread[..., -1]  # a tie in every row
+    for dist in (spread, torch.randint(0, 3, shape).float()):  # many ties
+        assert torch.equal(compiled(dist), dist.argsort(dim=-1, stable=True))
+    assert torch.equal(nearest_first(spread), spread.argsort(dim=-1, stable=True))
+
+
+def test_float32_moments_are_the_float64_statistics_to_float32_rounding():
+    torch.manual_seed(0)
+    exact, fast = RunningNorm(3), RunningNorm(3, float32_moments=True)
+    for scale in (1.0, 100.0):  # two batches merged
+        batch = torch.randn(2000, 7, 3) * scale + torch.tensor([5.0, -3.0, 1e3])
+        exact.update(batch)
+        fast.update(batch)
+    assert fast.count == exact.count
+    torch.testing.assert_close(fast.mean, exact.mean, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(fast.var, exact.var, rtol=1e-6, atol=0)
+    assert fast.mean.dtype == fast.var.dtype == torch.float64

@@ -10,15 +10,18 @@ Shapes: E envs, N agents, D observation size, S = N * D global state, T rollout 
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from functools import partial
+from typing import Any, ClassVar, Literal
 
 import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
+from torch.optim.adam import adam
 
 from spreadlab.common import validation as check
 from spreadlab.common.entities import (
@@ -28,6 +31,7 @@ from spreadlab.common.entities import (
     EntityLayout,
     EntityNorm,
 )
+from spreadlab.common.errors import first_line
 from spreadlab.common.nets import (
     GroupedMLP,
     ObservationInput,
@@ -36,13 +40,17 @@ from spreadlab.common.nets import (
     agent_groups,
     all_finite,
     clip_grad_norm,
+    column_major,
     entity_order,
     load_parts,
+    state_like_parameters,
 )
 from spreadlab.common.returns import discounted_returns, episode_rows, gae
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 from spreadlab.roles import Role
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -152,11 +160,13 @@ class IPPOConfig:
     """Gradient-norm clip; None for no clipping."""
     clip_per_network: bool = True
     """Clip the actor's and the critic's gradients separately instead of their joint norm."""
-    compile: bool = False
-    """torch.compile the update's loss (forward and backward) and the rollout's policy and value
-    passes (the first iteration then compiles, tens of seconds, cached for later runs); the same
-    function, fused into fewer passes over memory. Faster on some schedules, not all (the
-    compiled backward can be slower: docs/training.md, Throughput)."""
+    compile: bool | Literal["auto"] = "auto"
+    """torch.compile each minibatch's whole step (forward, backward, gradient clip and Adam in
+    one graph) and the rollout's policy and value passes: the same function to float rounding,
+    with fewer passes over memory and no dispatch per operation (1.2-1.5x the env steps/s of
+    the fast and wide presets here: docs/training.md, Throughput). The first iteration compiles
+    (tens of seconds, cached for later runs); where torch cannot compile, a warning and eager.
+    auto: on the CPU, for runs of at least ``COMPILE_ITERATIONS`` iterations."""
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
@@ -236,7 +246,8 @@ class IPPOAgent(ObservationInput, nn.Module):
             self.critic = GroupedMLP(
                 groups, critic_in, 1, cfg.hidden, cfg.layers, cfg.activation, agent_ids=ids
             )
-        self.obs_norm = RunningNorm(d) if cfg.normalize_obs else None
+        column_major(self)
+        self.obs_norm = RunningNorm(d, float32_moments=True) if cfg.normalize_obs else None
         self.order = entity_order(env_cfg, cfg.sort_entities)
         self.obs_dim = d
         self.n_free = mlp_is_n_free(env_cfg, cfg)
@@ -314,8 +325,15 @@ def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
     distribution at one uniform draw per agent (a third of ``torch.multinomial``'s time here).
     The draw is scaled by the total so float rounding of the sum never favours the last action,
     and ``<=`` never picks an action of probability 0."""
-    cdf = torch.softmax(logits, dim=-1).cumsum(-1)
-    u = torch.rand((*logits.shape[:-1], 1), generator=generator, device=logits.device)
+    return sample_weights(torch.softmax(logits, dim=-1), generator)
+
+
+def sample_weights(weights: Tensor, generator: torch.Generator) -> Tensor:
+    """``sample`` from action weights ``[B, N, 5]`` proportional to the probabilities (they need
+    not sum to 1: the draw is scaled by their total), e.g. ``exp`` of log-probabilities the
+    caller has already (the rollout: ``softmax`` over 5 actions costs about 15 ``exp`` here)."""
+    cdf = weights.cumsum(-1)
+    u = torch.rand((*weights.shape[:-1], 1), generator=generator, device=weights.device)
     return (cdf <= u * cdf[..., -1:]).sum(-1).clamp_max(N_ACTIONS - 1)
 
 
@@ -389,11 +407,12 @@ def assignment_rewards(
 
 
 def policy_pass(agent: IPPOAgent, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """What the rollout asks the policy at each step: ``(prepared obs, normalised obs, logits)``
-    (``ObservationInput``: prepared is float32 with the entities in the networks' order)."""
+    """What the rollout asks the policy at each step: ``(prepared obs, normalised obs, action
+    log-probabilities)`` (``ObservationInput``: prepared is float32 with the entities in the
+    networks' order)."""
     prepared = agent.prepare(obs)
     obs_n = agent.scale(prepared)
-    return prepared, obs_n, agent.logits(obs_n)
+    return prepared, obs_n, torch.log_softmax(agent.logits(obs_n), dim=-1)
 
 
 def value_pass(agent: IPPOAgent, obs_n: Tensor) -> Tensor:
@@ -411,8 +430,9 @@ class Passes:
     @classmethod
     def compiled(cls) -> Passes:
         """Fixed shapes (a rollout's envs, and its steps + 1 for the values): compiled once."""
-        return cls(torch.compile(policy_pass, dynamic=False),
-                   torch.compile(value_pass, dynamic=False))  # fmt: skip
+        policy, values = (torch.compile(fn, dynamic=False) for fn in (policy_pass, value_pass))
+        return cls(with_fallback(policy, policy_pass, "the policy pass"),
+                   with_fallback(values, value_pass, "the value pass"))  # fmt: skip
 
 
 def collect(
@@ -430,12 +450,11 @@ def collect(
     where_l: list[tuple[Tensor, Tensor]] = []
     with torch.no_grad():
         for _ in range(t_len):
-            prepared, obs_n, logits = passes.policy(agent, obs_raw)
-            actions = sample(logits, generator)
+            prepared, obs_n, log_probs = passes.policy(agent, obs_raw)
+            actions = sample_weights(log_probs.exp(), generator)
             prep_l.append(prepared)
             obs_l.append(obs_n)
             act_l.append(actions)
-            log_probs = torch.log_softmax(logits, dim=-1)
             logp_l.append(log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1))
             obs_raw, reward, terminated, truncated, info = env.step(actions)
             if cfg.credit == "difference":
@@ -530,6 +549,167 @@ def ppo_loss(
     return loss, stats
 
 
+Minibatch = tuple[Tensor, Tensor, Tensor, Tensor, Tensor]
+"""``(obs, actions, old_logp, advantages, returns)`` of a minibatch, as ``ppo_loss`` takes them."""
+
+
+class LossModule(nn.Module):
+    """``ppo_loss`` as a module call, so ``torch.func.functional_call`` can run it on given
+    parameters (``CompiledStep`` differentiates it with ``torch.func.grad``)."""
+
+    def __init__(self, agent: IPPOAgent, cfg: IPPOConfig) -> None:
+        super().__init__()
+        self.agent = agent
+        self.cfg = cfg
+
+    def forward(self, minibatch: Minibatch, entropy_coef: Tensor) -> tuple[Tensor, Tensor]:
+        return ppo_loss(self.agent, *minibatch, entropy_coef, self.cfg)
+
+
+COMPILE_ITERATIONS = 200
+"""``algo.compile=auto`` compiles runs of at least this many iterations (a shorter run would spend
+more on compiling than it saves)."""
+
+
+def with_fallback(compiled: Callable[..., Any], eager: Callable[..., Any], what: str) -> Any:
+    """``compiled``, or ``eager`` from a first call that torch fails to compile (no C++ toolchain,
+    ...), with a warning; a failure after the first call is the function's own and raises."""
+    fn = compiled
+    first = True
+
+    def call(*args: Any) -> Any:
+        nonlocal fn, first
+        if not first:
+            return fn(*args)
+        first = False
+        try:
+            return compiled(*args)
+        except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
+            raise  # not the compiler's fault: eager would fail the same way
+        except Exception as err:  # nothing ran yet: compilation precedes the first run
+            log.warning("torch.compile failed (%s); running %s eagerly", first_line(err), what)
+            fn = eager
+            return eager(*args)
+
+    return call
+
+
+def eager_step(
+    agent: IPPOAgent,
+    optimizer: torch.optim.Optimizer,
+    cfg: IPPOConfig,
+    minibatch: Minibatch,
+    entropy_coef: float,
+) -> Tensor:
+    """Train on one minibatch (loss, backward, gradient clip, optimizer step); its
+    ``STAT_NAMES`` values and the gradient norm, as one tensor (no host sync)."""
+    total, stats = ppo_loss(agent, *minibatch, entropy_coef, cfg)
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    if cfg.clip_per_network:
+        # Actor and critic are separate networks: clipping them apart keeps a large value
+        # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
+        actor_norm = clip_grad_norm(agent.actor.parameters(), cfg.max_grad_norm)
+        critic_norm = clip_grad_norm(agent.critic.parameters(), cfg.max_grad_norm)
+        grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
+    else:
+        grad_norm = clip_grad_norm(agent.parameters(), cfg.max_grad_norm)
+    optimizer.step()
+    return torch.cat((stats, grad_norm.reshape(1)))
+
+
+class CompiledStep:
+    """``eager_step`` as one compiled graph (``algo.compile``): the forward pass and loss, their
+    gradient (``torch.func.grad``), the gradient clip and Adam (``torch.optim``'s own functional
+    Adam), on the trainer's parameters and its ``torch.optim.Adam``'s state in place.
+
+    The same step to float rounding (tested), fused into fewer passes over memory and without a
+    dispatch per operation, which is most of an eager minibatch's time at the fast preset's
+    sizes. The optimizer's state stays Adam's, so a checkpoint resumes either way. Shapes are
+    fixed (a minibatch's rows): compiled once."""
+
+    def __init__(self, agent: IPPOAgent, optimizer: torch.optim.Optimizer, cfg: IPPOConfig) -> None:
+        self.loss = LossModule(agent, cfg)
+        named = list(self.loss.named_parameters())
+        self.names = [name for name, _ in named]
+        self.params = [p for _, p in named]
+        networks = (agent.actor, agent.critic) if cfg.clip_per_network else (agent,)
+        self.clip_groups = [
+            [i for i, p in enumerate(self.params) if id(p) in {id(q) for q in net.parameters()}]
+            for net in networks
+        ]
+        if sum(map(len, self.clip_groups)) != len(self.params):
+            raise ValueError("CompiledStep: a parameter outside the actor and the critic")
+        (group,) = optimizer.param_groups
+        self.optimizer = optimizer
+        self.betas: tuple[float, float] = group["betas"]
+        self.eps: float = group["eps"]
+        self.max_norm = cfg.max_grad_norm
+        self.run = with_fallback(
+            self.compiled, partial(eager_step, agent, optimizer, cfg), "the PPO update"
+        )
+        self.graph = torch.compile(self.step, dynamic=False)
+
+    def __call__(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
+        """Train on one minibatch; its ``STAT_NAMES`` values and the gradient norm."""
+        return self.run(minibatch, entropy_coef)
+
+    def compiled(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
+        device = minibatch[0].device
+        # Tensors, so an annealed lr or entropy weight does not recompile.
+        coef = torch.tensor(entropy_coef, device=device)
+        lr = torch.tensor(self.optimizer.param_groups[0]["lr"], device=device)
+        params = [p.detach() for p in self.params]  # updated in place, outside autograd
+        return self.graph(params, *self.state(), minibatch, coef, lr)
+
+    def state(self) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
+        """Adam's moments and step counts per parameter, made as Adam makes them before its first
+        step (zeros; the count a tensor on the parameter's device, as fused Adam keeps it)."""
+        for p in self.params:
+            state = self.optimizer.state[p]
+            if not state:
+                state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        states = [self.optimizer.state[p] for p in self.params]
+        return (
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [s["step"] for s in states],
+        )
+
+    def step(
+        self,
+        params: list[Tensor],
+        exp_avgs: list[Tensor],
+        exp_avg_sqs: list[Tensor],
+        steps: list[Tensor],
+        minibatch: Minibatch,
+        entropy_coef: Tensor,
+        lr: Tensor,
+    ) -> Tensor:
+        def loss_of(values: list[Tensor]) -> tuple[Tensor, Tensor]:
+            named = dict(zip(self.names, values, strict=True))
+            return torch.func.functional_call(self.loss, named, (minibatch, entropy_coef))
+
+        grads, stats = torch.func.grad(loss_of, has_aux=True)(params)
+        norms = []
+        for group in self.clip_groups:  # clip_grad_norm_'s formula, on these tensors
+            norm = nn.utils.get_total_norm([grads[i] for i in group])
+            if self.max_norm is not None:
+                scale = (self.max_norm / (norm + 1e-6)).clamp(max=1.0)
+                for i in group:
+                    grads[i] = grads[i] * scale
+            norms.append(norm)
+        grad_norm = norms[0] if len(norms) == 1 else torch.sqrt(norms[0] ** 2 + norms[1] ** 2)
+        adam(
+            params, grads, exp_avgs, exp_avg_sqs, [], steps, foreach=False, capturable=True,
+            amsgrad=False, beta1=self.betas[0], beta2=self.betas[1], lr=lr, weight_decay=0.0,
+            eps=self.eps, maximize=False,
+        )  # fmt: skip
+        return torch.cat((stats, grad_norm.reshape(1)))
+
+
 def ppo_update(
     agent: IPPOAgent,
     optimizer: torch.optim.Optimizer,
@@ -537,11 +717,10 @@ def ppo_update(
     cfg: IPPOConfig,
     entropy_coef: float,
     generator: torch.Generator,
-    loss_fn: Callable[..., tuple[Tensor, Tensor]] | None = None,
+    compiled: CompiledStep | None = None,
 ) -> dict[str, float]:
-    """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks;
-    ``loss_fn``: a compiled ``ppo_loss`` (it gets the entropy weight as a tensor, so a schedule
-    does not recompile it), or None for ``ppo_loss`` itself."""
+    """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks,
+    each trained on by ``eager_step`` or ``compiled`` (the same step as one compiled graph)."""
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
     actions, old_logp = batch.actions.flatten(0, 1), batch.logp.flatten(0, 1)
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
@@ -551,8 +730,7 @@ def ppo_update(
     mb = max(1, size // cfg.minibatches)
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
-    loss = ppo_loss if loss_fn is None else loss_fn
-    coef: float | Tensor = entropy_coef if loss_fn is None else obs.new_tensor(entropy_coef)
+    step = compiled if compiled is not None else partial(eager_step, agent, optimizer, cfg)
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
@@ -562,21 +740,8 @@ def ppo_update(
         )
         for start in range(0, size - mb + 1, mb):
             part = slice(start, start + mb)
-            total, stats = loss(
-                agent, e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part], coef, cfg
-            )
-            optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            if cfg.clip_per_network:
-                # Actor and critic are separate networks: clipping them apart keeps a large value
-                # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
-                actor_norm = clip_grad_norm(agent.actor.parameters(), cfg.max_grad_norm)
-                critic_norm = clip_grad_norm(agent.critic.parameters(), cfg.max_grad_norm)
-                grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
-            else:
-                grad_norm = clip_grad_norm(agent.parameters(), cfg.max_grad_norm)
-            optimizer.step()
-            sums += torch.cat((stats, grad_norm.reshape(1)))
+            sums += step((e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part]),
+                         entropy_coef)  # fmt: skip
             count += 1
     means = (sums / max(count, 1)).tolist()
     return {f"loss/{k}": v for k, v in zip((*STAT_NAMES, "grad_norm"), means, strict=True)}
@@ -608,10 +773,18 @@ class IPPOTrainer:
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps
-        # Fixed shapes (a rollout's envs, a minibatch's rows): compiled once, never again.
-        self.passes = Passes.compiled() if cfg.compile else Passes()
-        self.loss_fn = torch.compile(ppo_loss, dynamic=False) if cfg.compile else None
         self.iterations = max(1, math.ceil(env_steps / self.steps_per_iteration))
+        self.compiled = cfg.compile is True or (
+            cfg.compile == "auto"
+            and env.device.type == "cpu"
+            and self.iterations >= COMPILE_ITERATIONS
+        )
+        """Whether this run compiles its passes and update step (``algo.compile``)."""
+        # Fixed shapes (a rollout's envs, a minibatch's rows): compiled once, never again.
+        self.passes = Passes.compiled() if self.compiled else Passes()
+        self.compiled_step = (
+            CompiledStep(self.agent, self.optimizer, cfg) if self.compiled else None
+        )
         self.iteration = 0
         self.anneal_from: int | None = 0
         """Iteration from which lr and entropy anneal to the end of the budget (None: held at
@@ -651,7 +824,7 @@ class IPPOTrainer:
         batch = collect(self.agent, self.env, cfg, self.action_generator, self.passes)
         t1 = time.perf_counter()
         row = ppo_update(
-            self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator, self.loss_fn
+            self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator, self.compiled_step
         )
         t2 = time.perf_counter()
         self.iteration += 1
@@ -689,6 +862,7 @@ class IPPOTrainer:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])
         self.optimizer.load_state_dict(state["optimizer"])
+        state_like_parameters(self.optimizer)
         self.generator.set_state(state["generator"])
         self.action_generator.set_state(state["action_generator"])
         self.env.load_state_dict(state["env"])

@@ -138,6 +138,32 @@ class GroupedMLP(nn.Module):
         return self.net(x)
 
 
+def column_major(module: nn.Module) -> nn.Module:
+    """Store each ``GroupedLinear`` weight of ``module`` (``[in, out]`` per group) as ``[out, in]``
+    in memory, nn.Linear's layout; the same values and shapes. With MKL on the CPU the products
+    with few outputs (logits, values) and the weight gradients run 2-6x faster so (the gradient
+    follows the weight's layout). Not bit-equal to the row-major products: IPPO/MAPPO use it
+    (their learning checked alike, docs/training.md); the other learners keep row-major."""
+    for layer in module.modules():
+        if isinstance(layer, GroupedLinear):
+            stored = layer.weight.detach().transpose(1, 2).contiguous().transpose(1, 2)
+            layer.weight = nn.Parameter(stored)
+    return module
+
+
+def state_like_parameters(optimizer: torch.optim.Optimizer) -> None:
+    """Lay each of ``optimizer``'s state tensors out in memory as its parameter is (a checkpoint
+    from before ``column_major`` holds them row-major). Fused Adam walks a parameter and its
+    state in memory order: a state laid out otherwise would mix up its elements without a word."""
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            state = optimizer.state.get(p, {})
+            for key, value in state.items():
+                if isinstance(value, Tensor) and value.shape == p.shape:
+                    if value.stride() != p.stride():
+                        state[key] = torch.empty_like(p).copy_(value)
+
+
 def agent_groups(n_agents: int, share_parameters: bool, agent_ids: bool) -> tuple[int, int]:
     """``(groups, agent_ids)`` of a ``GroupedMLP`` for N agents: shared weights are one group,
     told which agent they run for when ``agent_ids``; independent weights are N groups, which
@@ -155,10 +181,17 @@ class RunningNorm(nn.Module):
     var: Tensor
     count: Tensor
 
-    def __init__(self, size: int, clip: float = 10.0, eps: float = 1e-8) -> None:
+    def __init__(
+        self, size: int, clip: float = 10.0, eps: float = 1e-8, float32_moments: bool = False
+    ) -> None:
         super().__init__()
         self.clip = clip
         self.eps = eps
+        self.float32_moments = float32_moments
+        """A float32 batch's mean and variance from ``torch.var_mean`` on it (which accumulates
+        in float64 on the CPU) instead of on a float64 copy: within float32 rounding, a third of
+        the time at the rollouts of ``preset=wide``. IPPO/MAPPO use it; False keeps the other
+        learners' statistics bit for bit."""
         self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
         self.register_buffer("var", torch.ones(size, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(0.0, dtype=torch.float64))
@@ -166,9 +199,13 @@ class RunningNorm(nn.Module):
     @torch.no_grad()
     def update(self, x: Tensor) -> None:
         """Merge a batch ``[..., size]`` into the statistics."""
-        flat = x.reshape(-1, x.shape[-1]).to(torch.float64)
+        flat = x.reshape(-1, x.shape[-1])
         n = float(flat.shape[0])
-        batch_mean, batch_var = flat.mean(0), flat.var(0, unbiased=False)
+        if self.float32_moments and flat.dtype == torch.float32:
+            batch_var, batch_mean = (m.double() for m in torch.var_mean(flat, 0, unbiased=False))
+        else:
+            flat = flat.to(torch.float64)
+            batch_mean, batch_var = flat.mean(0), flat.var(0, unbiased=False)
         total = self.count + n
         delta = batch_mean - self.mean
         self.mean += delta * n / total
@@ -181,6 +218,21 @@ class RunningNorm(nn.Module):
         mean = self.mean.to(x.dtype)
         std = torch.sqrt(self.var.to(x.dtype) + self.eps)
         return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+def nearest_first(dist: Tensor) -> Tensor:
+    """``dist.argsort(dim=-1, stable=True)``. Compiled, for a few entities, the same order from
+    pairwise comparisons (entity ``i`` goes after every nearer one and after equally near ones
+    listed before it), which the compiler fuses into one loop where a sort runs ATen's kernel
+    apart (finite distances; NaN has no place in this order)."""
+    count = dist.shape[-1]
+    if not torch.compiler.is_compiling() or count > 8:
+        return dist.argsort(dim=-1, stable=True)
+    index = torch.arange(count, device=dist.device)
+    mine, theirs = dist.unsqueeze(-1), dist.unsqueeze(-2)  # [..., i, 1], [..., 1, j]
+    listed_before = index.unsqueeze(-1) > index  # [i, j]: j < i
+    rank = ((theirs < mine) | ((theirs == mine) & listed_before)).sum(-1)  # [..., i]
+    return ((rank.unsqueeze(-2) == index.unsqueeze(-1)) * index).sum(-1)  # [..., k]: i of rank k
 
 
 class EntityOrder:
@@ -213,7 +265,7 @@ class EntityOrder:
             if count > 1:
                 stop = start + 2 * count
                 xy = obs[..., start:stop].unflatten(-1, (count, 2))
-                order = (xy * xy).sum(-1).argsort(dim=-1, stable=True)  # [..., count]
+                order = nearest_first((xy * xy).sum(-1))  # [..., count]
                 out[..., start:stop] = xy.gather(-2, order.unsqueeze(-1).expand_as(xy)).flatten(-2)
         return out
 
