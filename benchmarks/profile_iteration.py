@@ -13,9 +13,9 @@ and loss, the gradient clip, the optimizer step, and the rest (the backward pass
 gathers, the stats read back), or, compiled, the compiled step (all four in one graph) and the
 rest. A part's time excludes the parts it calls (the update's forward pass calls the policy;
 that time is the forward's; compiled, the policy pass is the policy's forward, observation
-preparation included). On CUDA every clock waits for the device. Each case runs in a process of its own.
-Prints a table per case (ms per iteration, share of it, env steps/s of the timed iterations) and
-writes the results file ``--out``. Nothing else should run beside it.
+preparation included). On CUDA every clock waits for the device. Each case runs in a process of
+its own. Prints a table per case (ms per iteration, share of it, env steps/s of the timed
+iterations) and writes the results file ``--out``. Nothing else should run beside it.
 """
 
 from __future__ import annotations

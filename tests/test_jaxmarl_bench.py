@@ -97,7 +97,14 @@ def test_a_failing_peer_stops_the_run_with_its_last_error_line(tmp_path, monkeyp
 
 def test_spreadlab_times_the_updates_after_the_first(tmp_path):
     figures = bench().spreadlab_rate(
-        ["preset=fast", "algo.num_envs=4", "algo.rollout_steps=5", "env.compile=false"], 2
+        [
+            "preset=fast",
+            "algo.num_envs=4",
+            "algo.rollout_steps=5",
+            "env.compile=false",
+            "algo.compile=false",
+        ],
+        2,
     )
     assert figures["env_steps"] == 2 * 4 * 5  # the first update is not counted
     assert figures["steps_per_s"] == pytest.approx(figures["env_steps"] / figures["train_s"])
@@ -106,7 +113,13 @@ def test_spreadlab_times_the_updates_after_the_first(tmp_path):
 
 def test_by_time_spreadlab_reports_the_updates_the_others_then_train():
     figures = bench().spreadlab_rate(
-        ["preset=fast", "algo.num_envs=4", "algo.rollout_steps=5", "env.compile=false"],
+        [
+            "preset=fast",
+            "algo.num_envs=4",
+            "algo.rollout_steps=5",
+            "env.compile=false",
+            "algo.compile=false",
+        ],
         seconds=0.05,
     )
     assert figures["updates"] >= 1

@@ -163,10 +163,10 @@ class IPPOConfig:
     compile: bool | Literal["auto"] = "auto"
     """torch.compile each minibatch's whole step (forward, backward, gradient clip and Adam in
     one graph) and the rollout's policy and value passes: the same function to float rounding,
-    with fewer passes over memory and no dispatch per operation (1.2-1.5x the env steps/s of
-    the fast and wide presets here: docs/training.md, Throughput). The first iteration compiles
-    (tens of seconds, cached for later runs); where torch cannot compile, a warning and eager.
-    auto: on the CPU, for runs of at least ``COMPILE_ITERATIONS`` iterations."""
+    with fewer passes over memory and no dispatch per operation (faster on both presets'
+    schedules: docs/training.md, Throughput). The first iteration compiles (tens of seconds,
+    cached for later runs); where torch cannot compile, a warning and eager. auto: on the CPU,
+    for runs of at least 200 iterations (``COMPILE_ITERATIONS``); true/false: always/never."""
 
     def __post_init__(self) -> None:
         check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)

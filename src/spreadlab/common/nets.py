@@ -141,9 +141,10 @@ class GroupedMLP(nn.Module):
 def column_major(module: nn.Module) -> nn.Module:
     """Store each ``GroupedLinear`` weight of ``module`` (``[in, out]`` per group) as ``[out, in]``
     in memory, nn.Linear's layout; the same values and shapes. With MKL on the CPU the products
-    with few outputs (logits, values) and the weight gradients run 2-6x faster so (the gradient
-    follows the weight's layout). Not bit-equal to the row-major products: IPPO/MAPPO use it
-    (their learning checked alike, docs/training.md); the other learners keep row-major."""
+    with few outputs (logits, values) and the weight gradients run several times faster so (a
+    gradient follows its weight's layout). Not bit-equal to the row-major products: IPPO/MAPPO
+    use it (their learning checked alike, docs/training.md); the other learners keep
+    row-major."""
     for layer in module.modules():
         if isinstance(layer, GroupedLinear):
             stored = layer.weight.detach().transpose(1, 2).contiguous().transpose(1, 2)
@@ -159,9 +160,9 @@ def state_like_parameters(optimizer: torch.optim.Optimizer) -> None:
         for p in group["params"]:
             state = optimizer.state.get(p, {})
             for key, value in state.items():
-                if isinstance(value, Tensor) and value.shape == p.shape:
-                    if value.stride() != p.stride():
-                        state[key] = torch.empty_like(p).copy_(value)
+                laid_out_otherwise = isinstance(value, Tensor) and value.stride() != p.stride()
+                if laid_out_otherwise and value.shape == p.shape:
+                    state[key] = torch.empty_like(p).copy_(value)
 
 
 def agent_groups(n_agents: int, share_parameters: bool, agent_ids: bool) -> tuple[int, int]:
