@@ -3,7 +3,7 @@ right after the other, with their ratio.
 
     bash benchmarks/jaxmarl/setup.sh      # once: .venv-jaxmarl (JAX and JaxMARL 0.2.0)
     python benchmarks/jaxmarl_side_by_side.py --jaxmarl-src PATH [--schedules wide fast jaxmarl]
-        [--seconds 30] [--out runs/bench/jaxmarl.json]
+        [--seconds 30] [--rounds 1] [--out runs/bench/jaxmarl.json]
 
 ``PATH`` is a JaxMARL source checkout (``git clone https://github.com/FLAIROx/JaxMARL``): its IPPO
 baseline, ``baselines/IPPO/ippo_ff_mpe.py``, ships in neither JaxMARL's wheel nor its sdist, and
@@ -148,6 +148,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=30.0,
                         help="about how long spreadlab's first row of a schedule trains; every "
                         "system then trains its number of updates (30)")  # fmt: skip
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="times every row is measured, in turn; each system's figure is "
+                        "its median round's (1)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path("runs/bench/jaxmarl.json"),
                         help="the results file (runs/bench/jaxmarl.json)")  # fmt: skip
     args = parser.parse_args()
@@ -158,6 +161,8 @@ def main() -> None:
         parser.error("no .venv-jaxmarl: run bash benchmarks/jaxmarl/setup.sh first")
     if not args.seconds > 0:
         parser.error("--seconds must be > 0")
+    if args.rounds < 1:
+        parser.error("--rounds must be >= 1")
     if args.out.is_dir():
         parser.error(f"--out {args.out}: a folder; name the results file")
     if "jaxmarl" in args.schedules:
@@ -171,30 +176,44 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
 
     rows: list[dict[str, Any]] = []
-    print("| schedule | system | env steps timed | training env steps/s | x JaxMARL |")
-    print("|---|---|---:|---:|---:|", flush=True)
+    print("| schedule | round | system | env steps timed | training env steps/s | x JaxMARL |")
+    print("|---|---:|---|---:|---:|---:|", flush=True)
     for name in args.schedules:
         schedule = JAXMARL_DEFAULT if name == "jaxmarl" else preset_schedule(name)
         base = base_overrides(name)
         label = f"spreadlab preset={name}" if name != "jaxmarl" else "spreadlab"
-        # The first spreadlab row sets the env steps (about --seconds of it); the others, JaxMARL
-        # included, train the same number of updates.
-        first = spreadlab_rate(base, seconds=args.seconds)
-        updates = first["updates"]
-        peer = jaxmarl_rate(args.jaxmarl_src, schedule, updates)
-        systems = [("JaxMARL IPPO-FF", peer), (label, first)]
-        for extra_label, extra in VARIANTS:
-            systems.append((f"{label}, {extra_label}", spreadlab_rate([*base, *extra], updates)))
-        for system, figures in systems:
-            ratio = figures["steps_per_s"] / peer["steps_per_s"]
-            print(f"| {name} | {system} | {figures['env_steps']:,} | "
-                  f"{figures['steps_per_s']:,.0f} | {ratio:.2f} |", flush=True)  # fmt: skip
-        rows.append({
-            "schedule": name, **schedule, "updates": updates,
-            "systems": [{"system": system, **figures} for system, figures in systems],
-        })  # fmt: skip
+        runs = [(label, base)] + [(f"{label}, {what}", [*base, *extra]) for what, extra in VARIANTS]
+        # The first spreadlab row of the first round sets the env steps (about --seconds of
+        # it); every other row, JaxMARL's included, trains the same number of updates. Rounds
+        # repeat the rows in turn, so a slow spell of this VM falls on every system alike.
+        updates: int | None = None
+        measured: dict[str, list[dict[str, Any]]] = {}
+        for round_ in range(1, args.rounds + 1):
+            for i, (system, overrides) in enumerate(runs):
+                if updates is None:
+                    figures = spreadlab_rate(overrides, seconds=args.seconds)
+                    updates = int(figures["updates"])
+                else:
+                    figures = spreadlab_rate(overrides, updates)
+                measured.setdefault(system, []).append(figures)
+                if i == 0:  # JaxMARL right after spreadlab's first row
+                    peer_runs = measured.setdefault("JaxMARL IPPO-FF", [])
+                    peer_runs.append(jaxmarl_rate(args.jaxmarl_src, schedule, updates))
+            peer_rate = peer_runs[-1]["steps_per_s"]
+            for system in ["JaxMARL IPPO-FF", *(r[0] for r in runs)]:
+                figures = measured[system][-1]
+                print(f"| {name} | {round_} | {system} | {figures['env_steps']:,} | "
+                      f"{figures['steps_per_s']:,.0f} | "
+                      f"{figures['steps_per_s'] / peer_rate:.2f} |", flush=True)  # fmt: skip
+        systems = []
+        for system in ["JaxMARL IPPO-FF", *(r[0] for r in runs)]:
+            rates = [figures["steps_per_s"] for figures in measured[system]]
+            median = sorted(rates)[len(rates) // 2]  # a measured round's (odd rounds: the median)
+            chosen = measured[system][rates.index(median)]
+            systems.append({"system": system, **chosen, "rounds_steps_per_s": rates})
+        rows.append({"schedule": name, **schedule, "updates": updates, "systems": systems})
     figures = {"rows": rows, "jaxmarl_src_commit": checkout_commit(args.jaxmarl_src),
-               "seconds": args.seconds}  # fmt: skip
+               "seconds": args.seconds, "rounds": args.rounds}  # fmt: skip
     print(write_results(args.out, figures))
 
 

@@ -93,13 +93,17 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         (agent, "scale", "prepare obs"), (agent, "logits", "policy forward"),
         (agent, "value", "critic"), (env, "step", "env step"),
         (optimizer, "step", "optimizer step"),
-        (ippo, "sample", "sample"), (ippo, "ppo_loss", "forward + loss"),
+        (ippo, "sample", "sample"), (ippo, "sample_weights", "sample"),
+        (ippo, "ppo_loss", "forward + loss"),
         (ippo, "clip_grad_norm", "grad clip"), (ippo, "collect", "rollout rest"),
         (ippo, "ppo_update", "update rest"),
     ]  # fmt: skip
     compiled = getattr(trainer, "compiled", getattr(cfg.algo, "compile", False) is True)
-    if compiled:  # compiled code calls the agent: clock the compiled calls instead
-        patches = [p for p in patches if p[0] is not agent]
+    if compiled:  # compiled code calls these: clock the compiled calls instead
+        inside = ("ppo_loss", "clip_grad_norm")  # the compiled step's own parts
+        patches = [
+            p for p in patches if p[0] is not agent and not (p[0] is ippo and p[1] in inside)
+        ]
         patches += [(trainer, "loss_fn", "forward + loss"), (trainer, "compiled_step",
                                                               "compiled step")]  # fmt: skip
     patches = [p for p in patches if hasattr(p[0], p[1])]  # (an older trainer has fewer parts)

@@ -124,3 +124,56 @@ def test_by_time_spreadlab_reports_the_updates_the_others_then_train():
     )
     assert figures["updates"] >= 1
     assert figures["env_steps"] == figures["updates"] * 4 * 5
+
+
+def test_rounds_measure_every_row_in_turn_and_report_each_systems_median(tmp_path, monkeypatch):
+    """Three rounds: every system measured three times, JaxMARL right after spreadlab's first
+    row each time, all on the first row's number of updates; the table shows the median round
+    and the ratio of every round."""
+    from spreadlab.analysis.tables import jaxmarl_side_by_side
+
+    module = bench()
+    order: list[str] = []
+    rates = iter([100.0, 90.0, 80.0, 50.0, 300.0, 60.0, 95.0, 85.0, 55.0])  # in call order
+
+    def spreadlab(overrides, updates=None, seconds=None):
+        order.append("eager" if "algo.compile=false" in overrides else "spreadlab")
+        assert (updates is None) == (len(order) == 1) and updates in (None, 3)
+        return {"env_steps": 30, "updates": 3, "steps_per_s": next(rates)}
+
+    def peer(src, schedule, updates):
+        order.append("jaxmarl")
+        assert updates == 3
+        return {"env_steps": 30, "updates": 3, "steps_per_s": next(rates)}
+
+    monkeypatch.setattr(module, "spreadlab_rate", spreadlab)
+    monkeypatch.setattr(module, "jaxmarl_rate", peer)
+    monkeypatch.setattr(module, "VARIANTS", [("eager (algo.compile=false)",
+                                              ["algo.compile=false"])])  # fmt: skip
+    out = tmp_path / "jaxmarl.json"
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "x",
+            "--jaxmarl-src",
+            str(checkout(tmp_path, DEFAULT_YAML)),
+            "--schedules",
+            "fast",
+            "--rounds",
+            "3",
+            "--out",
+            str(out),
+        ],
+    )
+    monkeypatch.setattr(module, "PEER_PYTHON", Path(sys.executable))
+    module.main()
+    assert order == ["spreadlab", "jaxmarl", "eager"] * 3
+    (row,) = json.loads(out.read_text())["rows"]
+    by_system = {s["system"]: s for s in row["systems"]}
+    assert by_system["JaxMARL IPPO-FF"]["rounds_steps_per_s"] == [90.0, 300.0, 85.0]
+    assert by_system["JaxMARL IPPO-FF"]["steps_per_s"] == 90.0  # the median round
+    assert by_system["spreadlab preset=fast"]["steps_per_s"] == 95.0  # of 100, 50, 95
+    lines = jaxmarl_side_by_side(json.loads(out.read_text()))
+    assert lines[0].endswith("| x JaxMARL | x JaxMARL in each round |")
+    assert lines[3].endswith(f"| {95 / 90:.2f} | {100 / 90:.2f}, {50 / 300:.2f}, {95 / 85:.2f} |")

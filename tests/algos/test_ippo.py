@@ -366,3 +366,6 @@ def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
         torch.testing.assert_close(layer(x), y.detach(), atol=0, rtol=0)
     wide = x.detach().double()
     assert torch.equal(Tanh()(wide), torch.tanh(wide))
+    if not compiled:  # under torch.func.grad too (a compiled step whose graph breaks)
+        by_func = torch.func.grad(lambda v: layer(v).sum())(x.detach())
+        torch.testing.assert_close(by_func, grad, atol=0, rtol=0)

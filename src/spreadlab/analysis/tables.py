@@ -326,21 +326,28 @@ def train_throughput(data: dict[str, Any]) -> list[str]:
 
 def jaxmarl_side_by_side(data: dict[str, Any]) -> list[str]:
     """``benchmarks/jaxmarl_side_by_side.py``: per schedule, JaxMARL's IPPO-FF and spreadlab's
-    training env steps/s over the same env steps, and each spreadlab row's ratio to JaxMARL's."""
+    training env steps/s over the same env steps, and each spreadlab row's ratio to JaxMARL's;
+    measured in several rounds, each system's median round and the ratio in every round."""
+    rounds = int(data.get("rounds", 1))
+    per_round = " | x JaxMARL in each round" if rounds > 1 else ""
     lines = [
         "| schedule | envs x steps, epochs x minibatches, lr | system | env steps timed | "
-        "training env steps/s | x JaxMARL |",
-        "|---|---|---|---:|---:|---:|",
+        f"training env steps/s | x JaxMARL{per_round} |",
+        "|---|---|---|---:|---:|---:|" + ("---|" if rounds > 1 else ""),
     ]
     for row in data["rows"]:
         shape = (f"{row['num_envs']:,} x {row['rollout_steps']}, {row['epochs']} x "
                  f"{row['minibatches']}, {row['lr']:g}")  # fmt: skip
-        peer = row["systems"][0]["steps_per_s"]
+        peer = row["systems"][0]
         for system in row["systems"]:
             rate = system["steps_per_s"]
+            cells = f"{rate / peer['steps_per_s']:.2f}"
+            if rounds > 1:
+                pairs = zip(system["rounds_steps_per_s"], peer["rounds_steps_per_s"], strict=True)
+                cells += " | " + ", ".join(f"{mine / theirs:.2f}" for mine, theirs in pairs)
             lines.append(
                 f"| {row['schedule']} | {shape} | {system['system']} | "
-                f"{system['env_steps']:,} | {rate:,.0f} | {rate / peer:.2f} |"
+                f"{system['env_steps']:,} | {rate:,.0f} | {cells} |"
             )
     return lines
 

@@ -23,15 +23,17 @@ class _SigmoidTanh(torch.autograd.Function):
     """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
     ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
     function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
-    The backward is tanh's own, ``g (1 - y^2)`` from the output. Not for ``torch.func``
-    transforms (nothing here uses them)."""
+    The backward is tanh's own, ``g (1 - y^2)`` from the output. ``torch.func.grad`` can take
+    it too (a compiled PPO step's loss runs eagerly under it where its graph breaks)."""
 
     @staticmethod
-    def forward(ctx: Any, x: Tensor) -> Tensor:
+    def forward(x: Tensor) -> Tensor:
         y = x * 2.0  # then in place (in place on sigmoid's own output ran up to 3x slower here)
-        y.sigmoid_().mul_(2.0).sub_(1.0)
-        ctx.save_for_backward(y)
-        return y
+        return y.sigmoid_().mul_(2.0).sub_(1.0)
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple[Tensor], output: Tensor) -> None:
+        ctx.save_for_backward(output)
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> Tensor:
