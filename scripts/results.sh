@@ -20,9 +20,9 @@
 #   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
 #             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
 #   profile   benchmarks/profile_iteration.py              -> results/profile_iteration.json (minutes)
-#   learning  benchmarks/learning_ab.py: the update before   -> results/learning_update.json  (an hour)
-#             its speed-up (commit ca5dc7b) and now, and      results/learning_compile.json
-#             eager against algo.compile=true
+#   learning  benchmarks/learning_ab.py: the code before    -> results/learning_update.json  (an hour)
+#             the leaner eager update (commit ca5dc7b) and    results/learning_step.json
+#             now, and before the compiled step (aa3e8e5)
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
 # results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce and
 # benchmarl keep their runs (or rows) under runs/ and resume after a stop: rerun the same part to
@@ -77,11 +77,11 @@ for part in "$@"; do
     jaxmarl)
       [ -n "${JAXMARL_SRC:-}" ] || { echo "results.sh: jaxmarl: set JAXMARL_SRC to a JaxMARL checkout (git clone https://github.com/FLAIROx/JaxMARL)" >&2; exit 2; }
       bash benchmarks/jaxmarl/setup.sh
-      "$PY" benchmarks/jaxmarl_side_by_side.py --jaxmarl-src "$JAXMARL_SRC" --out results/jaxmarl.json ;;
+      "$PY" benchmarks/jaxmarl_side_by_side.py --jaxmarl-src "$JAXMARL_SRC" --rounds 3 --seconds 20 --out results/jaxmarl.json ;;
     profile) "$PY" benchmarks/profile_iteration.py --out results/profile_iteration.json ;;
     learning)
       "$PY" benchmarks/learning_ab.py --before ca5dc7b --out results/learning_update.json
-      "$PY" benchmarks/learning_ab.py --set algo.compile=true --out results/learning_compile.json ;;
+      "$PY" benchmarks/learning_ab.py --before aa3e8e5 --budgets 3000000 30000000 --out results/learning_step.json ;;
     benchmarl)
       bash benchmarks/benchmarl/setup.sh
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 1 2 --out runs/results/benchmarl.json

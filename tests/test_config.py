@@ -56,6 +56,10 @@ def test_later_sources_win():
         (["env.n_agents=2.5"], "env.n_agents: must be an integer, got '2.5'"),
         (["env.local_ratio=2"], r"env.local_ratio must be in \[0, 1\]"),
         (["algo.share_parameters=maybe"], "algo.share_parameters: must be true or false"),
+        (
+            ["algo.compile=maybe"],
+            "algo.compile: must be true or false, or one of auto, got 'maybe'",
+        ),
         (["env.n_agent=3"], "env.n_agent: unknown key"),
         (["bogus=1"], "bogus: unknown key"),
         (["algo.gamma=1.5"], r"algo.gamma must be in \[0, 1\]"),

@@ -112,6 +112,15 @@ def build(cls: type[T], values: Mapping[str, Any], path: str = "") -> T:
         raise ConfigError(f"{_join(path, '')}{err}" if path else str(err)) from None
 
 
+def _wanted(error: str, path: str) -> str:
+    """What a coerce error says the value must be ("true or false" of "PATH: must be true or
+    false, got 'x'"), or "" for another kind of error."""
+    head = f"{path}: must be "
+    if not error.startswith(head) or ", got " not in error:
+        return ""
+    return error[len(head) : error.rindex(", got ")]
+
+
 def coerce(kind: Any, value: Any, path: str) -> Any:
     """``value`` (from YAML or a command-line string) as type ``kind``, or a ConfigError."""
     origin = typing.get_origin(kind)
@@ -126,6 +135,10 @@ def coerce(kind: Any, value: Any, path: str) -> Any:
                 return coerce(option, value, path)
             except ConfigError as err:
                 errors.append(str(err))
+        wants = [_wanted(error, path) for error in errors]
+        if len(errors) > 1 and all(wants):  # each says "PATH: must be X, got V": join the X's
+            got = errors[0][errors[0].rindex(", got ") :]
+            raise ConfigError(f"{path}: must be {', or '.join(wants)}{got}")
         raise ConfigError(errors[0])
     if origin is typing.Literal:
         choices = typing.get_args(kind)

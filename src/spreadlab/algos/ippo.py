@@ -331,7 +331,7 @@ def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
 def sample_weights(weights: Tensor, generator: torch.Generator) -> Tensor:
     """``sample`` from action weights ``[B, N, 5]`` proportional to the probabilities (they need
     not sum to 1: the draw is scaled by their total), e.g. ``exp`` of log-probabilities the
-    caller has already (the rollout: ``softmax`` over 5 actions costs about 15 ``exp`` here)."""
+    caller has already (the rollout's: ATen's ``softmax`` over 5 actions costs many ``exp``)."""
     cdf = weights.cumsum(-1)
     u = torch.rand((*weights.shape[:-1], 1), generator=generator, device=weights.device)
     return (cdf <= u * cdf[..., -1:]).sum(-1).clamp_max(N_ACTIONS - 1)

@@ -192,9 +192,9 @@ class RunningNorm(nn.Module):
         self.eps = eps
         self.float32_moments = float32_moments
         """A float32 batch's mean and variance from ``torch.var_mean`` on it (which accumulates
-        in float64 on the CPU) instead of on a float64 copy: within float32 rounding, a third of
-        the time at the rollouts of ``preset=wide``. IPPO/MAPPO use it; False keeps the other
-        learners' statistics bit for bit."""
+        in float64 on the CPU) instead of on a float64 copy: within float32 rounding, and the
+        copy took several times longer at the rollouts of ``preset=wide``. IPPO/MAPPO use it;
+        False keeps the other learners' statistics bit for bit."""
         self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
         self.register_buffer("var", torch.ones(size, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(0.0, dtype=torch.float64))
