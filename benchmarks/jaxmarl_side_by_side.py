@@ -150,7 +150,7 @@ def main() -> None:
                         "system then trains its number of updates (30)")  # fmt: skip
     parser.add_argument("--rounds", type=int, default=1,
                         help="times every row is measured, in turn; each system's figure is "
-                        "its median round's (1)")  # fmt: skip
+                        "its median round's, the upper one for an even count (1)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path("runs/bench/jaxmarl.json"),
                         help="the results file (runs/bench/jaxmarl.json)")  # fmt: skip
     args = parser.parse_args()

@@ -18,7 +18,7 @@ from spreadlab.config import (
     resume_changes,
     same_run_changes,
 )
-from spreadlab.roles import Role, roles
+from spreadlab.roles import ALGO_LOGGING_KEYS, Role, roles
 
 # The keys a resumed run had to keep when they were a hand-written list, and those added since
 # (the world's size, the networks, the curriculum): the roles must give that protection (per
@@ -80,9 +80,26 @@ def test_fixed_keys_are_the_ones_the_hand_list_protected(name):
 
 
 @pytest.mark.parametrize("name", list(ALGOS))
-def test_algorithm_keys_all_define_the_experiment(name):
+def test_algorithm_keys_all_define_the_experiment_but_the_named_logging_ones(name):
     # experiment_settings reads saved configs without importing any algorithm: it relies on this.
-    assert all(role.defines_experiment for role in roles(ALGOS[name].config).values())
+    for key, role in roles(ALGOS[name].config).items():
+        if key in ALGO_LOGGING_KEYS:
+            assert role is Role.LOGGING, key
+        else:
+            assert role.defines_experiment, key
+
+
+def test_compiling_the_update_or_not_is_one_experiment():
+    """algo.compile (the same function to float rounding): a sweep keeps a run that differs in
+    it, analysis pools them as seeds, a resume may change it."""
+    eager = resolve({}, ["algo.compile=false"])
+    compiled = resolve({}, [])
+    assert same_run_changes(eager, compiled) == []
+    assert same_run_changes(eager, resolve({}, ["algo.lr=0.002"])) == ["algo.lr"]
+    settings = experiment_settings(eager.to_dict())
+    assert "algo.compile" not in settings and "algo.lr" in settings
+    assert settings == experiment_settings(compiled.to_dict())
+    assert not compiled.key_roles()["algo.compile"].fixed_on_resume
 
 
 def test_every_declared_role_names_a_field():

@@ -24,7 +24,7 @@ from spreadlab import curriculum
 from spreadlab.common import validation as check
 from spreadlab.common.validation import INT64_MAX, INT64_MIN, exact_int
 from spreadlab.envs.config import MAX_SEED, SpreadConfig
-from spreadlab.roles import Role, flatten, roles
+from spreadlab.roles import ALGO_LOGGING_KEYS, Role, flatten, roles
 
 T = TypeVar("T")
 
@@ -363,8 +363,8 @@ def experiment_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     """A saved ``config.yaml`` (a plain mapping), flat, without the keys that do not define the
     experiment (``Role.defines_experiment``): runs with equal settings are seeds of one
     experiment, wherever and however they ran. Needs no algorithm: algorithm keys all define
-    the experiment (a test holds every registered config to that)."""
-    known = section_roles()
+    the experiment but ``ALGO_LOGGING_KEYS`` (a test holds every registered config to that)."""
+    known = {**section_roles(), **{f"algo.{k}": Role.LOGGING for k in ALGO_LOGGING_KEYS}}
     return {
         key: value
         for key, value in flatten(dict(config)).items()

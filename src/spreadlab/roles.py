@@ -19,6 +19,12 @@ import dataclasses
 import enum
 from typing import Any
 
+ALGO_LOGGING_KEYS = ("compile",)
+"""Algorithm keys whose role is ``LOGGING`` wherever a config has them (``algo.compile``: the same
+function to float rounding, compiled or not). ``config.experiment_settings`` reads saved configs
+without importing any algorithm, so it knows them by name; a test holds every registered
+algorithm config to this list."""
+
 
 class Role(enum.Enum):
     FIXED = "fixed"

@@ -369,3 +369,30 @@ def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
     if not compiled:  # under torch.func.grad too (a compiled step whose graph breaks)
         by_func = torch.func.grad(lambda v: layer(v).sum())(x.detach())
         torch.testing.assert_close(by_func, grad, atol=0, rtol=0)
+
+
+def test_the_compiled_steps_function_run_eagerly_is_the_eager_step():
+    """Should dynamo run CompiledStep's function without compiling it (it gives up on a function
+    after too many graphs), Adam takes its plain form there: the same step as eager_step."""
+    from spreadlab.algos.ippo import CompiledStep, collect, eager_step
+
+    def trainer() -> IPPOTrainer:
+        env = SpreadEnv(SpreadConfig(n_agents=3), num_envs=8, seed=0, check_actions=False)
+        return IPPOTrainer(env, IPPOConfig(num_envs=8, compile=False), env_steps=200, seed=0)
+
+    mine, theirs = trainer(), trainer()
+    batch = collect(mine.agent, mine.env, mine.cfg, mine.action_generator)
+    minibatch = tuple(
+        part.flatten(0, 1)[:100]
+        for part in (batch.obs, batch.actions, batch.logp, batch.advantages, batch.returns)
+    )
+    step = CompiledStep(mine.agent, mine.optimizer, mine.cfg)
+    (group,) = mine.optimizer.param_groups
+    for _ in range(2):
+        stats = step.step([p.detach() for p in step.params], *step.state(), minibatch,
+                          torch.tensor(0.01), torch.tensor(group["lr"]),
+                          (group["betas"], group["eps"]))  # fmt: skip
+        expected = eager_step(theirs.agent, theirs.optimizer, theirs.cfg, minibatch, 0.01)
+        torch.testing.assert_close(stats, expected, atol=1e-5, rtol=1e-4)
+    for p, q in zip(mine.agent.parameters(), theirs.agent.parameters(), strict=True):
+        torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5)

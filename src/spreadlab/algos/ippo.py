@@ -77,8 +77,9 @@ class IPPOConfig:
             "attention_heads",
         ),
         Role.FIXED,
-    )
-    """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
+    ) | {"compile": Role.LOGGING}  # the same function to float rounding, compiled or not
+    """Keys a resumed run must keep (they shape the networks or the samples per iteration), and
+    ``compile``, which does not define the experiment (``roles.ALGO_LOGGING_KEYS``)."""
 
     num_envs: int = 256
     """Parallel envs per rollout."""
@@ -640,11 +641,14 @@ class CompiledStep:
         ]
         if sum(map(len, self.clip_groups)) != len(self.params):
             raise ValueError("CompiledStep: a parameter outside the actor and the critic")
-        (group,) = optimizer.param_groups
+        if len(optimizer.param_groups) != 1:
+            raise ValueError("CompiledStep: one optimizer parameter group expected")
         self.optimizer = optimizer
-        self.betas: tuple[float, float] = group["betas"]
-        self.eps: float = group["eps"]
         self.max_norm = cfg.max_grad_norm
+        # Every shape (hidden size, minibatch rows, N at a curriculum stage) is its own graph of
+        # this one function, shared by every trainer in the process: dynamo's default of 8
+        # would send a sweep's later runs back to eager.
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
         self.run = with_fallback(
             self.compiled, partial(eager_step, agent, optimizer, cfg), "the PPO update"
         )
@@ -660,7 +664,9 @@ class CompiledStep:
         coef = torch.tensor(entropy_coef, device=device)
         lr = torch.tensor(self.optimizer.param_groups[0]["lr"], device=device)
         params = [p.detach() for p in self.params]  # updated in place, outside autograd
-        return self.graph(params, *self.state(), minibatch, coef, lr)
+        (group,) = self.optimizer.param_groups
+        hyper = (group["betas"], group["eps"])
+        return self.graph(params, *self.state(), minibatch, coef, lr, hyper)
 
     def state(self) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
         """Adam's moments and step counts per parameter, made as Adam makes them before its first
@@ -687,6 +693,7 @@ class CompiledStep:
         minibatch: Minibatch,
         entropy_coef: Tensor,
         lr: Tensor,
+        hyper: tuple[tuple[float, float], float],
     ) -> Tensor:
         def loss_of(values: list[Tensor]) -> tuple[Tensor, Tensor]:
             named = dict(zip(self.names, values, strict=True))
@@ -702,10 +709,14 @@ class CompiledStep:
                     grads[i] = grads[i] * scale
             norms.append(norm)
         grad_norm = norms[0] if len(norms) == 1 else torch.sqrt(norms[0] ** 2 + norms[1] ** 2)
+        (beta1, beta2), eps = hyper
+        # Compiled, Adam's step counts stay tensors (capturable); should dynamo ever run this
+        # eagerly instead (it gives up on a function after too many graphs), the plain form.
+        traced = torch.compiler.is_compiling()
         adam(
-            params, grads, exp_avgs, exp_avg_sqs, [], steps, foreach=False, capturable=True,
-            amsgrad=False, beta1=self.betas[0], beta2=self.betas[1], lr=lr, weight_decay=0.0,
-            eps=self.eps, maximize=False,
+            params, grads, exp_avgs, exp_avg_sqs, [], steps, foreach=False, capturable=traced,
+            amsgrad=False, beta1=beta1, beta2=beta2, lr=lr if traced else float(lr),
+            weight_decay=0.0, eps=eps, maximize=False,
         )  # fmt: skip
         return torch.cat((stats, grad_norm.reshape(1)))
 
