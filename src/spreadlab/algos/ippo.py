@@ -24,6 +24,7 @@ from torch import Tensor, nn
 from torch.optim.adam import adam
 
 from spreadlab.common import validation as check
+from spreadlab.common.compiling import Fallback, compiled_or_eager, try_compile
 from spreadlab.common.entities import (
     EntityActor,
     EntityCritic,
@@ -31,7 +32,6 @@ from spreadlab.common.entities import (
     EntityLayout,
     EntityNorm,
 )
-from spreadlab.common.errors import first_line
 from spreadlab.common.nets import (
     GroupedMLP,
     ObservationInput,
@@ -431,9 +431,8 @@ class Passes:
     @classmethod
     def compiled(cls) -> Passes:
         """Fixed shapes (a rollout's envs, and its steps + 1 for the values): compiled once."""
-        policy, values = (torch.compile(fn, dynamic=False) for fn in (policy_pass, value_pass))
-        return cls(with_fallback(policy, policy_pass, "the policy pass"),
-                   with_fallback(values, value_pass, "the value pass"))  # fmt: skip
+        return cls(compiled_or_eager(policy_pass, log, "the policy pass"),
+                   compiled_or_eager(value_pass, log, "the value pass"))  # fmt: skip
 
 
 def collect(
@@ -572,29 +571,6 @@ COMPILE_ITERATIONS = 200
 more on compiling than it saves)."""
 
 
-def with_fallback(compiled: Callable[..., Any], eager: Callable[..., Any], what: str) -> Any:
-    """``compiled``, or ``eager`` from a first call that torch fails to compile (no C++ toolchain,
-    ...), with a warning; a failure after the first call is the function's own and raises."""
-    fn = compiled
-    first = True
-
-    def call(*args: Any) -> Any:
-        nonlocal fn, first
-        if not first:
-            return fn(*args)
-        first = False
-        try:
-            return compiled(*args)
-        except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
-            raise  # not the compiler's fault: eager would fail the same way
-        except Exception as err:  # nothing ran yet: compilation precedes the first run
-            log.warning("torch.compile failed (%s); running %s eagerly", first_line(err), what)
-            fn = eager
-            return eager(*args)
-
-    return call
-
-
 def eager_step(
     agent: IPPOAgent,
     optimizer: torch.optim.Optimizer,
@@ -646,13 +622,11 @@ class CompiledStep:
         self.optimizer = optimizer
         self.max_norm = cfg.max_grad_norm
         # Every shape (hidden size, minibatch rows, N at a curriculum stage) is its own graph of
-        # this one function, shared by every trainer in the process: dynamo's default of 8
-        # would send a sweep's later runs back to eager.
-        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        self.run = with_fallback(
-            self.compiled, partial(eager_step, agent, optimizer, cfg), "the PPO update"
-        )
-        self.graph = torch.compile(self.step, dynamic=False)
+        # this one function, shared by every trainer in the process.
+        eager = partial(eager_step, agent, optimizer, cfg)
+        graph = try_compile(self.step, log, "the PPO update")
+        self.graph = self.step if graph is None else graph
+        self.run = eager if graph is None else Fallback(self.compiled, eager, log, "the PPO update")
 
     def __call__(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
         """Train on one minibatch; its ``STAT_NAMES`` values and the gradient norm."""

@@ -34,7 +34,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from spreadlab.common.errors import first_line
+from spreadlab.common.compiling import Fallback, compiled_or_eager
 from spreadlab.envs import scenarios
 from spreadlab.envs.config import (
     ACTION_DIRECTIONS,
@@ -604,11 +604,10 @@ class SpreadEnv(BatchedEnv):
         self.check_actions = bool(check_actions)
         self._generator = torch.Generator(device=self.device)
         self._generator.manual_seed(self.seed)
-        self._transition: TransitionFn = transition
-        self._compiled = False
-        if compile:
-            self._transition = _try_compile(transition)
-            self._compiled = self._transition is not transition
+        self._transition: TransitionFn = (
+            compiled_or_eager(transition, log, "the env", fullgraph=True) if compile
+            else transition
+        )  # fmt: skip
         cfg = self.config
         # Heterogeneous agents: per-agent acceleration and top speed, [N, 1, 1] (None: mpe2's).
         self._accel = self._per_agent(SENSITIVITY, cfg.accel_spread) if cfg.accel_spread else None
@@ -623,7 +622,7 @@ class SpreadEnv(BatchedEnv):
     @property
     def compiled(self) -> bool:
         """Whether the transition runs through ``torch.compile`` (False after a fallback)."""
-        return self._compiled
+        return isinstance(self._transition, Fallback) and self._transition.compiled
 
     @property
     def state(self) -> SpreadState:
@@ -824,17 +823,7 @@ class SpreadEnv(BatchedEnv):
     ) -> Transition:
         args = (agent_pos, agent_vel, landmark_pos, force, float(self.config.local_ratio),
                 self.config.view, self._max_speed)  # fmt: skip
-        if not self._compiled:
-            return self._transition(*args)
-        try:
-            return self._transition(*args)
-        except (torch.OutOfMemoryError, MemoryError, KeyboardInterrupt):
-            raise  # not the compiler's fault: eager would fail the same way
-        except Exception as err:  # the compiler failed (no C++ toolchain, ...): run eagerly
-            log.warning("torch.compile failed (%s); running the env eagerly", first_line(err))
-            self._transition = transition
-            self._compiled = False
-            return transition(*args)
+        return self._transition(*args)
 
     def _blank(self) -> EnvState:
         """A state of zeros: which fields this config has, with their shapes and dtypes."""
@@ -1024,18 +1013,6 @@ def check_actions(
                 f"actions must be in 0..{N_ACTIONS - 1}, got values in {int(low)}..{int(high)}"
             )
     return actions.long()
-
-
-def _try_compile(fn: TransitionFn) -> TransitionFn:
-    """``torch.compile(fn)``, or ``fn`` itself where this torch cannot compile."""
-    try:
-        # Every (N, E, dtype, local_ratio) is its own graph; dynamo's default of 8 per function
-        # would send a benchmark over several sizes back to eager without saying so.
-        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        return torch.compile(fn, dynamic=False, fullgraph=True)
-    except Exception as err:
-        log.warning("torch.compile unavailable (%s); running the env eagerly", first_line(err))
-        return fn
 
 
 __all__ = [
