@@ -42,6 +42,7 @@ from spreadlab.common.checkpoint import (
 )
 from spreadlab.common.errors import first_line
 from spreadlab.common.files import atomic_write
+from spreadlab.common.memory import keep_freed_memory
 from spreadlab.config import RunConfig, curriculum_start
 from spreadlab.envs import make_env
 from spreadlab.envs.spread import MAX_SEED, check_memory, resolve_device
@@ -630,7 +631,9 @@ def _tensorboard_writer() -> Any:
 
 
 def build_trainer(cfg: RunConfig) -> Trainer:
-    """The env and the algorithm's trainer for a resolved config (fresh, not yet trained)."""
+    """The env and the algorithm's trainer for a resolved config (fresh, not yet trained).
+    Training reuses its buffers' memory from here on (``keep_freed_memory``)."""
+    keep_freed_memory()
     env = build_env(cfg, cfg.seed)
     return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 

@@ -331,7 +331,7 @@ def test_where_torch_cannot_compile_the_trainer_warns_and_runs_eagerly(monkeypat
         for _ in range(2):
             assert eager.iterate()["loss/policy"] == failing.iterate()["loss/policy"]
     warnings = [r.getMessage() for r in caplog.records if "torch.compile failed" in r.getMessage()]
-    assert len(warnings) == 3, warnings  # the policy pass, the value pass, the update
+    assert len(warnings) == 4, warnings  # policy pass, value pass, obs statistics, update
     assert all("no working C++ compiler found)" in w and "(details)" not in w for w in warnings)
     for p, q in zip(eager.agent.parameters(), failing.agent.parameters(), strict=True):
         assert torch.equal(p, q)

@@ -202,16 +202,24 @@ def test_optimizer_state_is_laid_out_as_its_parameters_after_a_load():
     torch.testing.assert_close(cols, rows)
 
 
-@pytest.mark.parametrize("shape", [(4096, 3, 3), (64, 3, 2), (50, 7)])
-def test_nearest_first_compiled_is_the_stable_argsort(shape):
-    """The compiled order from comparisons is argsort's, ties in listed order included."""
+@pytest.mark.parametrize("shape", [(4096, 3, 3), (64, 3, 2), (50, 7), (20, 8)])
+def test_nearest_first_compiled_is_the_stable_argsort_order(shape):
+    """The compiled sorting network gives argsort's order, ties in listed order included."""
     torch.manual_seed(0)
     compiled = torch.compile(nearest_first, dynamic=False)
-    spread = torch.rand(shape)
-    spread[..., 0] = spread[..., -1]  # a tie in every row
-    for dist in (spread, torch.randint(0, 3, shape).float()):  # many ties
-        assert torch.equal(compiled(dist), dist.argsort(dim=-1, stable=True))
-    assert torch.equal(nearest_first(spread), spread.argsort(dim=-1, stable=True))
+
+    def by_argsort(xy: torch.Tensor) -> torch.Tensor:  # [B, K, 2]
+        order = (xy * xy).sum(-1).argsort(dim=-1, stable=True)
+        return xy.gather(-2, order.unsqueeze(-1).expand_as(xy))
+
+    xy = torch.rand((*shape, 2)) * 2 - 1
+    xy[..., 0, :] = -xy[..., -1, :]  # a tie in every row: the same distance, another entity
+    grid = torch.randint(-1, 2, (*shape, 2)).float()  # many ties
+    for case in (xy, grid):
+        flat = case.reshape(-1, shape[-1], 2)
+        expected = by_argsort(flat).view_as(case)
+        assert torch.equal(compiled(case), expected)
+        assert torch.equal(nearest_first(case), expected)
 
 
 def test_float32_moments_are_the_float64_statistics_to_float32_rounding():

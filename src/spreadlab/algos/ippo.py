@@ -34,6 +34,7 @@ from spreadlab.common.entities import (
 )
 from spreadlab.common.nets import (
     GroupedMLP,
+    Moments,
     ObservationInput,
     RunningNorm,
     ValueNorm,
@@ -42,6 +43,8 @@ from spreadlab.common.nets import (
     clip_grad_norm,
     column_major,
     entity_order,
+    float32_moments,
+    float64_moments,
     load_parts,
     state_like_parameters,
 )
@@ -427,12 +430,18 @@ class Passes:
 
     policy: Callable[[IPPOAgent, Tensor], tuple[Tensor, Tensor, Tensor]] = policy_pass
     values: Callable[[IPPOAgent, Tensor], Tensor] = value_pass
+    moments: Moments | None = None  # the observation statistics' (None: RunningNorm's own)
 
     @classmethod
     def compiled(cls) -> Passes:
         """Fixed shapes (a rollout's envs, and its steps + 1 for the values): compiled once."""
-        return cls(compiled_or_eager(policy_pass, log, "the policy pass"),
-                   compiled_or_eager(value_pass, log, "the value pass"))  # fmt: skip
+        return cls(
+            compiled_or_eager(policy_pass, log, "the policy pass"),
+            compiled_or_eager(value_pass, log, "the value pass"),
+            compiled_or_eager(
+                float64_moments, log, "the observation statistics", eager=float32_moments
+            ),
+        )
 
 
 def collect(
@@ -501,7 +510,7 @@ def collect(
         else:
             returns = discounted_returns(rewards, next_values, terminal, ended, cfg.gamma)
             advantages = returns - values
-    agent.update_obs_norm(reached, prepared=True)  # the states the steps reached
+    agent.update_obs_norm(reached, prepared=True, moments=passes.moments)  # the states reached
     # The returns of the episodes that ended, step by step and env by env: selected once here,
     # not at every step (a selection waits for the device to say how many there are).
     episode_returns = torch.stack(return_l)[truncations]  # [K, N]
@@ -720,8 +729,9 @@ def ppo_update(
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
         # and epoch, not one per minibatch); the same minibatches as indexing by order's chunks.
+        # index_select: the same rows as part[order], several times faster on the CPU.
         e_obs, e_act, e_logp, e_adv, e_ret = (
-            part[order] for part in (obs, actions, old_logp, adv_all, ret_all)
+            part.index_select(0, order) for part in (obs, actions, old_logp, adv_all, ret_all)
         )
         for start in range(0, size - mb + 1, mb):
             part = slice(start, start + mb)

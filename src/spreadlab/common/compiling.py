@@ -64,8 +64,14 @@ class Fallback:
 
 
 def compiled_or_eager(
-    fn: Callable[..., Any], log: logging.Logger, what: str, fullgraph: bool = False
+    fn: Callable[..., Any],
+    log: logging.Logger,
+    what: str,
+    fullgraph: bool = False,
+    eager: Callable[..., Any] | None = None,
 ) -> Callable[..., Any]:
-    """``fn`` compiled with a ``Fallback`` to itself, or ``fn`` where nothing compiles."""
+    """``fn`` compiled with a ``Fallback`` to ``eager`` (``fn`` itself unless given: the form an
+    uncompiled run uses, where that is another), or ``eager`` where nothing compiles."""
+    uncompiled = fn if eager is None else eager
     compiled = try_compile(fn, log, what, fullgraph)
-    return fn if compiled is None else Fallback(compiled, fn, log, what)
+    return uncompiled if compiled is None else Fallback(compiled, uncompiled, log, what)

@@ -10,7 +10,7 @@ over agents.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import torch
@@ -23,8 +23,8 @@ class _SigmoidTanh(torch.autograd.Function):
     """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
     ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
     function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
-    The backward is tanh's own, ``g (1 - y^2)`` from the output. ``torch.func.grad`` can take
-    it too (a compiled PPO step's loss runs eagerly under it where its graph breaks)."""
+    The backward is tanh's own, ``g (1 - y^2)`` from the output. ``torch.func.grad`` and
+    ``torch.compile`` take it too (the compiled PPO step differentiates through it)."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
@@ -42,11 +42,10 @@ class _SigmoidTanh(torch.autograd.Function):
 
 
 def tanh(x: Tensor) -> Tensor:
-    """tanh, through the sigmoid where that is faster (float32 on the CPU; ``_SigmoidTanh``) and
-    under ``torch.compile``, which fuses ``2 sigmoid(2x) - 1`` into one loop with what surrounds
-    it (the compiler's own tanh is no faster). Elsewhere ``torch.tanh``."""
-    if torch.compiler.is_compiling():
-        return 2.0 * torch.sigmoid(2.0 * x) - 1.0
+    """tanh, through the sigmoid where that is faster (float32 on the CPU: ``_SigmoidTanh``,
+    eager or compiled; compiled, its ``2 sigmoid(2x) - 1`` is fused into one loop with what
+    surrounds it, and its backward from the output keeps one tensor per layer for the backward
+    pass where autograd through the sigmoid kept two). Elsewhere ``torch.tanh``."""
     if x.device.type == "cpu" and x.dtype == torch.float32:
         return _SigmoidTanh.apply(x)
     return torch.tanh(x)
@@ -174,6 +173,26 @@ def agent_groups(n_agents: int, share_parameters: bool, agent_ids: bool) -> tupl
     return (1, n_agents if agent_ids else 0) if share_parameters else (n_agents, 0)
 
 
+Moments = Callable[[Tensor], tuple[Tensor, Tensor]]
+"""Rows ``[B, D]`` -> their mean and (biased) variance ``[D]``, ``[D]``, in float64."""
+
+
+def float64_moments(flat: Tensor) -> tuple[Tensor, Tensor]:
+    """A ``Moments`` computed in float64. Compiled, the conversion is fused into the reduction
+    (no float64 copy of the batch): faster than ``float32_moments`` and exact to float64
+    rounding."""
+    var, mean = torch.var_mean(flat.to(torch.float64), 0, unbiased=False)
+    return mean, var
+
+
+def float32_moments(flat: Tensor) -> tuple[Tensor, Tensor]:
+    """A ``Moments`` from ``torch.var_mean`` on a float32 batch (which accumulates in float64 on
+    the CPU): within float32 rounding of ``float64_moments``, and eager much faster than it (no
+    float64 copy)."""
+    var, mean = torch.var_mean(flat, 0, unbiased=False)
+    return mean.double(), var.double()
+
+
 class RunningNorm(nn.Module):
     """Running mean and variance of features (Welford/Chan merge), for observation normalisation.
 
@@ -191,21 +210,24 @@ class RunningNorm(nn.Module):
         self.clip = clip
         self.eps = eps
         self.float32_moments = float32_moments
-        """A float32 batch's mean and variance from ``torch.var_mean`` on it (which accumulates
-        in float64 on the CPU) instead of on a float64 copy: within float32 rounding, and the
-        copy took several times longer at the rollouts of ``preset=wide``. IPPO/MAPPO use it;
-        False keeps the other learners' statistics bit for bit."""
+        """A float32 batch's mean and variance by ``float32_moments`` instead of on a float64
+        copy: within float32 rounding, and the copy took several times longer at the rollouts
+        of ``preset=wide``. IPPO/MAPPO use it; False keeps the other learners' statistics bit
+        for bit."""
         self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
         self.register_buffer("var", torch.ones(size, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(0.0, dtype=torch.float64))
 
     @torch.no_grad()
-    def update(self, x: Tensor) -> None:
-        """Merge a batch ``[..., size]`` into the statistics."""
+    def update(self, x: Tensor, moments: Moments | None = None) -> None:
+        """Merge a batch ``[..., size]`` into the statistics; ``moments`` computes the batch's
+        (e.g. ``float64_moments`` compiled)."""
         flat = x.reshape(-1, x.shape[-1])
         n = float(flat.shape[0])
-        if self.float32_moments and flat.dtype == torch.float32:
-            batch_var, batch_mean = (m.double() for m in torch.var_mean(flat, 0, unbiased=False))
+        if moments is None and self.float32_moments and flat.dtype == torch.float32:
+            moments = float32_moments
+        if moments is not None:
+            batch_mean, batch_var = moments(flat)
         else:
             flat = flat.to(torch.float64)
             batch_mean, batch_var = flat.mean(0), flat.var(0, unbiased=False)
@@ -223,19 +245,30 @@ class RunningNorm(nn.Module):
         return ((x - mean) / std).clamp(-self.clip, self.clip)
 
 
-def nearest_first(dist: Tensor) -> Tensor:
-    """``dist.argsort(dim=-1, stable=True)``. Compiled, for a few entities, the same order from
-    pairwise comparisons (entity ``i`` goes after every nearer one and after equally near ones
-    listed before it), which the compiler fuses into one loop where a sort runs ATen's kernel
-    apart (finite distances; NaN has no place in this order)."""
+def nearest_first(xy: Tensor) -> Tensor:
+    """Entities' relative positions ``[..., K, 2]`` reordered nearest first, ties in listed order
+    (a gather by ``argsort(stable=True)`` of their squared distances). Compiled, for a few
+    entities, by a sorting network instead: odd-even transposition, K rounds of swaps of adjacent
+    entities where the first is strictly farther, so equally near ones never cross (stable).
+    Its ``where``s are elementwise, so the compiler fuses the whole sort into one loop with what
+    surrounds it; a sort and a gather run ATen's kernels apart, and their indices the compiler
+    reads back one element at a time. The same entries either way (copies, no arithmetic), for
+    finite distances: NaN has no place in this order."""
+    dist = (xy * xy).sum(-1)  # [..., K]
     count = dist.shape[-1]
     if not torch.compiler.is_compiling() or count > 8:
-        return dist.argsort(dim=-1, stable=True)
-    index = torch.arange(count, device=dist.device)
-    mine, theirs = dist.unsqueeze(-1), dist.unsqueeze(-2)  # [..., i, 1], [..., 1, j]
-    listed_before = index.unsqueeze(-1) > index  # [i, j]: j < i
-    rank = ((theirs < mine) | ((theirs == mine) & listed_before)).sum(-1)  # [..., i]
-    return ((rank.unsqueeze(-2) == index.unsqueeze(-1)) * index).sum(-1)  # [..., k]: i of rank k
+        order = dist.argsort(dim=-1, stable=True)
+        return xy.gather(-2, order.unsqueeze(-1).expand_as(xy))
+    keys, rows = list(dist.unbind(-1)), list(xy.unbind(-2))
+    for round_ in range(count):
+        for i in range(round_ % 2, count - 1, 2):
+            swap = keys[i] > keys[i + 1]
+            keys[i], keys[i + 1] = (torch.where(swap, keys[i + 1], keys[i]),
+                                    torch.where(swap, keys[i], keys[i + 1]))  # fmt: skip
+            turn = swap.unsqueeze(-1)
+            rows[i], rows[i + 1] = (torch.where(turn, rows[i + 1], rows[i]),
+                                    torch.where(turn, rows[i], rows[i + 1]))  # fmt: skip
+    return torch.stack(rows, dim=-2)
 
 
 class EntityOrder:
@@ -267,9 +300,8 @@ class EntityOrder:
         for start, count in ((4, self.landmarks), (self.other_start, self.others)):
             if count > 1:
                 stop = start + 2 * count
-                xy = obs[..., start:stop].unflatten(-1, (count, 2))
-                order = nearest_first((xy * xy).sum(-1))  # [..., count]
-                out[..., start:stop] = xy.gather(-2, order.unsqueeze(-1).expand_as(xy)).flatten(-2)
+                xy = obs[..., start:stop].unflatten(-1, (count, 2))  # [..., count, 2]
+                out[..., start:stop] = nearest_first(xy).flatten(-2)
         return out
 
 
@@ -292,11 +324,13 @@ class ObservationInput:
         """The running normalisation of an observation ``prepare`` gave."""
         return prepared if self.obs_norm is None else self.obs_norm(prepared)
 
-    def update_obs_norm(self, obs: Tensor, prepared: bool = False) -> None:
+    def update_obs_norm(
+        self, obs: Tensor, prepared: bool = False, moments: Moments | None = None
+    ) -> None:
         """Merge raw observations ``[..., D]`` (or ones ``prepare`` gave: ``prepared``) into the
-        normalisation statistics (if any)."""
+        normalisation statistics (if any), their moments from ``moments`` if given."""
         if self.obs_norm is not None:
-            self.obs_norm.update(obs if prepared else self.prepare(obs))
+            self.obs_norm.update(obs if prepared else self.prepare(obs), moments)
 
 
 def entity_order(env_cfg: SpreadConfig, enabled: bool) -> EntityOrder | None:

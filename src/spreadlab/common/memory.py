@@ -1,0 +1,76 @@
+"""Keep freed memory in the process: a training iteration reuses its buffers' pages.
+
+A training iteration allocates and frees the same large tensors every time (a rollout's stacks,
+a minibatch's activations and gradients: tens of MB each at ``preset=wide``). glibc's malloc
+hands a large block back to the kernel when it is freed (blocks over its mmap threshold, and the
+top of the heap once more than its trim threshold is free), so the next iteration's tensors start
+on fresh pages, and every page's first touch is a page fault: tens of thousands an iteration at
+``preset=wide`` (``benchmarks/profile_iteration.py`` counts them; docs/training.md).
+
+``keep_freed_memory`` sets the two thresholds once per process, as the environment variables
+``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` would: blocks up to 32 MiB come from
+the heap, and the heap keeps what is freed. The process then holds its peak working set until it
+ends, as a caching allocator would. Where the user has chosen malloc's behaviour (a ``MALLOC_*``
+variable or a ``glibc.malloc`` tunable, or another allocator preloaded) or the C library is not
+glibc, nothing is changed. Results are not affected: only where memory comes from.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import os
+import platform
+import sys
+
+log = logging.getLogger(__name__)
+
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+"""glibc's ``mallopt`` parameters (malloc.h)."""
+MMAP_THRESHOLD = 32 * 2**20
+"""The largest mmap threshold glibc accepts on 64-bit systems (``DEFAULT_MMAP_THRESHOLD_MAX``)."""
+TRIM_THRESHOLD = 2**31 - 1
+"""The largest value ``mallopt`` takes (an ``int``): the heap is never trimmed in practice."""
+USER_CHOICES = (
+    "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_",
+)  # fmt: skip
+OTHER_ALLOCATORS = ("jemalloc", "tcmalloc", "mimalloc")
+
+_done: bool | None = None
+
+
+def user_chose_malloc(environ: os._Environ[str] | dict[str, str]) -> bool:
+    """Whether the environment already says how malloc should behave."""
+    preload = environ.get("LD_PRELOAD", "")
+    return (
+        any(name in environ for name in USER_CHOICES)
+        or "glibc.malloc" in environ.get("GLIBC_TUNABLES", "")
+        or any(name in preload for name in OTHER_ALLOCATORS)
+    )
+
+
+def keep_freed_memory() -> bool:
+    """Set glibc's thresholds so freed memory stays in the process (once; later calls return
+    the first call's answer). True where they were set."""
+    global _done
+    if _done is None:
+        _done = _set_thresholds()
+    return _done
+
+
+def _set_thresholds() -> bool:
+    glibc = sys.platform == "linux" and platform.libc_ver()[0] == "glibc"
+    if not glibc or user_chose_malloc(os.environ):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        # The mmap threshold first: setting either one turns off glibc's own adjustment of the
+        # mmap threshold, which would otherwise stay at 128 KiB and map every tensor afresh.
+        done = bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD))
+        done = done and bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+    except (OSError, AttributeError) as err:
+        log.debug("malloc thresholds left as they are: %s", err)
+        return False
+    return done
