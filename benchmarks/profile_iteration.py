@@ -4,24 +4,29 @@
         [--out runs/bench/profile_iteration.json]
 
 Each case (default: the fast and wide presets at N = 3 as they run, compiled, and eager
-(``algo.compile=false``), and the many preset's k-nearest view at N = 3, 12 and 48 in a grown
-world) builds its trainer, runs one untimed iteration (compilation, allocation), then
-``--iterations`` timed ones with a clock on each part: in the rollout the observation
-preparation (sorting, normalisation), the policy's forward pass, sampling, the env step, the
-critic, and the rest (GAE, stacking, the obs statistics); in the update, eager, the forward pass
-and loss, the gradient clip, the optimizer step, and the rest (the backward pass, the minibatch
-gathers, the stats read back), or, compiled, the compiled step (all four in one graph) and the
-rest. A part's time excludes the parts it calls (the update's forward pass calls the policy;
-that time is the forward's; compiled, the policy pass is the policy's forward, observation
-preparation included). On CUDA every clock waits for the device. Each case runs in a process of
-its own. Prints a table per case (ms per iteration, share of it, env steps/s of the timed
-iterations) and writes the results file ``--out``. Nothing else should run beside it.
+(``algo.compile=false``), the wide preset with malloc as glibc has it (freed memory back to the
+system: ``SPREADLAB_KEEP_FREED_MEMORY=0``), and the many preset's k-nearest view at N = 3, 12
+and 48 in a grown world) builds its trainer, runs one untimed iteration (compilation,
+allocation), then ``--iterations`` timed ones with a clock on each part: in the rollout the
+observation preparation (sorting, normalisation), the policy's forward pass, sampling, the env
+step, the critic, the observation statistics, and the rest (GAE, stacking); in the update,
+eager, the forward pass and loss, the gradient clip, the optimizer step, and the rest (the
+backward pass, the minibatch gathers, the stats read back), or, compiled, the compiled step (all
+four in one graph) and the rest. A part's time excludes the parts it calls (the update's
+forward pass calls the policy; that time is the forward's; compiled, the policy pass is the
+policy's forward, observation preparation included). On CUDA every clock waits for the device.
+Each case runs in a process of its own. Prints a table per case (ms per iteration, share of it,
+env steps/s and page faults of the timed iterations) and writes the results file ``--out``.
+Nothing else should run beside it.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
+import resource
 import subprocess
 import sys
 import time
@@ -33,6 +38,7 @@ from typing import Any
 import torch
 
 from spreadlab.algos import ippo
+from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer
@@ -44,9 +50,13 @@ CASES = {
     "fast, eager": ["preset=fast", "algo.compile=false"],
     "wide": ["preset=wide"],
     "wide, eager": ["preset=wide", "algo.compile=false"],
+    "wide, malloc as glibc has it": ["preset=wide"],
     **{f"many-n{n}": [*MANY, f"env.n_agents={n}"] for n in (3, 12, 48)},
 }
-ROLLOUT = ("prepare obs", "policy forward", "sample", "env step", "critic", "rollout rest")
+CASE_ENV = {"wide, malloc as glibc has it": {memory.OPT_OUT: "0"}}
+"""Environment variables of a case's process: here, freed memory goes back to the system."""
+ROLLOUT = ("prepare obs", "policy forward", "sample", "env step", "critic", "obs statistics",
+           "rollout rest")  # fmt: skip
 UPDATE = ("forward + loss", "grad clip", "optimizer step", "compiled step", "update rest")
 
 
@@ -93,6 +103,7 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         (agent, "scale", "prepare obs"), (agent, "logits", "policy forward"),
         (agent, "value", "critic"), (env, "step", "env step"),
         (optimizer, "step", "optimizer step"),
+        (agent, "update_obs_norm", "obs statistics"),
         (ippo, "sample", "sample"), (ippo, "sample_weights", "sample"),
         (ippo, "ppo_loss", "forward + loss"),
         (ippo, "clip_grad_norm", "grad clip"), (ippo, "collect", "rollout rest"),
@@ -102,8 +113,10 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
     if compiled:  # compiled code calls these: clock the compiled calls instead
         inside = ("ppo_loss", "clip_grad_norm")  # the compiled step's own parts
         patches = [
-            p for p in patches if p[0] is not agent and not (p[0] is ippo and p[1] in inside)
-        ]
+            p for p in patches
+            if (p[0] is not agent or p[1] == "update_obs_norm")
+            and not (p[0] is ippo and p[1] in inside)
+        ]  # fmt: skip
         patches += [(trainer, "loss_fn", "forward + loss"), (trainer, "compiled_step",
                                                               "compiled step")]  # fmt: skip
     patches = [p for p in patches if hasattr(p[0], p[1])]  # (an older trainer has fewer parts)
@@ -113,14 +126,17 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         setattr(owner, attr, clock.wrap(name, getattr(owner, attr), within))
     passes = getattr(trainer, "passes", None)
     if compiled and passes is not None:
-        trainer.passes = ippo.Passes(
-            clock.wrap("policy forward", passes.policy), clock.wrap("critic", passes.values)
-        )
+        trainer.passes = dataclasses.replace(
+            passes, policy=clock.wrap("policy forward", passes.policy),
+            values=clock.wrap("critic", passes.values),
+        )  # fmt: skip
     try:
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         start, steps0 = time.perf_counter(), trainer.env_steps
         for _ in range(iterations):
             trainer.iterate()
         wall = time.perf_counter() - start
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
     finally:
         if passes is not None:
             trainer.passes = passes
@@ -139,14 +155,16 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         "epochs": cfg.algo.epochs, "minibatches": cfg.algo.minibatches,
         "ms_per_iteration": 1e3 * wall / iterations,
         "other_ms_per_iteration": 1e3 * (wall - counted) / iterations,
-        "steps_per_s": (trainer.env_steps - steps0) / wall, "parts": parts,
+        "steps_per_s": (trainer.env_steps - steps0) / wall,
+        "page_faults_per_iteration": faults / iterations, "parts": parts,
     }  # fmt: skip
 
 
 def print_case(name: str, row: dict[str, Any]) -> None:
     print(f"\n{name}: N = {row['n_agents']}, {row['num_envs']:,} envs x {row['rollout_steps']} "
           f"steps, {row['epochs']} x {row['minibatches']}; {row['ms_per_iteration']:,.0f} ms per "
-          f"iteration, {row['steps_per_s']:,.0f} env steps/s")  # fmt: skip
+          f"iteration, {row['steps_per_s']:,.0f} env steps/s, "
+          f"{row['page_faults_per_iteration']:,.0f} page faults per iteration")  # fmt: skip
     print("| phase | part | ms / iteration | share |\n|---|---|---:|---:|")
     for part in row["parts"]:
         print(f"| {part['phase']} | {part['part']} | {part['ms_per_iteration']:,.1f} | "
@@ -188,7 +206,7 @@ def main() -> None:
         done = subprocess.run(
             [sys.executable, __file__, "--one", "--iterations", str(args.iterations),
              "--case", f"{name}={' '.join(overrides)}"],
-            capture_output=True, text=True,
+            capture_output=True, text=True, env={**os.environ, **CASE_ENV.get(name, {})},
         )  # fmt: skip
         lines = done.stdout.strip().splitlines()
         if done.returncode or not lines:

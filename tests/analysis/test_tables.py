@@ -365,6 +365,17 @@ def test_the_profile_table_gives_every_part_of_every_case(tmp_path):
         "| fast | 3 | 256 x 25, 10 x 4 | 320 | 20,000 | 20 | 300 |",
         "| fast, compiled | 3 | 256 x 25, 10 x 4 | 200 | 32,000 | 20 | 180 |",
     ]
+    for row, faults in zip(cases, (52_556.4, 0.0), strict=True):  # a file that counts them
+        row["page_faults_per_iteration"] = faults
+    lines = body_of(tmp_path, "profile-iteration", {"cases": cases})
+    assert lines[0].endswith(
+        "| env steps/s | page faults / iteration | env step | forward + loss |"
+    )
+    assert lines[1] == "|---|---:|---|---:|---:|---:|---:|---:|"
+    assert lines[2:] == [
+        "| fast | 3 | 256 x 25, 10 x 4 | 320 | 20,000 | 52,556 | 20 | 300 |",
+        "| fast, compiled | 3 | 256 x 25, 10 x 4 | 200 | 32,000 | 0 | 20 | 180 |",
+    ]
 
 
 def test_the_learning_ab_table_reads_each_curve_at_shares_of_its_budget(tmp_path):

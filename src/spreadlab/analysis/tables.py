@@ -467,23 +467,27 @@ def learning_ab(data: dict[str, Any]) -> list[str]:
 
 
 def profile_iteration(data: dict[str, Any]) -> list[str]:
-    """``benchmarks/profile_iteration.py``: per case, ms per iteration, env steps/s and the ms of
-    each part (exclusive; the update's rest is mostly the backward pass)."""
+    """``benchmarks/profile_iteration.py``: per case, ms per iteration, env steps/s, page faults
+    per iteration (files that count them) and the ms of each part (exclusive; the update's rest
+    is mostly the backward pass)."""
     parts = [p["part"] for p in data["cases"][0]["parts"]]
+    faults = all("page_faults_per_iteration" in case for case in data["cases"])
     lines = [
         "| case | N | envs x steps, epochs x minibatches | ms / iteration | env steps/s | "
+        + ("page faults / iteration | " if faults else "")
         + " | ".join(parts)
         + " |",
-        "|---|---:|---|---:|---:|" + "---:|" * len(parts),
+        "|---|---:|---|---:|---:|" + "---:|" * (len(parts) + faults),
     ]
     for case in data["cases"]:
         ms = {p["part"]: p["ms_per_iteration"] for p in case["parts"]}
         shape = (f"{case['num_envs']:,} x {case['rollout_steps']}, {case['epochs']} x "
                  f"{case['minibatches']}")  # fmt: skip
         cells = " | ".join(f"{ms[part]:,.0f}" for part in parts)
+        fault_cell = f"{case['page_faults_per_iteration']:,.0f} | " if faults else ""
         lines.append(
             f"| {case['case']} | {case['n_agents']} | {shape} | "
-            f"{case['ms_per_iteration']:,.0f} | {case['steps_per_s']:,.0f} | {cells} |"
+            f"{case['ms_per_iteration']:,.0f} | {case['steps_per_s']:,.0f} | {fault_cell}{cells} |"
         )
     return lines
 

@@ -11,8 +11,10 @@ on fresh pages, and every page's first touch is a page fault: tens of thousands 
 ``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` would: blocks up to 32 MiB come from
 the heap, and the heap keeps what is freed. The process then holds its peak working set until it
 ends, as a caching allocator would. Where the user has chosen malloc's behaviour (a ``MALLOC_*``
-variable or a ``glibc.malloc`` tunable, or another allocator preloaded) or the C library is not
-glibc, nothing is changed. Results are not affected: only where memory comes from.
+variable or a ``glibc.malloc`` tunable, or another allocator preloaded), has turned this off
+(``SPREADLAB_KEEP_FREED_MEMORY=0``: freed memory goes back to the system, as glibc decides), or
+the C library is not glibc, nothing is changed. Results are not affected: only where memory comes
+from.
 """
 
 from __future__ import annotations
@@ -37,15 +39,19 @@ USER_CHOICES = (
     "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_",
 )  # fmt: skip
 OTHER_ALLOCATORS = ("jemalloc", "tcmalloc", "mimalloc")
+OPT_OUT = "SPREADLAB_KEEP_FREED_MEMORY"
+"""``0`` there: leave malloc as glibc has it."""
 
 _done: bool | None = None
 
 
 def user_chose_malloc(environ: os._Environ[str] | dict[str, str]) -> bool:
-    """Whether the environment already says how malloc should behave."""
+    """Whether the environment already says how malloc should behave (or that spreadlab should
+    leave it as it is: ``OPT_OUT``)."""
     preload = environ.get("LD_PRELOAD", "")
     return (
-        any(name in environ for name in USER_CHOICES)
+        environ.get(OPT_OUT) == "0"
+        or any(name in environ for name in USER_CHOICES)
         or "glibc.malloc" in environ.get("GLIBC_TUNABLES", "")
         or any(name in preload for name in OTHER_ALLOCATORS)
     )
