@@ -36,7 +36,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from spreadlab.common.nets import GroupedMLP, tanh
+from spreadlab.common.nets import GroupedMLP, Moments, tanh
 from spreadlab.envs.config import COMM_DIM, SpreadConfig
 
 
@@ -107,8 +107,9 @@ class EntityNorm(nn.Module):
         return [vel, pos, torch.cat((landmarks.flatten(-2), agents.flatten(-2)), dim=-1)]
 
     @torch.no_grad()
-    def update(self, obs: Tensor) -> None:
-        """Merge raw observations ``[..., D]`` into the statistics."""
+    def update(self, obs: Tensor, moments: Moments | None = None) -> None:
+        """Merge raw observations ``[..., D]`` into the statistics (``RunningNorm.update``'s
+        call; its per-column ``moments`` have no use here: these are mean squares per group)."""
         for g, values in enumerate(self._groups(obs)):
             if values.numel() == 0:
                 continue
