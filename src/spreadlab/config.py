@@ -386,7 +386,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
     "fast": {"algo": {"name": "ippo"}},
     # The fast IPPO for throughput: 4,096 envs and one pass of 4 minibatches over each rollout
-    # (about 6x the fast preset's env steps/s here, and 30x the samples to the same success).
+    # (several times the fast preset's env steps/s, and tens of times the samples to the same
+    # success: docs/training.md, "preset=wide").
     "wide": {
         "algo": {
             "name": "ippo",
