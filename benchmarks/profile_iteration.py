@@ -15,9 +15,9 @@ backward pass, the minibatch gathers, the stats read back), or, compiled, the co
 four in one graph) and the rest. A part's time excludes the parts it calls (the update's
 forward pass calls the policy; that time is the forward's; compiled, the policy pass is the
 policy's forward, observation preparation included). On CUDA every clock waits for the device.
-Each case runs in a process of its own. Prints a table per case (ms per iteration, share of it,
-env steps/s and page faults of the timed iterations) and writes the results file ``--out``.
-Nothing else should run beside it.
+Each case runs in a process of its own (Unix only: page faults from ``resource``). Prints a
+table per case (ms per iteration, share of it, env steps/s and page faults of the timed
+iterations) and writes the results file ``--out``. Nothing else should run beside it.
 """
 
 from __future__ import annotations
@@ -214,7 +214,7 @@ def main() -> None:
             raise SystemExit(f"profile_iteration.py: case {name}: {tail}")
         row = json.loads(lines[-1])
         print_case(name, row)
-        rows.append({"case": name, **row})
+        rows.append({"case": name, "env": CASE_ENV.get(name, {}), **row})
     print(write_results(args.out, {"cases": rows}))
 
 

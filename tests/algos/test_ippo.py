@@ -335,6 +335,9 @@ def test_where_torch_cannot_compile_the_trainer_warns_and_runs_eagerly(monkeypat
     assert all("no working C++ compiler found)" in w and "(details)" not in w for w in warnings)
     for p, q in zip(eager.agent.parameters(), failing.agent.parameters(), strict=True):
         assert torch.equal(p, q)
+    ran, fell_back = eager.agent.obs_norm, failing.agent.obs_norm  # its fallback is the eager run's
+    for name in ("mean", "var", "count"):
+        assert torch.equal(getattr(ran, name), getattr(fell_back, name))
 
 
 def test_the_rollout_samples_from_its_log_probabilities_as_sample_does_from_logits():

@@ -19,6 +19,7 @@ from spreadlab.common.nets import (
     clip_grad_norm,
     column_major,
     entity_order,
+    float64_moments,
     nearest_first,
     state_like_parameters,
 )
@@ -233,3 +234,14 @@ def test_float32_moments_are_the_float64_statistics_to_float32_rounding():
     torch.testing.assert_close(fast.mean, exact.mean, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(fast.var, exact.var, rtol=1e-6, atol=0)
     assert fast.mean.dtype == fast.var.dtype == torch.float64
+
+
+def test_compiled_float64_moments_are_the_float64_statistics():
+    """Compiled, the float64 conversion is fused into the reduction: still float64's figures."""
+    torch.manual_seed(0)
+    x = torch.randn(5000, 7) * 3 + 1
+    mean, var = torch.compile(float64_moments, dynamic=False)(x)
+    assert mean.dtype == var.dtype == torch.float64
+    exact = x.double()
+    torch.testing.assert_close(mean, exact.mean(0), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(var, exact.var(0, unbiased=False), rtol=1e-12, atol=1e-12)

@@ -477,7 +477,7 @@ def profile_iteration(data: dict[str, Any]) -> list[str]:
         + ("page faults / iteration | " if faults else "")
         + " | ".join(parts)
         + " |",
-        "|---|---:|---|---:|---:|" + "---:|" * (len(parts) + faults),
+        "|---|---:|---|---:|---:|" + "---:|" * (len(parts) + int(faults)),
     ]
     for case in data["cases"]:
         ms = {p["part"]: p["ms_per_iteration"] for p in case["parts"]}

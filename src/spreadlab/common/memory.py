@@ -10,21 +10,21 @@ on fresh pages, and every page's first touch is a page fault: tens of thousands 
 ``keep_freed_memory`` sets the two thresholds once per process, as the environment variables
 ``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` would: blocks up to 32 MiB come from
 the heap, and the heap keeps what is freed. The process then holds its peak working set until it
-ends, as a caching allocator would. Where the user has chosen malloc's behaviour (a ``MALLOC_*``
-variable or a ``glibc.malloc`` tunable, or another allocator preloaded), has turned this off
-(``SPREADLAB_KEEP_FREED_MEMORY=0``: freed memory goes back to the system, as glibc decides), or
-the C library is not glibc, nothing is changed. Results are not affected: only where memory comes
-from.
+ends, as a caching allocator would. Where the user has chosen malloc's behaviour (one of
+``USER_CHOICES`` set, a ``glibc.malloc`` tunable, or another allocator preloaded), has turned this
+off (``SPREADLAB_KEEP_FREED_MEMORY=0``, that value only: freed memory goes back to the system, as
+glibc decides), or the C library is not glibc, nothing is changed. Only where memory comes from
+changes, not what is computed in it.
 """
 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import logging
 import os
 import platform
 import sys
+from collections.abc import Mapping
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ OPT_OUT = "SPREADLAB_KEEP_FREED_MEMORY"
 _done: bool | None = None
 
 
-def user_chose_malloc(environ: os._Environ[str] | dict[str, str]) -> bool:
+def user_chose_malloc(environ: Mapping[str, str]) -> bool:
     """Whether the environment already says how malloc should behave (or that spreadlab should
     leave it as it is: ``OPT_OUT``)."""
     preload = environ.get("LD_PRELOAD", "")
@@ -71,12 +71,16 @@ def _set_thresholds() -> bool:
     if not glibc or user_chose_malloc(os.environ):
         return False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        # The mmap threshold first: setting either one turns off glibc's own adjustment of the
-        # mmap threshold, which would otherwise stay at 128 KiB and map every tensor afresh.
+        libc = ctypes.CDLL(None)  # the process's own C library: glibc's mallopt
+        # Both: setting either one turns off glibc's own adjustment of the mmap threshold, so a
+        # trim threshold alone would leave the mmap threshold where that adjustment had got to
+        # (128 KiB in a fresh process: every tensor mapped afresh). The mmap one first: the trim
+        # one is set only where it took.
         done = bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD))
         done = done and bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
     except (OSError, AttributeError) as err:
         log.debug("malloc thresholds left as they are: %s", err)
         return False
+    if not done:
+        log.debug("malloc thresholds: mallopt refused a value; left as glibc has them")
     return done

@@ -179,8 +179,8 @@ Moments = Callable[[Tensor], tuple[Tensor, Tensor]]
 
 def float64_moments(flat: Tensor) -> tuple[Tensor, Tensor]:
     """A ``Moments`` computed in float64. Compiled, the conversion is fused into the reduction
-    (no float64 copy of the batch): faster than ``float32_moments`` and exact to float64
-    rounding."""
+    (no float64 copy of the batch): on the CPU faster than ``float32_moments``, and exact to
+    float64 rounding."""
     var, mean = torch.var_mean(flat.to(torch.float64), 0, unbiased=False)
     return mean, var
 
@@ -211,9 +211,9 @@ class RunningNorm(nn.Module):
         self.eps = eps
         self.float32_moments = float32_moments
         """A float32 batch's mean and variance by ``float32_moments`` instead of on a float64
-        copy: within float32 rounding, and the copy took several times longer at the rollouts
-        of ``preset=wide``. IPPO/MAPPO use it; False keeps the other learners' statistics bit
-        for bit."""
+        copy (unless ``update`` is given its own ``moments``): within float32 rounding, and the
+        copy took several times longer at the rollouts of ``preset=wide``. IPPO/MAPPO use it;
+        False keeps the other learners' statistics bit for bit."""
         self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
         self.register_buffer("var", torch.ones(size, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(0.0, dtype=torch.float64))
@@ -256,7 +256,7 @@ def nearest_first(xy: Tensor) -> Tensor:
     finite distances: NaN has no place in this order."""
     dist = (xy * xy).sum(-1)  # [..., K]
     count = dist.shape[-1]
-    if not torch.compiler.is_compiling() or count > 8:
+    if not torch.compiler.is_compiling() or not 2 <= count <= 8:
         order = dist.argsort(dim=-1, stable=True)
         return xy.gather(-2, order.unsqueeze(-1).expand_as(xy))
     keys, rows = list(dist.unbind(-1)), list(xy.unbind(-2))
