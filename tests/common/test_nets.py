@@ -203,6 +203,35 @@ def test_optimizer_state_is_laid_out_as_its_parameters_after_a_load():
     torch.testing.assert_close(cols, rows)
 
 
+@pytest.mark.parametrize(
+    ("groups", "ids", "shape"),
+    [(1, 3, (64, 3, 5)), (3, 0, (64, 3, 5)), (3, 0, (64, 5)), (1, 0, (64, 5))],
+    ids=["shared with ids", "per agent", "one input, per agent", "one input, shared"],
+)
+def test_a_compiled_layer_adds_its_bias_after_the_product(groups, ids, shape):
+    """Compiled, a layer is a product and then its bias (no addmm, which copies the bias into
+    its output first on the CPU), with the eager layer's values and gradients."""
+    from torch._inductor.utils import run_and_get_code
+
+    torch.manual_seed(0)
+    layer = GroupedLinear(groups, 5, 4, agent_ids=ids)
+    nn.init.normal_(layer.bias)  # zeros at init: a misplaced bias would go unseen
+    x = torch.randn(shape)
+    head = torch.randn(shape[0], 3 if groups > 1 or ids else 1, 4)
+
+    def loss(x: torch.Tensor) -> torch.Tensor:
+        return (torch.tanh(layer(x)) * head).sum()
+
+    compiled = torch.compile(loss, dynamic=False)
+    got, code = run_and_get_code(compiled, x)
+    assert not any("addmm" in source for source in code)
+    torch.testing.assert_close(got, loss(x))
+    for param in layer.parameters():
+        (mine,) = torch.autograd.grad(loss(x), param)
+        (theirs,) = torch.autograd.grad(compiled(x), param)
+        torch.testing.assert_close(theirs, mine)
+
+
 @pytest.mark.parametrize("shape", [(4096, 3, 3), (64, 3, 2), (50, 7), (20, 8)])
 def test_nearest_first_compiled_is_the_stable_argsort_order(shape):
     """The compiled sorting network gives argsort's order, ties in listed order included."""

@@ -90,14 +90,31 @@ class GroupedLinear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         g, n_in, n_out = self.weight.shape
+        # Eager, the bias goes inside the product (addmm: one pass fewer than a product and an
+        # add). Compiled, it is added in the loop that reads the product next (the activation,
+        # the loss): ATen's addmm on the CPU first copies the broadcast bias into its output, a
+        # whole pass over it. The bias is added after a view of the product, so the compiler's
+        # own pattern (mm + add -> addmm) leaves it there. Same values: the product is summed
+        # whole before the bias is added either way.
+        fused = torch.compiler.is_compiling()
         if x.dim() == 2:  # one input for every agent: [B, in] -> [B, G, out]
             w = self.weight.transpose(0, 1).reshape(n_in, g * n_out)
-            y = torch.addmm(self.bias.reshape(g * n_out), x, w).view(x.shape[0], g, n_out)
-        elif self.groups == 1:  # the bias added inside the product (one pass fewer)
+            if fused:
+                y = torch.mm(x, w).view(x.shape[0], g, n_out) + self.bias.view(1, g, n_out)
+            else:
+                y = torch.addmm(self.bias.reshape(g * n_out), x, w).view(x.shape[0], g, n_out)
+        elif self.groups == 1:
             rows = x.reshape(-1, n_in)
-            y = torch.addmm(self.bias[0, 0], rows, self.weight[0]).view(*x.shape[:-1], n_out)
+            if fused:
+                y = torch.mm(rows, self.weight[0]).view(*x.shape[:-1], n_out) + self.bias[0, 0]
+            else:
+                y = torch.addmm(self.bias[0, 0], rows, self.weight[0]).view(*x.shape[:-1], n_out)
         else:  # [B, N, in] -> [N, B, in] @ [N, in, out] -> [N, B, out] -> [B, N, out]
-            y = torch.baddbmm(self.bias, x.transpose(0, 1), self.weight).transpose(0, 1)
+            xt = x.transpose(0, 1)
+            if fused:
+                y = (torch.bmm(xt, self.weight) + self.bias).transpose(0, 1)
+            else:
+                y = torch.baddbmm(self.bias, xt, self.weight).transpose(0, 1)
         return y if self.agent_bias is None else y + self.agent_bias
 
 
