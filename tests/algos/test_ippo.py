@@ -16,6 +16,7 @@ from spreadlab.algos.ippo import (
     IPPOTrainer,
     assignment_rewards,
     difference_rewards,
+    final_at,
     ppo_loss,
     sample,
     sample_weights,
@@ -399,3 +400,14 @@ def test_the_compiled_steps_function_run_eagerly_is_the_eager_step():
         torch.testing.assert_close(stats, expected, atol=1e-5, rtol=1e-4)
     for p, q in zip(mine.agent.parameters(), theirs.agent.parameters(), strict=True):
         torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("ended", [[(0, 1), (2, 0), (2, 3), (4, 2)], [(4, e) for e in range(5)]])
+def test_the_final_observations_of_the_ended_episodes_are_read_from_their_steps(ended):
+    """final_at gives what indexing the stacked steps gives, rows in nonzero's order."""
+    final_l = [torch.randn(5, 3, 4) for _ in range(6)]
+    flags = torch.zeros(6, 5, dtype=torch.bool)
+    for t, e in ended:
+        flags[t, e] = True
+    ends = flags.nonzero(as_tuple=True)
+    assert torch.equal(final_at(final_l, ends), torch.stack(final_l)[ends])

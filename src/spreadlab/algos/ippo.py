@@ -444,6 +444,14 @@ class Passes:
         )
 
 
+def final_at(final_l: list[Tensor], ends: tuple[Tensor, Tensor]) -> Tensor:
+    """``torch.stack(final_l)[ends]`` (the final observations of the episodes that ended, in
+    step then env order, as ``nonzero`` lists them) without stacking every step's: only the
+    steps where some episode ended are read."""
+    steps, envs = ends
+    return torch.cat([final_l[t][envs[steps == t]] for t in steps.unique().tolist()])
+
+
 def collect(
     agent: IPPOAgent,
     env: BatchedEnv,
@@ -478,7 +486,6 @@ def collect(
             trunc_l.append(truncated)
             final_l.append(info["final_obs"])
             return_l.append(info["episode_return"])
-        final = torch.stack(final_l)  # [T, E, N, D]: the state each step reached
         shape = (t_len, env.num_envs, env.n_agents)
         truncations = torch.stack(trunc_l)  # [T, E]
         terminations = torch.stack(term_l)
@@ -486,14 +493,16 @@ def collect(
         # rollout's actions need none of them); the state a step reached is the next step's
         # state except where an episode ended there: those take V(final obs).
         last = agent.prepare(obs_raw)
-        obs_n = torch.cat((torch.stack(obs_l).flatten(0, 1), agent.scale(last)))
-        visited = passes.values(agent, obs_n).view(t_len + 1, env.num_envs, env.n_agents)
+        visited_n = torch.stack((*obs_l, agent.scale(last)))  # [T + 1, E, N, D]; one copy
+        visited = passes.values(agent, visited_n.flatten(0, 1)).view(
+            t_len + 1, env.num_envs, env.n_agents
+        )
         values, next_values = visited[:-1], visited[1:].clone()
         reached = torch.stack((*prep_l[1:], last))  # prepared, as the next step's states are
         episode_ends = terminations | truncations  # [T, E]
         ends = episode_ends.nonzero(as_tuple=True)
         if ends[0].numel():
-            reached[ends] = agent.prepare(final[ends])
+            reached[ends] = agent.prepare(final_at(final_l, ends))
             next_values[ends] = agent.value(agent.scale(reached[ends]))
         ended = episode_ends.unsqueeze(-1).expand(shape)
         # Truncation bootstraps from V(final obs) unless disabled; then every end is terminal.
@@ -515,7 +524,7 @@ def collect(
     # not at every step (a selection waits for the device to say how many there are).
     episode_returns = torch.stack(return_l)[truncations]  # [K, N]
     return Rollout(
-        torch.stack(obs_l),
+        visited_n[:-1],
         torch.stack(act_l),
         torch.stack(logp_l),
         values,
