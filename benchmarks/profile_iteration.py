@@ -14,10 +14,14 @@ eager, the forward pass and loss, the gradient clip, the optimizer step, and the
 backward pass, the minibatch gathers, the stats read back), or, compiled, the compiled step (all
 four in one graph) and the rest. A part's time excludes the parts it calls (the update's
 forward pass calls the policy; that time is the forward's; compiled, the policy pass is the
-policy's forward, observation preparation included). On CUDA every clock waits for the device.
-Each case runs in a process of its own (Unix only: page faults from ``resource``). Prints a
-table per case (ms per iteration, share of it, env steps/s and page faults of the timed
-iterations) and writes the results file ``--out``. Nothing else should run beside it.
+policy's forward, observation preparation included). Then one more iteration records its
+matrix products (every mm and bmm, the rollout's and the update's), which are replayed alone at
+their shapes and layouts: a floor under the iteration (what it cannot take less than while its
+networks and schedule stay, however lean the rest becomes). On CUDA every clock waits for the
+device. Each case runs in a process of its own (Unix only: page faults from ``resource``).
+Prints a table per case (ms per iteration, share of it, env steps/s and page faults of the
+timed iterations, the products' floor) and writes the results file ``--out``. Nothing else
+should run beside it.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from spreadlab.algos import ippo
 from spreadlab.common import memory
@@ -89,6 +94,58 @@ class Clock:
         return timed
 
 
+PRODUCTS = {"mm": "mm", "addmm": "mm", "bmm": "bmm", "baddbmm": "bmm"}
+"""The matrix products an iteration runs, and the product each one's two matrices replay with (a
+bias added in the product is left out: what is replayed is the products alone)."""
+
+
+class ProductLog(TorchDispatchMode):
+    """Records the matrix products run under it: the product and its two matrices' shapes,
+    layouts, dtype and device (compiled graphs under it run their function as written)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple[str, list[tuple[Any, ...]]]] = []
+
+    def __torch_dispatch__(self, func: Any, types: Any, args: Any = (), kwargs: Any = None) -> Any:
+        name = func.overloadpacket.__name__
+        if name in PRODUCTS:
+            matrices = [a for a in args if isinstance(a, torch.Tensor)][-2:]
+            self.calls.append((PRODUCTS[name], [(tuple(m.shape), m.stride(), m.dtype, m.device)
+                                                for m in matrices]))  # fmt: skip
+        return func(*args, **(kwargs or {}))
+
+
+def products_alone(trainer: Any, sync: Callable[[], None], repeats: int = 3) -> tuple[int, float]:
+    """The matrix products of one iteration (recorded while it runs), replayed by themselves at
+    their shapes and layouts, one after the other: how many, and the least ms of ``repeats``
+    replays. Operands of one shape share a buffer (warm in the cache), so it is a floor: the
+    iteration's products cannot take less, whatever surrounds them."""
+    log = ProductLog()
+    with log:
+        trainer.iterate()
+    buffers: dict[tuple[Any, ...], torch.Tensor] = {}
+    replay = []
+    for name, matrices in log.calls:
+        operands = []
+        for meta in matrices:
+            if meta not in buffers:
+                shape, stride, dtype, device = meta
+                buffers[meta] = torch.empty_strided(shape, stride, dtype=dtype, device=device)
+                buffers[meta].normal_()
+            operands.append(buffers[meta])
+        replay.append((getattr(torch, name), operands))
+    best = float("inf")
+    for _ in range(repeats + 1):  # the first replay warms up
+        sync()
+        start = time.perf_counter()
+        for product, (a, b) in replay:
+            product(a, b)
+        sync()
+        best = min(best, time.perf_counter() - start)
+    return len(replay), 1e3 * best
+
+
 def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
     cfg = resolve({}, [*overrides, "train.env_steps=1000000000000"])
     trainer = build_trainer(cfg)
@@ -137,6 +194,7 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
             trainer.iterate()
         wall = time.perf_counter() - start
         faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
+        timed_steps = trainer.env_steps - steps0
     finally:
         if passes is not None:
             trainer.passes = passes
@@ -145,6 +203,7 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
                 setattr(owner, attr, fn)
             else:
                 delattr(owner, attr)  # back to the class's method
+    products, products_ms = products_alone(trainer, clock.sync)
     parts = [{"part": name, "phase": "rollout" if name in ROLLOUT else "update",
               "ms_per_iteration": 1e3 * clock.total[name] / iterations,
               "share": clock.total[name] / wall} for name in (*ROLLOUT, *UPDATE)]  # fmt: skip
@@ -155,7 +214,8 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
         "epochs": cfg.algo.epochs, "minibatches": cfg.algo.minibatches,
         "ms_per_iteration": 1e3 * wall / iterations,
         "other_ms_per_iteration": 1e3 * (wall - counted) / iterations,
-        "steps_per_s": (trainer.env_steps - steps0) / wall,
+        "steps_per_s": timed_steps / wall,
+        "products_per_iteration": products, "products_ms_per_iteration": products_ms,
         "page_faults_per_iteration": faults / iterations, "parts": parts,
     }  # fmt: skip
 
@@ -169,8 +229,10 @@ def print_case(name: str, row: dict[str, Any]) -> None:
     for part in row["parts"]:
         print(f"| {part['phase']} | {part['part']} | {part['ms_per_iteration']:,.1f} | "
               f"{part['share']:.1%} |")  # fmt: skip
-    print(f"| - | outside both (logging, schedules) | {row['other_ms_per_iteration']:,.1f} | - |",
-          flush=True)  # fmt: skip
+    print(f"| - | outside both (logging, schedules) | {row['other_ms_per_iteration']:,.1f} | - |")
+    floor, count = row["products_ms_per_iteration"], row["products_per_iteration"]
+    print(f"| (floor) | the iteration's {count:,} matrix products replayed alone | {floor:,.1f} | "
+          f"{floor / row['ms_per_iteration']:.1%} |", flush=True)  # fmt: skip
 
 
 def main() -> None:

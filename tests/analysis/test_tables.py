@@ -376,6 +376,16 @@ def test_the_profile_table_gives_every_part_of_every_case(tmp_path):
         "| fast | 3 | 256 x 25, 10 x 4 | 320 | 20,000 | 52,556 | 20 | 300 |",
         "| fast, compiled | 3 | 256 x 25, 10 x 4 | 200 | 32,000 | 0 | 20 | 180 |",
     ]
+    for row, products in zip(cases, (151.6, 120.2), strict=True):  # and the products' floor
+        row["products_ms_per_iteration"] = products
+    lines = body_of(tmp_path, "profile-iteration", {"cases": cases})
+    assert lines[0].endswith(
+        "| page faults / iteration | matrix products alone, ms | env step | forward + loss |"
+    )
+    assert lines[2:] == [
+        "| fast | 3 | 256 x 25, 10 x 4 | 320 | 20,000 | 52,556 | 152 | 20 | 300 |",
+        "| fast, compiled | 3 | 256 x 25, 10 x 4 | 200 | 32,000 | 0 | 120 | 20 | 180 |",
+    ]
 
 
 def test_the_learning_ab_table_reads_each_curve_at_shares_of_its_budget(tmp_path):

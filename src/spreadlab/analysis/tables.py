@@ -466,28 +466,36 @@ def learning_ab(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+PROFILE_EXTRAS = (
+    ("page_faults_per_iteration", "page faults / iteration"),
+    ("products_ms_per_iteration", "matrix products alone, ms"),
+)
+"""Columns of the profile table that files from later versions of the benchmark have."""
+
+
 def profile_iteration(data: dict[str, Any]) -> list[str]:
     """``benchmarks/profile_iteration.py``: per case, ms per iteration, env steps/s, page faults
-    per iteration (files that count them) and the ms of each part (exclusive; the update's rest
-    is mostly the backward pass)."""
+    per iteration and the ms of the iteration's matrix products replayed alone (files that have
+    them), and the ms of each part (exclusive; the update's rest is mostly the backward pass)."""
     parts = [p["part"] for p in data["cases"][0]["parts"]]
-    faults = all("page_faults_per_iteration" in case for case in data["cases"])
+    extras = [(key, title) for key, title in PROFILE_EXTRAS
+              if all(key in case for case in data["cases"])]  # fmt: skip
     lines = [
         "| case | N | envs x steps, epochs x minibatches | ms / iteration | env steps/s | "
-        + ("page faults / iteration | " if faults else "")
+        + "".join(f"{title} | " for _, title in extras)
         + " | ".join(parts)
         + " |",
-        "|---|---:|---|---:|---:|" + "---:|" * (len(parts) + int(faults)),
+        "|---|---:|---|---:|---:|" + "---:|" * (len(parts) + len(extras)),
     ]
     for case in data["cases"]:
         ms = {p["part"]: p["ms_per_iteration"] for p in case["parts"]}
         shape = (f"{case['num_envs']:,} x {case['rollout_steps']}, {case['epochs']} x "
                  f"{case['minibatches']}")  # fmt: skip
         cells = " | ".join(f"{ms[part]:,.0f}" for part in parts)
-        fault_cell = f"{case['page_faults_per_iteration']:,.0f} | " if faults else ""
+        extra_cells = "".join(f"{case[key]:,.0f} | " for key, _ in extras)
         lines.append(
             f"| {case['case']} | {case['n_agents']} | {shape} | "
-            f"{case['ms_per_iteration']:,.0f} | {case['steps_per_s']:,.0f} | {fault_cell}{cells} |"
+            f"{case['ms_per_iteration']:,.0f} | {case['steps_per_s']:,.0f} | {extra_cells}{cells} |"
         )
     return lines
 
