@@ -16,8 +16,8 @@ four in one graph) and the rest. A part's time excludes the parts it calls (the 
 forward pass calls the policy; that time is the forward's; compiled, the policy pass is the
 policy's forward, observation preparation included). Then one more iteration records its
 matrix products (every mm and bmm, the rollout's and the update's), which are replayed alone at
-their shapes and layouts: a floor under the iteration (what it cannot take less than while its
-networks and schedule stay, however lean the rest becomes). On CUDA every clock waits for the
+their shapes and layouts: about the least the iteration can take while its networks and
+schedule stay, however lean the rest becomes (a floor). On CUDA every clock waits for the
 device. Each case runs in a process of its own (Unix only: page faults from ``resource``).
 Prints a table per case (ms per iteration, share of it, env steps/s and page faults of the
 timed iterations, the products' floor) and writes the results file ``--out``. Nothing else
@@ -101,7 +101,9 @@ bias added in the product is left out: what is replayed is the products alone)."
 
 class ProductLog(TorchDispatchMode):
     """Records the matrix products run under it: the product and its two matrices' shapes,
-    layouts, dtype and device (compiled graphs under it run their function as written)."""
+    layouts, dtype and device. A compiled graph already built runs as compiled under it (its
+    products are the compiled graph's); one built under it would run its function eagerly, so
+    record an iteration that compiles nothing new."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -119,8 +121,9 @@ class ProductLog(TorchDispatchMode):
 def products_alone(trainer: Any, sync: Callable[[], None], repeats: int = 3) -> tuple[int, float]:
     """The matrix products of one iteration (recorded while it runs), replayed by themselves at
     their shapes and layouts, one after the other: how many, and the least ms of ``repeats``
-    replays. Operands of one shape share a buffer (warm in the cache), so it is a floor: the
-    iteration's products cannot take less, whatever surrounds them."""
+    replays. Operands of one shape and layout share a buffer (warm in the cache): about the
+    least the iteration's products can take, whatever surrounds them (each replayed product also
+    allocates its output, as eager code does)."""
     log = ProductLog()
     with log:
         trainer.iterate()
@@ -129,21 +132,22 @@ def products_alone(trainer: Any, sync: Callable[[], None], repeats: int = 3) -> 
     for name, matrices in log.calls:
         operands = []
         for meta in matrices:
-            if meta not in buffers:
+            if meta not in buffers:  # storage for the layout, broadcast (0) strides included
                 shape, stride, dtype, device = meta
-                buffers[meta] = torch.empty_strided(shape, stride, dtype=dtype, device=device)
-                buffers[meta].normal_()
+                size = 1 + sum((n - 1) * st for n, st in zip(shape, stride, strict=True) if n)
+                storage = torch.randn(size if all(shape) else 0, dtype=dtype, device=device)
+                buffers[meta] = storage.as_strided(shape, stride)
             operands.append(buffers[meta])
         replay.append((getattr(torch, name), operands))
-    best = float("inf")
+    times = []
     for _ in range(repeats + 1):  # the first replay warms up
         sync()
         start = time.perf_counter()
         for product, (a, b) in replay:
             product(a, b)
         sync()
-        best = min(best, time.perf_counter() - start)
-    return len(replay), 1e3 * best
+        times.append(time.perf_counter() - start)
+    return len(replay), 1e3 * min(times[1:])
 
 
 def profile(overrides: list[str], iterations: int) -> dict[str, Any]:

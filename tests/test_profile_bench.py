@@ -51,3 +51,21 @@ def test_the_products_of_an_iteration_are_recorded_and_replayed_without_their_bi
     assert sorted(shape for shape, *_ in weight_grad) == [(3, 5), (5, 4)]
     count, ms = module.products_alone(trainer, lambda: None, repeats=2)
     assert count == 2 and trainer.iterations == 2 and ms >= 0.0
+
+
+def test_a_broadcast_operand_is_replayed_in_its_own_layout():
+    """An expanded matrix (a 0 stride) is recorded and replayed as laid out."""
+
+    class Broadcast(Steps):
+        def iterate(self) -> None:
+            torch.mm(self.x, torch.ones(1, 3).expand(4, 3))
+            self.iterations += 1
+
+    module = bench()
+    log = module.ProductLog()
+    with log:
+        Broadcast().iterate()
+    ((_, (_, (shape, stride, *_))),) = log.calls
+    assert (shape, stride) == ((4, 3), (0, 1))
+    count, _ = module.products_alone(Broadcast(), lambda: None, repeats=1)
+    assert count == 1

@@ -402,7 +402,9 @@ def test_the_compiled_steps_function_run_eagerly_is_the_eager_step():
         torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5)
 
 
-@pytest.mark.parametrize("ended", [[(0, 1), (2, 0), (2, 3), (4, 2)], [(4, e) for e in range(5)]])
+@pytest.mark.parametrize(
+    "ended", [[(0, 1), (2, 0), (2, 3), (4, 2)], [(4, e) for e in range(5)], []]
+)
 def test_the_final_observations_of_the_ended_episodes_are_read_from_their_steps(ended):
     """final_at gives what indexing the stacked steps gives, rows in nonzero's order."""
     final_l = [torch.randn(5, 3, 4) for _ in range(6)]

@@ -203,18 +203,22 @@ def test_optimizer_state_is_laid_out_as_its_parameters_after_a_load():
     torch.testing.assert_close(cols, rows)
 
 
+@pytest.mark.parametrize("laid_out", [False, True], ids=["row-major", "column-major"])
 @pytest.mark.parametrize(
     ("groups", "ids", "shape"),
     [(1, 3, (64, 3, 5)), (3, 0, (64, 3, 5)), (3, 0, (64, 5)), (1, 0, (64, 5))],
     ids=["shared with ids", "per agent", "one input, per agent", "one input, shared"],
 )
-def test_a_compiled_layer_adds_its_bias_after_the_product(groups, ids, shape):
+def test_a_compiled_layer_adds_its_bias_after_the_product(groups, ids, shape, laid_out):
     """Compiled, a layer is a product and then its bias (no addmm, which copies the bias into
-    its output first on the CPU), with the eager layer's values and gradients."""
+    its output first on the CPU), with the eager layer's values and gradients, in either weight
+    layout (IPPO trains column-major ones)."""
     from torch._inductor.utils import run_and_get_code
 
     torch.manual_seed(0)
     layer = GroupedLinear(groups, 5, 4, agent_ids=ids)
+    if laid_out:
+        column_major(layer)
     nn.init.normal_(layer.bias)  # zeros at init: a misplaced bias would go unseen
     x = torch.randn(shape)
     head = torch.randn(shape[0], 3 if groups > 1 or ids else 1, 4)

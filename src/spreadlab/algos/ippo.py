@@ -447,9 +447,13 @@ class Passes:
 def final_at(final_l: list[Tensor], ends: tuple[Tensor, Tensor]) -> Tensor:
     """``torch.stack(final_l)[ends]`` (the final observations of the episodes that ended, in
     step then env order, as ``nonzero`` lists them) without stacking every step's: only the
-    steps where some episode ended are read."""
+    steps where some episode ended are read (one read back of their counts from the device)."""
     steps, envs = ends
-    return torch.cat([final_l[t][envs[steps == t]] for t in steps.unique().tolist()])
+    if not steps.numel():
+        return final_l[0][:0]
+    at, counts = steps.unique_consecutive(return_counts=True)
+    per_step = envs.split(counts.tolist())
+    return torch.cat([final_l[t][e] for t, e in zip(at.tolist(), per_step, strict=True)])
 
 
 def collect(

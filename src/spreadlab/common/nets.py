@@ -94,24 +94,24 @@ class GroupedLinear(nn.Module):
         # add). Compiled, it is added in the loop that reads the product next (the activation,
         # the loss): ATen's addmm on the CPU first copies the broadcast bias into its output, a
         # whole pass over it. The bias is added after a view of the product, so the compiler's
-        # own pattern (mm + add -> addmm) leaves it there. Same values: the product is summed
-        # whole before the bias is added either way.
-        fused = torch.compiler.is_compiling()
+        # own pattern (mm + add -> addmm) leaves it there. Same values at these widths: the
+        # product is summed whole before the bias is added either way.
+        bias_after = torch.compiler.is_compiling()
         if x.dim() == 2:  # one input for every agent: [B, in] -> [B, G, out]
             w = self.weight.transpose(0, 1).reshape(n_in, g * n_out)
-            if fused:
+            if bias_after:
                 y = torch.mm(x, w).view(x.shape[0], g, n_out) + self.bias.view(1, g, n_out)
             else:
                 y = torch.addmm(self.bias.reshape(g * n_out), x, w).view(x.shape[0], g, n_out)
         elif self.groups == 1:
             rows = x.reshape(-1, n_in)
-            if fused:
+            if bias_after:
                 y = torch.mm(rows, self.weight[0]).view(*x.shape[:-1], n_out) + self.bias[0, 0]
             else:
                 y = torch.addmm(self.bias[0, 0], rows, self.weight[0]).view(*x.shape[:-1], n_out)
         else:  # [B, N, in] -> [N, B, in] @ [N, in, out] -> [N, B, out] -> [B, N, out]
             xt = x.transpose(0, 1)
-            if fused:
+            if bias_after:
                 y = (torch.bmm(xt, self.weight) + self.bias).transpose(0, 1)
             else:
                 y = torch.baddbmm(self.bias, xt, self.weight).transpose(0, 1)
