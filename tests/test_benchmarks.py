@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from .benchmark_scripts import load_benchmark
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "scaling.py"
 
 
@@ -49,13 +51,9 @@ def test_no_results_file_is_a_one_line_error(tmp_path):
 
 
 def test_the_stage_curve_splits_the_training_evaluations_where_n_changes():
-    import importlib.util
     from types import SimpleNamespace
 
-    spec = importlib.util.spec_from_file_location("scaling_bench", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("scaling")
     rows = [
         {"train/env_steps": 100, "train/n_agents": 6},  # no evaluation in this row
         {"train/env_steps": 200, "train/n_agents": 6, "eval/coverage": 0.3},
@@ -74,14 +72,7 @@ def test_the_stage_curve_splits_the_training_evaluations_where_n_changes():
 
 
 def load_benchmarl_bench():
-    import importlib.util
-
-    path = SCRIPT.parent / "benchmarl_side_by_side.py"
-    spec = importlib.util.spec_from_file_location("benchmarl_bench", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("benchmarl_side_by_side")
 
 
 def test_benchmarl_s_spreadlab_runs_train_on_the_schedule_benchmarl_s_runs_get():

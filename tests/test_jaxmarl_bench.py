@@ -4,7 +4,6 @@ reports its arguments)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -13,15 +12,13 @@ from types import ModuleType
 
 import pytest
 
+from .benchmark_scripts import load_benchmark
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "jaxmarl_side_by_side.py"
 
 
 def bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("jaxmarl_bench", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("jaxmarl_side_by_side")
 
 
 def checkout(root: Path, yaml: str) -> Path:

@@ -3,22 +3,16 @@ with their shapes and layouts and replayed alone."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 from types import ModuleType
 
 import torch
 from torch import nn
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "profile_iteration.py"
+from .benchmark_scripts import load_benchmark
 
 
 def bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("profile_bench", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("profile_iteration")
 
 
 class Steps:

@@ -444,7 +444,7 @@ class Passes:
         )
 
 
-def final_at(final_l: list[Tensor], ends: tuple[Tensor, Tensor]) -> Tensor:
+def final_at(final_l: list[Tensor], ends: tuple[Tensor, ...]) -> Tensor:
     """``torch.stack(final_l)[ends]`` (the final observations of the episodes that ended, in
     step then env order, as ``nonzero`` lists them) without stacking every step's: only the
     steps where some episode ended are read (one read back of their counts from the device)."""
