@@ -6,7 +6,13 @@ import logging
 
 import torch
 
-from spreadlab.common.compiling import compiled_or_eager
+from spreadlab.common.compiling import (
+    GuardsOnce,
+    compiled_or_eager,
+    forget_signatures,
+    signature,
+    try_compile,
+)
 
 log = logging.getLogger(__name__)
 
@@ -42,3 +48,58 @@ def test_where_nothing_compiles_the_eager_form_is_returned(monkeypatch, caplog):
     with caplog.at_level("WARNING"):
         assert compiled_or_eager(lambda x: 2 * x, log, "doubling", eager=eager) is eager
     assert "torch.compile unavailable" in caplog.records[0].getMessage()
+
+
+class Scaled:
+    """A compiled method reading an attribute that is not among its arguments."""
+
+    def __init__(self, factor: float) -> None:
+        self.factor = factor
+        self.call = try_compile(self.times, log, "scaling")
+
+    def times(self, x: torch.Tensor, shift: float) -> torch.Tensor:
+        return x * self.factor + shift
+
+
+def test_signature_keeps_values_and_identities_and_leaves_tensors_to_their_guards():
+    x, y = torch.zeros(2), torch.ones(3, dtype=torch.float64)
+    marker = object()
+    assert signature((x, [1.0, "a"], None)) == signature((y, [1.0, "a"], None))
+    assert signature((x, 1)) != signature((x, 1.0)) != signature((x, True))  # types differ
+    assert signature((x, [1.0])) != signature((x, (1.0,))) != signature((x, [1.0, 1.0]))
+    assert signature(marker) == signature(marker) != signature(object())
+    assert signature({"k": 2.0}) != signature({"k": 3.0})
+
+
+def test_guards_once_runs_the_right_graph_for_new_shapes_arguments_and_instances():
+    """After the first call of a signature only the differentiating guards run: a new shape,
+    a new float argument, and another instance with another attribute (same shapes) each get
+    their own graph, called in any order."""
+    two, three = Scaled(2.0), Scaled(3.0)
+    assert isinstance(two.call, GuardsOnce)
+    x, wide = torch.arange(3.0), torch.arange(5.0)
+    for _ in range(3):
+        torch.testing.assert_close(two.call(x, 0.0), x * 2)
+        torch.testing.assert_close(three.call(x, 0.0), x * 3)
+        torch.testing.assert_close(two.call(wide, 0.0), wide * 2)
+        torch.testing.assert_close(two.call(x, 1.0), x * 2 + 1)
+        torch.testing.assert_close(three.call(wide.double(), 0.5), wide.double() * 3 + 0.5)
+
+
+def test_a_change_outside_the_arguments_needs_forget_signatures():
+    """What ``GuardsOnce`` does not see: an attribute changed after its signature was seen keeps
+    the graph compiled for the old value (the guard on it never failed, so it is not checked)
+    until ``forget_signatures`` (``IPPOAgent.set_env_config`` calls it)."""
+
+    class Alone(Scaled):  # a code object of its own: no other test's guard has failed on it
+        def times(self, x: torch.Tensor, shift: float) -> torch.Tensor:
+            return x * self.factor + shift
+
+    scaled = Alone(2.0)
+    x = torch.arange(3.0)
+    scaled.call(x, 0.0), scaled.call(x, 0.0)
+    scaled.factor = 5.0
+    torch.testing.assert_close(scaled.call(x, 0.0), x * 2)  # stale: what forget_signatures is for
+    forget_signatures()
+    torch.testing.assert_close(scaled.call(x, 0.0), x * 5)
+    torch.testing.assert_close(scaled.call(x, 0.0), x * 5)

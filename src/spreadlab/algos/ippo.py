@@ -24,7 +24,12 @@ from torch import Tensor, nn
 from torch.optim.adam import adam
 
 from spreadlab.common import validation as check
-from spreadlab.common.compiling import Fallback, compiled_or_eager, try_compile
+from spreadlab.common.compiling import (
+    Fallback,
+    compiled_or_eager,
+    forget_signatures,
+    try_compile,
+)
 from spreadlab.common.entities import (
     EntityActor,
     EntityCritic,
@@ -273,7 +278,9 @@ class IPPOAgent(ObservationInput, nn.Module):
     def set_env_config(self, env_cfg: SpreadConfig) -> None:
         """Run on another env config (another N, view or world) with the same weights:
         ``net=attention`` reads any layout; an MLP only one of the same observation size whose
-        networks are N-free (``n_free``)."""
+        networks are N-free (``n_free``). The compiled passes read what changes here: their
+        next calls check every guard again."""
+        forget_signatures()
         if self.entities:
             layout = EntityLayout.of(env_cfg)
             for module in self.modules():

@@ -5,12 +5,20 @@ calls the compiled form until a call fails (the compiler runs at a call: the fir
 each new shape), then says so once and runs the eager form from then on. Compilation precedes
 what a compiled call computes, so the eager call that follows a failure starts from the same
 state. Out-of-memory and interrupts are not the compiler's fault and propagate.
+
+A compiled call first checks dynamo's guards (is the cached graph still the function of these
+arguments?): ~1,500 checks for the PPO step, about 0.4 ms a call, which at the fast preset's 40
+minibatches an iteration is several percent of its time. ``GuardsOnce`` checks them all at the
+first call of each ``signature`` and, after it, only the guards that tell cached graphs apart
+(dynamo's ``skip_guard_eval_unsafe``: every tensor's shape, strides, dtype and device, and every
+guard that has failed once in this process).
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from typing import Any
 
 import torch
@@ -22,16 +30,72 @@ RECOMPILE_LIMIT = 64
 several sizes, or a sweep of several shapes, back to eager without a word)."""
 
 
+NEEDS_A_GRAPH = "Recompilation triggered with skip_guard_eval_unsafe stance"
+"""How dynamo's error begins where no cached graph passes the differentiating guards."""
+
+_generation = itertools.count()
+_current = next(_generation)
+
+
+def forget_signatures() -> None:
+    """Check every guard again at each ``GuardsOnce``'s next call: after a change to an object a
+    compiled function reads that its arguments do not show (``IPPOAgent.set_env_config``)."""
+    global _current
+    _current = next(_generation)
+
+
+def signature(value: Any) -> Hashable:
+    """What of a call's arguments the differentiating guards leave unchecked: the containers'
+    types and lengths, the numbers' and strings' types and values, other objects' identity
+    (tensors stand for themselves: their metadata is always checked)."""
+    if isinstance(value, torch.Tensor):
+        return torch.Tensor
+    if isinstance(value, (list, tuple)):
+        return (type(value), *map(signature, value))
+    if isinstance(value, dict):
+        return (dict, *((k, signature(v)) for k, v in value.items()))
+    if value is None or isinstance(value, (bool, int, float, str, torch.dtype, torch.device)):
+        return (type(value), value)
+    return (type(value), id(value))
+
+
+class GuardsOnce:
+    """A ``torch.compile``d function whose calls check every guard at the first call of each
+    argument ``signature`` (and after ``forget_signatures``), then only the differentiating
+    guards. Sound where the function reads nothing but its arguments and objects that do not
+    change (or announce it with ``forget_signatures``): whatever else a guard would catch, the
+    signature or the tensors' own guards show."""
+
+    def __init__(self, compiled: Callable[..., Any]) -> None:
+        self._compiled = compiled
+        self._seen: set[tuple[int, Hashable]] = set()
+
+    def __call__(self, *args: Any) -> Any:
+        key = (_current, signature(args))
+        if key in self._seen:
+            try:
+                with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+                    return self._compiled(*args)
+            except RuntimeError as err:
+                # No cached graph passed: a tensor of a new shape, dtype or layout. Dynamo
+                # says so before anything runs; the call below compiles one.
+                if not str(err).startswith(NEEDS_A_GRAPH):
+                    raise
+        out = self._compiled(*args)
+        self._seen.add(key)
+        return out
+
+
 def try_compile(
     fn: Callable[..., Any], log: logging.Logger, what: str, fullgraph: bool = False
 ) -> Callable[..., Any] | None:
-    """``torch.compile(fn)`` with fixed shapes, or None (and a warning) where this torch cannot
-    compile at all."""
+    """``torch.compile(fn)`` with fixed shapes (as ``GuardsOnce``), or None (and a warning) where
+    this torch cannot compile at all."""
     try:
         torch._dynamo.config.recompile_limit = max(
             torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT
         )
-        return torch.compile(fn, dynamic=False, fullgraph=fullgraph)
+        return GuardsOnce(torch.compile(fn, dynamic=False, fullgraph=fullgraph))
     except Exception as err:
         log.warning("torch.compile unavailable (%s); running %s eagerly", first_line(err), what)
         return None
