@@ -10,6 +10,9 @@ import torch
 from torch import nn
 
 from spreadlab.common.nets import (
+    TANH_CLAMP,
+    TANH_P,
+    TANH_Q,
     EntityOrder,
     GroupedLinear,
     GroupedMLP,
@@ -21,9 +24,13 @@ from spreadlab.common.nets import (
     entity_order,
     float64_moments,
     nearest_first,
+    rational_tanh,
     state_like_parameters,
+    tanh,
 )
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+
+from ..benchmark_scripts import SCRIPTS, load_benchmark
 
 
 def test_agent_ids_are_a_one_hot_input():
@@ -278,3 +285,33 @@ def test_compiled_float64_moments_are_the_float64_statistics():
     exact = x.double()
     torch.testing.assert_close(mean, exact.mean(0), rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(var, exact.var(0, unbiased=False), rtol=1e-12, atol=1e-12)
+
+
+def test_the_rational_tanh_is_tanh_to_float32_rounding_odd_and_within_one():
+    x = torch.cat((torch.linspace(-20, 20, 400_001), torch.logspace(-30, -2, 1000)))
+    y, exact = rational_tanh(x), torch.tanh(x.double())
+    assert float((y.double() - exact).abs().max()) < 4e-7
+    small = x[-1000:]  # near 0, to float32 rounding of the value itself
+    relative = (rational_tanh(small).double() - exact[-1000:]) / exact[-1000:]
+    assert float(relative.abs().max()) < 2e-7
+    assert torch.equal(rational_tanh(-x), -y) and float(y.abs().max()) <= 1.0
+    ends = rational_tanh(torch.tensor([math.inf, -math.inf, math.nan]))
+    assert ends[0] == -ends[1] == rational_tanh(torch.tensor(TANH_CLAMP)) and ends[2].isnan()
+
+
+def test_the_rational_tanh_coefficients_are_what_the_fit_script_fits():
+    fit = load_benchmark("fit_tanh", SCRIPTS).fit
+    p, q, largest = fit(TANH_CLAMP)
+    assert p == pytest.approx(TANH_P, rel=1e-9) and q == pytest.approx(TANH_Q, rel=1e-9)
+    assert largest < 2e-8
+
+
+def test_compiled_tanh_is_the_rational_form_with_tanhs_gradient():
+    """Compiled, ``tanh`` is ``rational_tanh`` (past its clamp, 1 - 6e-8, where the sigmoid form
+    eager runs gives 1); its gradient is ``1 - y^2`` from its output, as tanh's."""
+    x = torch.tensor([10.0, -0.3, 0.0, 2.5], requires_grad=True)
+    y = torch.compile(tanh, fullgraph=True)(x)
+    y.sum().backward()
+    assert float(tanh(x.detach())[0]) == 1.0 and float(y[0]) < 1.0
+    torch.testing.assert_close(y.detach(), rational_tanh(x.detach()), atol=1e-7, rtol=0)
+    torch.testing.assert_close(x.grad, 1 - y.detach() ** 2, atol=1e-7, rtol=0)

@@ -41,12 +41,58 @@ class _SigmoidTanh(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
+TANH_CLAMP = 8.0
+"""Where ``rational_tanh`` saturates: its value there, 1 - 6e-8, is tanh's to float32 rounding."""
+TANH_P = (
+    0.9999999810898859, 0.12979220397819935, 0.002985858688952403, 9.878630155961882e-06,
+    -1.470412834693792e-08, 2.3508362766112236e-11,
+)  # fmt: skip
+TANH_Q = (1.0, 0.4631253644046645, 0.024027911332565748, 0.00023720278424936152)
+"""``rational_tanh``'s numerator and denominator, in powers of ``x^2`` from the lowest
+(``scripts/fit_tanh.py`` fits them: a float64 error of 1.9e-8 on ``[0, TANH_CLAMP]``)."""
+
+
+def rational_tanh(x: Tensor) -> Tensor:
+    """``tanh(x) ~ x P(x^2) / Q(x^2)`` with ``x`` clamped to ``[-TANH_CLAMP, TANH_CLAMP]``: a
+    dozen multiply-adds and one division, no exponential. Within 4e-7 of tanh in float32
+    (tested), odd, and never beyond [-1, 1]."""
+    x = x.clamp(-TANH_CLAMP, TANH_CLAMP)
+    z = x * x
+    p = TANH_P[-1] * z + TANH_P[-2]
+    for c in reversed(TANH_P[:-2]):
+        p = p * z + c
+    q = TANH_Q[-1] * z + TANH_Q[-2]
+    for c in reversed(TANH_Q[:-2]):
+        q = q * z + c
+    return x * p / q
+
+
+class _RationalTanh(torch.autograd.Function):
+    """``rational_tanh`` with tanh's backward, ``g (1 - y^2)`` from the output (one tensor kept
+    per layer, as ``_SigmoidTanh``)."""
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        return rational_tanh(x)
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple[Tensor], output: Tensor) -> None:
+        ctx.save_for_backward(output)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
 def tanh(x: Tensor) -> Tensor:
-    """tanh, through the sigmoid where that is faster (float32 on the CPU: ``_SigmoidTanh``,
-    eager or compiled; compiled, its ``2 sigmoid(2x) - 1`` is fused into one loop with what
-    surrounds it, and its backward from the output keeps one tensor per layer for the backward
-    pass where autograd through the sigmoid kept two). Elsewhere ``torch.tanh``."""
+    """tanh, in the form fastest here for float32 on the CPU: compiled, ``rational_tanh`` (fused
+    into one loop with what surrounds it; cheaper than the sigmoid's exponential); eager,
+    ``_SigmoidTanh``, whose backward from the output keeps one tensor per layer for the backward
+    pass where autograd through the sigmoid kept two. Elsewhere ``torch.tanh``."""
     if x.device.type == "cpu" and x.dtype == torch.float32:
+        if torch.compiler.is_compiling():
+            return _RationalTanh.apply(x)
         return _SigmoidTanh.apply(x)
     return torch.tanh(x)
 
