@@ -103,3 +103,14 @@ def test_a_change_outside_the_arguments_needs_forget_signatures():
     forget_signatures()
     torch.testing.assert_close(scaled.call(x, 0.0), x * 5)
     torch.testing.assert_close(scaled.call(x, 0.0), x * 5)
+
+
+def test_a_stance_of_the_callers_own_is_kept():
+    """Under ``force_eager`` every call runs eagerly (no guard skipping that would force the
+    default stance back): an attribute changed in between shows at once."""
+    scaled = Scaled(2.0)
+    x = torch.arange(3.0)
+    scaled.call(x, 0.0), scaled.call(x, 0.0)
+    with torch.compiler.set_stance("force_eager"):
+        scaled.factor = 7.0
+        torch.testing.assert_close(scaled.call(x, 0.0), x * 7)

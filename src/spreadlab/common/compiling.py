@@ -72,7 +72,7 @@ class GuardsOnce:
 
     def __call__(self, *args: Any) -> Any:
         key = (_current, signature(args))
-        if key in self._seen:
+        if key in self._seen and _default_stance():
             try:
                 with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
                     return self._compiled(*args)
@@ -82,8 +82,17 @@ class GuardsOnce:
                 if not str(err).startswith(NEEDS_A_GRAPH):
                     raise
         out = self._compiled(*args)
+        if len(self._seen) >= RECOMPILE_LIMIT:  # an argument that changes at every call
+            self._seen.clear()
         self._seen.add(key)
         return out
+
+
+def _default_stance() -> bool:
+    """Whether the compiler's stance is the default one (a stance of the caller's own, say
+    ``force_eager`` while debugging, is kept: those calls check every guard)."""
+    stance = getattr(torch._dynamo.eval_frame, "_stance", None)
+    return stance is not None and stance.stance == "default" and stance.backend is None
 
 
 def try_compile(
