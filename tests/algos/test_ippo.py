@@ -251,8 +251,8 @@ def test_the_rollout_values_are_the_critic_of_each_state_and_of_each_final_one(c
 
 
 def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
-    """algo.compile: the rollout's passes and each minibatch's whole step compiled (tanh written
-    through sigmoid, the entities ordered by comparisons, Adam's functional form) give the eager
+    """algo.compile: the rollout's passes and each minibatch's whole step compiled (tanh as a
+    rational function, the entities ordered by comparisons, Adam's functional form) give the eager
     trainer's weights and Adam state to float rounding, and schedules that move the lr and the
     entropy weight every iteration compile nothing more after the first iteration."""
     import torch._dynamo
@@ -354,8 +354,9 @@ def test_the_rollout_samples_from_its_log_probabilities_as_sample_does_from_logi
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
-    """tanh through the sigmoid (eager float32 on the CPU, and compiled): tanh's values and
-    gradient to float rounding, finite where the sigmoid saturates; float64 is torch.tanh."""
+    """tanh through the sigmoid (eager float32 on the CPU; compiled, the rational form): tanh's
+    values and gradient to float rounding, finite where the sigmoid saturates; float64 is
+    torch.tanh."""
     from spreadlab.common.nets import Tanh
 
     layer = torch.compile(Tanh()) if compiled else Tanh()
@@ -363,7 +364,7 @@ def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
     y = layer(x)
     if not compiled:  # the sigmoid's way, not torch.tanh's
         assert type(y.grad_fn).__name__ == "_SigmoidTanhBackward"
-    torch.testing.assert_close(y, torch.tanh(x), atol=3e-7, rtol=0)
+    torch.testing.assert_close(y, torch.tanh(x), atol=4e-7, rtol=0)
     (grad,) = torch.autograd.grad(y.sum(), x)
     torch.testing.assert_close(grad, 1 - torch.tanh(x).detach() ** 2, atol=1e-6, rtol=0)
     assert torch.isfinite(grad).all()  # no overflow at |x| = 60

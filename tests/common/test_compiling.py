@@ -55,7 +55,7 @@ class Scaled:
 
     def __init__(self, factor: float) -> None:
         self.factor = factor
-        self.call = try_compile(self.times, log, "scaling")
+        self.call = try_compile(self.times, log, "scaling", fullgraph=True)
 
     def times(self, x: torch.Tensor, shift: float) -> torch.Tensor:
         return x * self.factor + shift
@@ -68,7 +68,10 @@ def test_signature_keeps_values_and_identities_and_leaves_tensors_to_their_guard
     assert signature((x, 1)) != signature((x, 1.0)) != signature((x, True))  # types differ
     assert signature((x, [1.0])) != signature((x, (1.0,))) != signature((x, [1.0, 1.0]))
     assert signature(marker) == signature(marker) != signature(object())
-    assert signature({"k": 2.0}) != signature({"k": 3.0})
+    assert signature({"k": 2.0}) != signature({"k": 3.0}) != signature({1: 3.0})
+    weight = torch.nn.Parameter(torch.zeros(2, 3))  # its guards do not stay: its layout counts
+    assert signature(weight) != signature(torch.nn.Parameter(torch.zeros(3, 2)).t())
+    assert signature(weight) == signature(torch.nn.Parameter(torch.ones(2, 3)))
 
 
 def test_guards_once_runs_the_right_graph_for_new_shapes_arguments_and_instances():
@@ -77,6 +80,7 @@ def test_guards_once_runs_the_right_graph_for_new_shapes_arguments_and_instances
     their own graph, called in any order."""
     two, three = Scaled(2.0), Scaled(3.0)
     assert isinstance(two.call, GuardsOnce)
+    assert not isinstance(try_compile(two.times, log, "in parts"), GuardsOnce)  # not whole
     x, wide = torch.arange(3.0), torch.arange(5.0)
     for _ in range(3):
         torch.testing.assert_close(two.call(x, 0.0), x * 2)
@@ -90,12 +94,8 @@ def test_a_change_outside_the_arguments_needs_forget_signatures():
     """What ``GuardsOnce`` does not see: an attribute changed after its signature was seen keeps
     the graph compiled for the old value (the guard on it never failed, so it is not checked)
     until ``forget_signatures`` (``IPPOAgent.set_env_config`` calls it)."""
-
-    class Alone(Scaled):  # a code object of its own: no other test's guard has failed on it
-        def times(self, x: torch.Tensor, shift: float) -> torch.Tensor:
-            return x * self.factor + shift
-
-    scaled = Alone(2.0)
+    torch._dynamo.reset()  # no guard on the factor has failed yet in this process
+    scaled = Scaled(2.0)
     x = torch.arange(3.0)
     scaled.call(x, 0.0), scaled.call(x, 0.0)
     scaled.factor = 5.0
@@ -108,6 +108,8 @@ def test_a_change_outside_the_arguments_needs_forget_signatures():
 def test_a_stance_of_the_callers_own_is_kept():
     """Under ``force_eager`` every call runs eagerly (no guard skipping that would force the
     default stance back): an attribute changed in between shows at once."""
+
+    torch._dynamo.reset()  # no guard on the factor has failed yet in this process
     scaled = Scaled(2.0)
     x = torch.arange(3.0)
     scaled.call(x, 0.0), scaled.call(x, 0.0)

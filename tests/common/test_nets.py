@@ -302,7 +302,8 @@ def test_the_rational_tanh_is_tanh_to_float32_rounding_odd_and_within_one():
 def test_the_rational_tanh_coefficients_are_what_the_fit_script_fits():
     fit = load_benchmark("fit_tanh", SCRIPTS).fit
     p, q, largest = fit(TANH_CLAMP)
-    assert p == pytest.approx(TANH_P, rel=1e-9) and q == pytest.approx(TANH_Q, rel=1e-9)
+    # The fit's least squares go through the BLAS: another build may round its last digits.
+    assert p == pytest.approx(TANH_P, rel=1e-6) and q == pytest.approx(TANH_Q, rel=1e-6)
     assert largest < 2e-8
 
 

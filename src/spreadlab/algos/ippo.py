@@ -443,12 +443,13 @@ class Passes:
     def compiled(cls) -> Passes:
         """Fixed shapes (a rollout's envs, and its steps + 1 for the values): compiled once."""
         return cls(
-            compiled_or_eager(policy_pass, log, "the policy pass"),
-            compiled_or_eager(value_pass, log, "the value pass"),
+            compiled_or_eager(policy_pass, log, "the policy pass", fullgraph=True),
+            compiled_or_eager(value_pass, log, "the value pass", fullgraph=True),
             compiled_or_eager(
-                float64_moments, log, "the observation statistics", eager=float32_moments
+                float64_moments, log, "the observation statistics", fullgraph=True,
+                eager=float32_moments,
             ),
-        )
+        )  # fmt: skip
 
 
 def final_at(final_l: list[Tensor], ends: tuple[Tensor, ...]) -> Tensor:
@@ -653,7 +654,7 @@ class CompiledStep:
         # Every shape (hidden size, minibatch rows, N at a curriculum stage) is its own graph of
         # this one function, shared by every trainer in the process.
         eager = partial(eager_step, agent, optimizer, cfg)
-        graph = try_compile(self.step, log, "the PPO update")
+        graph = try_compile(self.step, log, "the PPO update", fullgraph=True)
         self.graph = self.step if graph is None else graph
         self.run = eager if graph is None else Fallback(self.compiled, eager, log, "the PPO update")
 

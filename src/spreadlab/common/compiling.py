@@ -7,11 +7,12 @@ what a compiled call computes, so the eager call that follows a failure starts f
 state. Out-of-memory and interrupts are not the compiler's fault and propagate.
 
 A compiled call first checks dynamo's guards (is the cached graph still the function of these
-arguments?): ~1,500 checks for the PPO step, about 0.4 ms a call, which at the fast preset's 40
-minibatches an iteration is several percent of its time. ``GuardsOnce`` checks them all at the
-first call of each ``signature`` and, after it, only the guards that tell cached graphs apart
-(dynamo's ``skip_guard_eval_unsafe``: every tensor's shape, strides, dtype and device, and every
-guard that has failed once in this process).
+arguments?): many checks for the PPO step, which the fast preset calls 40 times an iteration.
+``GuardsOnce`` checks them all at the first call of each ``signature`` and, after it, only the
+guards that tell cached graphs apart (dynamo's ``skip_guard_eval_unsafe``: the metadata of the
+tensors dynamo treats as inputs, the parameters of modules excepted, and every guard that has
+failed once in this process). Only for functions compiled whole (``fullgraph``): a call that finds
+no graph has then run nothing, and is retried in full.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from collections.abc import Callable, Hashable
 from typing import Any
 
 import torch
+from torch import nn
 
 from spreadlab.common.errors import first_line
 
@@ -44,27 +46,47 @@ def forget_signatures() -> None:
     _current = next(_generation)
 
 
+class _Same:
+    """An object in a signature by identity (held, so its id cannot pass to another)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj: object) -> None:
+        self.obj = obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Same) and other.obj is self.obj
+
+
 def signature(value: Any) -> Hashable:
-    """What of a call's arguments the differentiating guards leave unchecked: the containers'
-    types and lengths, the numbers' and strings' types and values, other objects' identity
-    (tensors stand for themselves: their metadata is always checked)."""
+    """What of a call's arguments the differentiating guards may leave unchecked: the
+    containers' types and lengths, the numbers' and strings' types and values, other objects'
+    identity. A tensor stands for itself (the guards that stay check its shape, strides, dtype
+    and device), a parameter for those (they are not among the guards that stay)."""
+    if isinstance(value, nn.Parameter):
+        return (nn.Parameter, value.shape, value.stride(), value.dtype, value.device)
     if isinstance(value, torch.Tensor):
         return torch.Tensor
     if isinstance(value, (list, tuple)):
         return (type(value), *map(signature, value))
     if isinstance(value, dict):
-        return (dict, *((k, signature(v)) for k, v in value.items()))
+        return (type(value), *((signature(k), signature(v)) for k, v in value.items()))
     if value is None or isinstance(value, (bool, int, float, str, torch.dtype, torch.device)):
         return (type(value), value)
-    return (type(value), id(value))
+    return (type(value), _Same(value))
 
 
 class GuardsOnce:
-    """A ``torch.compile``d function whose calls check every guard at the first call of each
-    argument ``signature`` (and after ``forget_signatures``), then only the differentiating
-    guards. Sound where the function reads nothing but its arguments and objects that do not
-    change (or announce it with ``forget_signatures``): whatever else a guard would catch, the
-    signature or the tensors' own guards show."""
+    """A function compiled whole (``fullgraph``) whose calls check every guard at the first
+    call of each argument ``signature`` (and after ``forget_signatures``), then only the
+    differentiating guards. Sound where the function reads nothing but its arguments and
+    objects that do not change (or announce it with ``forget_signatures``: a module's
+    parameters replaced, its structure or attributes changed): whatever else a guard would
+    catch, the signature or the guards that stay show. Calls from one thread at a time (the
+    compiler's stance is the process's)."""
 
     def __init__(self, compiled: Callable[..., Any]) -> None:
         self._compiled = compiled
@@ -77,8 +99,9 @@ class GuardsOnce:
                 with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
                     return self._compiled(*args)
             except RuntimeError as err:
-                # No cached graph passed: a tensor of a new shape, dtype or layout. Dynamo
-                # says so before anything runs; the call below compiles one.
+                # No cached graph passed (a tensor the signature does not see, a module's
+                # buffer, of a new shape). Dynamo says so before the one graph runs; the call
+                # below compiles one.
                 if not str(err).startswith(NEEDS_A_GRAPH):
                     raise
         out = self._compiled(*args)
@@ -98,13 +121,14 @@ def _default_stance() -> bool:
 def try_compile(
     fn: Callable[..., Any], log: logging.Logger, what: str, fullgraph: bool = False
 ) -> Callable[..., Any] | None:
-    """``torch.compile(fn)`` with fixed shapes (as ``GuardsOnce``), or None (and a warning) where
-    this torch cannot compile at all."""
+    """``torch.compile(fn)`` with fixed shapes (``fullgraph``: one graph, as ``GuardsOnce``), or
+    None (and a warning) where this torch cannot compile at all."""
     try:
         torch._dynamo.config.recompile_limit = max(
             torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT
         )
-        return GuardsOnce(torch.compile(fn, dynamic=False, fullgraph=fullgraph))
+        compiled = torch.compile(fn, dynamic=False, fullgraph=fullgraph)
+        return GuardsOnce(compiled) if fullgraph else compiled
     except Exception as err:
         log.warning("torch.compile unavailable (%s); running %s eagerly", first_line(err), what)
         return None

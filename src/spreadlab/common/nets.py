@@ -19,17 +19,9 @@ from torch import Tensor, nn
 from spreadlab.envs.spread import SpreadConfig
 
 
-class _SigmoidTanh(torch.autograd.Function):
-    """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
-    ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
-    function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
-    The backward is tanh's own, ``g (1 - y^2)`` from the output. ``torch.func.grad`` and
-    ``torch.compile`` take it too (the compiled PPO step differentiates through it)."""
-
-    @staticmethod
-    def forward(x: Tensor) -> Tensor:
-        y = x * 2.0  # then in place (in place on sigmoid's own output ran up to 3x slower here)
-        return y.sigmoid_().mul_(2.0).sub_(1.0)
+class _TanhFromOutput(torch.autograd.Function):
+    """A tanh whose backward is tanh's own, ``g (1 - y^2)`` from the output (one tensor kept per
+    layer for the backward pass); subclasses give the forward."""
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple[Tensor], output: Tensor) -> None:
@@ -41,8 +33,22 @@ class _SigmoidTanh(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
+class _SigmoidTanh(_TanhFromOutput):
+    """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
+    ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
+    function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
+    The backward is tanh's own, ``g (1 - y^2)`` from the output. ``torch.func.grad`` takes it
+    too; compiled, ``tanh`` is ``_RationalTanh`` instead."""
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        y = x * 2.0  # then in place (in place on sigmoid's own output ran up to 3x slower here)
+        return y.sigmoid_().mul_(2.0).sub_(1.0)
+
+
 TANH_CLAMP = 8.0
-"""Where ``rational_tanh`` saturates: its value there, 1 - 6e-8, is tanh's to float32 rounding."""
+"""Where ``rational_tanh`` saturates: its value there, one float32 step under 1, is within its
+error of tanh at 8 and beyond (tanh(8) = 1 - 2.3e-7)."""
 TANH_P = (
     0.9999999810898859, 0.12979220397819935, 0.002985858688952403, 9.878630155961882e-06,
     -1.470412834693792e-08, 2.3508362766112236e-11,
@@ -55,7 +61,7 @@ TANH_Q = (1.0, 0.4631253644046645, 0.024027911332565748, 0.00023720278424936152)
 def rational_tanh(x: Tensor) -> Tensor:
     """``tanh(x) ~ x P(x^2) / Q(x^2)`` with ``x`` clamped to ``[-TANH_CLAMP, TANH_CLAMP]``: a
     dozen multiply-adds and one division, no exponential. Within 4e-7 of tanh in float32
-    (tested), odd, and never beyond [-1, 1]."""
+    (tested), odd, and clamped to [-1, 1] (a compiled loop may round its last step otherwise)."""
     x = x.clamp(-TANH_CLAMP, TANH_CLAMP)
     z = x * x
     p = TANH_P[-1] * z + TANH_P[-2]
@@ -64,25 +70,15 @@ def rational_tanh(x: Tensor) -> Tensor:
     q = TANH_Q[-1] * z + TANH_Q[-2]
     for c in reversed(TANH_Q[:-2]):
         q = q * z + c
-    return x * p / q
+    return (x * p / q).clamp(-1.0, 1.0)
 
 
-class _RationalTanh(torch.autograd.Function):
-    """``rational_tanh`` with tanh's backward, ``g (1 - y^2)`` from the output (one tensor kept
-    per layer, as ``_SigmoidTanh``)."""
+class _RationalTanh(_TanhFromOutput):
+    """``rational_tanh`` with tanh's backward from the output."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
         return rational_tanh(x)
-
-    @staticmethod
-    def setup_context(ctx: Any, inputs: tuple[Tensor], output: Tensor) -> None:
-        ctx.save_for_backward(output)
-
-    @staticmethod
-    def backward(ctx: Any, grad: Tensor) -> Tensor:
-        (y,) = ctx.saved_tensors
-        return torch.ops.aten.tanh_backward(grad, y)
 
 
 def tanh(x: Tensor) -> Tensor:
