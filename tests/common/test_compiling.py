@@ -108,7 +108,6 @@ def test_a_change_outside_the_arguments_needs_forget_signatures():
 def test_a_stance_of_the_callers_own_is_kept():
     """Under ``force_eager`` every call runs eagerly (no guard skipping that would force the
     default stance back): an attribute changed in between shows at once."""
-
     torch._dynamo.reset()  # no guard on the factor has failed yet in this process
     scaled = Scaled(2.0)
     x = torch.arange(3.0)

@@ -37,8 +37,7 @@ class _SigmoidTanh(_TanhFromOutput):
     """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
     ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
     function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
-    The backward is tanh's own, ``g (1 - y^2)`` from the output. ``torch.func.grad`` takes it
-    too; compiled, ``tanh`` is ``_RationalTanh`` instead."""
+    ``torch.func.grad`` takes it too; compiled, ``tanh`` is ``_RationalTanh`` instead."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
