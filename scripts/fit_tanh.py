@@ -43,8 +43,11 @@ def fit(clamp: float) -> tuple[list[float], list[float], float]:
         weights = weights * (error / t + 1e-30)
         weights /= weights.sum()
     largest, p, q = best
-    in_x2 = [float(c) * clamp ** (-2 * k) for k, c in enumerate(p)]
-    return in_x2, [float(c) * clamp ** (-2 * k) for k, c in enumerate(q)], largest
+
+    def in_x2(coefficients: np.ndarray) -> list[float]:  # from powers of u = (x / clamp)^2
+        return [float(c) * clamp ** (-2 * k) for k, c in enumerate(coefficients)]
+
+    return in_x2(p), in_x2(q), largest
 
 
 def main() -> None:

@@ -63,13 +63,15 @@ def rational_tanh(x: Tensor) -> Tensor:
     (tested), odd, and clamped to [-1, 1] (a compiled loop may round its last step otherwise)."""
     x = x.clamp(-TANH_CLAMP, TANH_CLAMP)
     z = x * x
-    p = TANH_P[-1] * z + TANH_P[-2]
-    for c in reversed(TANH_P[:-2]):
-        p = p * z + c
-    q = TANH_Q[-1] * z + TANH_Q[-2]
-    for c in reversed(TANH_Q[:-2]):
-        q = q * z + c
-    return (x * p / q).clamp(-1.0, 1.0)
+    return (x * _polynomial(TANH_P, z) / _polynomial(TANH_Q, z)).clamp(-1.0, 1.0)
+
+
+def _polynomial(coefficients: tuple[float, ...], z: Tensor) -> Tensor:
+    """``sum_k c_k z^k`` (coefficients lowest first, at least two) by Horner's rule."""
+    out = coefficients[-1] * z + coefficients[-2]
+    for c in reversed(coefficients[:-2]):
+        out = out * z + c
+    return out
 
 
 class _RationalTanh(_TanhFromOutput):
