@@ -68,6 +68,10 @@ HAND_LIST = [
     "algo.hypernet_hidden",
     "algo.horizon",
     "algo.collision_weight",
+    "algo.teacher",
+    "algo.teacher_view",
+    "algo.buffer_size",
+    "algo.labels",
 ]
 
 

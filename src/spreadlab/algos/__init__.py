@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from spreadlab.algos import ippo, iql, maddpg, mappo, qmix, references, vdn
+from spreadlab.algos import imitate, ippo, iql, maddpg, mappo, qmix, references, vdn
 from spreadlab.algos.base import Trainer, TrainerFactory
 
 
@@ -45,6 +45,11 @@ ALGOS: dict[str, Algo] = {
         maddpg.MADDPGConfig,
         maddpg.make_trainer,
         "deterministic-policy actors (Gumbel-softmax) with a centralised critic per agent",
+    ),
+    "imitate": Algo(
+        imitate.ImitateConfig,
+        imitate.make_trainer,
+        "DAgger: the IPPO actor fitted to the scripted oracle's labels from the env's state",
     ),
     "random": Algo(
         references.RandomConfig,

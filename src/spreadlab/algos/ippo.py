@@ -14,7 +14,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import partial
 from typing import Any, ClassVar, Literal
 
@@ -62,37 +62,27 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class IPPOConfig:
-    """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; its search's choice on
-    seed 100 did not learn on seeds 0 and 1, so they are not that choice: docs/algorithms.md)."""
+class NetworkConfig:
+    """The actor's networks: the keys every learner of a PPO actor shares (IPPO, MAPPO and
+    imitation), so that one run's actor loads into another's (``train.init_from``)."""
 
     ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
         (
-            "num_envs",
-            "rollout_steps",
+            "net",
+            "token_dim",
+            "attention_heads",
             "hidden",
             "layers",
             "activation",
             "share_parameters",
             "agent_ids",
-            "centralized_critic",
-            "critic_heads",
             "normalize_obs",
             "sort_entities",
-            "value_norm",
-            "net",
-            "token_dim",
-            "attention_heads",
         ),
         Role.FIXED,
-    ) | {"compile": Role.LOGGING}  # the same function to float rounding, compiled or not
-    """Keys a resumed run must keep (they shape the networks or the samples per iteration), and
-    ``compile``, which does not define the experiment (``roles.ALGO_LOGGING_KEYS``)."""
+    )
+    """They shape the networks: a resumed run must keep them."""
 
-    num_envs: int = 256
-    """Parallel envs per rollout."""
-    rollout_steps: int = 25
-    """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
     net: str = "mlp"
     """mlp (the observation as one vector) or attention (entities as tokens, attention over
     them: one set of weights for any N and blind to the entities' order; common/entities.py).
@@ -113,12 +103,6 @@ class IPPOConfig:
     """Shared networks are told which agent they run for (a learned per-agent bias, the same
     function as a one-hot id input); false: one function for every agent, which also runs at
     another N (zero-shot transfer, with partial observability)."""
-    centralized_critic: bool = True
-    """Critic sees the global state (all observations); False: only the agent's own."""
-    critic_heads: bool = False
-    """One centralised critic network with a value head per agent (the agents' critics share
-    everything but the last layer: about a third of the critic's work at N=3); False: a whole
-    critic per agent. Needs ``centralized_critic``."""
     normalize_obs: bool = True
     """Running mean/std normalisation of observations."""
     sort_entities: bool = True
@@ -126,6 +110,49 @@ class IPPOConfig:
     (the same observation, reordered: mpe2's k-nearest order with k = all; common/nets.py
     EntityOrder). No effect where partial observability already sorts. False: index order, as
     the env lists them (the paper preset)."""
+
+    def __post_init__(self) -> None:
+        check.at_least(self, ("hidden", "token_dim", "attention_heads"), 1)
+        check.at_least(self, ("layers",), 0)
+        check.one_of(self, "net", ("mlp", "attention"))
+        check.one_of(self, "activation", ("tanh", "relu"))
+        if self.net == "attention":
+            if not self.share_parameters:
+                raise ValueError("net=attention shares its networks: share_parameters must be true")
+            if self.agent_ids:
+                raise ValueError(
+                    "net=attention runs one network for every agent and any N: set "
+                    "agent_ids=false too (preset=many does)"
+                )
+
+    def network(self) -> NetworkConfig:
+        """These keys alone (what another learner's actor must match to load this one's)."""
+        return NetworkConfig(**{f.name: getattr(self, f.name) for f in fields(NetworkConfig)})
+
+
+@dataclass(frozen=True)
+class IPPOConfig(NetworkConfig):
+    """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; its search's choice on
+    seed 100 did not learn on seeds 0 and 1, so they are not that choice: docs/algorithms.md)."""
+
+    ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
+        ("num_envs", "rollout_steps", "centralized_critic", "critic_heads", "value_norm"),
+        Role.FIXED,
+    ) | {"compile": Role.LOGGING}  # the same function to float rounding, compiled or not
+    """Keys a resumed run must keep (they shape the critics or the samples per iteration; the
+    networks' keys are ``NetworkConfig``'s), and ``compile``, which does not define the
+    experiment (``roles.ALGO_LOGGING_KEYS``)."""
+
+    num_envs: int = 256
+    """Parallel envs per rollout."""
+    rollout_steps: int = 25
+    """Steps per env per rollout (25 = one whole episode at max_cycles 25)."""
+    centralized_critic: bool = True
+    """Critic sees the global state (all observations); False: only the agent's own."""
+    critic_heads: bool = False
+    """One centralised critic network with a value head per agent (the agents' critics share
+    everything but the last layer: about a third of the critic's work at N=3); False: a whole
+    critic per agent. Needs ``centralized_critic``."""
     value_norm: bool = False
     """Critics learn standardised returns (running statistics of the targets; MAPPO's value
     normalization); values are de-standardised for the advantages."""
@@ -178,24 +205,13 @@ class IPPOConfig:
     for runs of at least 200 iterations (``COMPILE_ITERATIONS``); true/false: always/never."""
 
     def __post_init__(self) -> None:
-        check.at_least(self, ("num_envs", "rollout_steps", "hidden", "epochs", "minibatches"), 1)
-        check.at_least(self, ("token_dim", "attention_heads"), 1)
-        check.one_of(self, "net", ("mlp", "attention"))
-        if self.net == "attention":
-            if not self.share_parameters:
-                raise ValueError("net=attention shares its networks: share_parameters must be true")
-            if self.agent_ids:
-                raise ValueError(
-                    "net=attention runs one network for every agent and any N: set "
-                    "agent_ids=false too (preset=many does)"
-                )
-            if self.critic_heads:
-                raise ValueError("critic_heads is for net=mlp (the attention critic is per agent)")
-        check.at_least(self, ("layers",), 0)
+        super().__post_init__()
+        check.at_least(self, ("num_envs", "rollout_steps", "epochs", "minibatches"), 1)
+        if self.net == "attention" and self.critic_heads:
+            raise ValueError("critic_heads is for net=mlp (the attention critic is per agent)")
         check.at_least(self, ("value_coef", "entropy_coef", "entropy_coef_final"), 0)
         check.positive(self, ("lr", "clip"))
         check.in_unit_interval(self, ("gamma", "gae_lambda"))
-        check.one_of(self, "activation", ("tanh", "relu"))
         check.one_of(self, "advantage", ("gae", "mc"))
         check.one_of(self, "credit", ("team", "difference", "assignment"))
         if (

@@ -24,6 +24,7 @@ from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
 from spreadlab.common import validation as check
+from spreadlab.envs.config import FULL_VIEW, View
 from spreadlab.envs.spread import (
     ACTION_DIRECTIONS,
     AGENT_SIZE,
@@ -153,9 +154,19 @@ def lookahead_actions(
     vel: Tensor, target_rel: Tensor, others_rel: Tensor, weight: float, horizon: int
 ) -> Tensor:
     """The first action ``[E, N]`` of the action sequence whose predicted positions over the next
-    ``horizon`` steps stay nearest the target, with a collision penalty (model-predictive control
-    with the env's own integrator, other agents assumed still). Positions are relative to the
-    agent.
+    ``horizon`` steps stay nearest the target: the best of ``lookahead_scores``."""
+    return lookahead_scores(vel, target_rel, others_rel, weight, horizon).argmax(-1)
+
+
+def lookahead_scores(
+    vel: Tensor, target_rel: Tensor, others_rel: Tensor, weight: float, horizon: int
+) -> Tensor:
+    """Each first action's score ``[E, N, 5]``: minus the cost of the best sequence of
+    ``horizon`` actions that starts with it, the cost being how far the predicted positions stay
+    from the target, with a collision penalty (model-predictive control with the env's own
+    integrator, other agents assumed still). Positions are relative to the agent. Sequences are
+    listed first action first, so the first best score (``argmax``) is the first action of the
+    first best sequence.
 
     Why a sequence and not one step: the env integrates ``p' = p + v dt``, ``v' = (1 - damping) v
     + f dt``, so each kick moves the point where the agent would come to rest by exactly
@@ -181,8 +192,8 @@ def lookahead_actions(
     chunk = max(1, LOOKAHEAD_ELEMENTS // (n * s * 2 + pairs * s * 2 // e))
     if e > chunk:
         return torch.cat([
-            lookahead_actions(vel[a : a + chunk], target_rel[a : a + chunk],
-                              others_rel[a : a + chunk], weight, horizon)
+            lookahead_scores(vel[a : a + chunk], target_rel[a : a + chunk],
+                             others_rel[a : a + chunk], weight, horizon)
             for a in range(0, e, chunk)
         ])  # fmt: skip
     agent, other = near.reshape(e * n, -1).nonzero().unbind(1)  # the pairs, agent-major
@@ -202,8 +213,28 @@ def lookahead_actions(
             cost = cost + weight * penalty.index_add_(0, agent, overlap).reshape(e, n, s)
     # And where it would come to rest afterwards, so the plan does not trade the future away.
     cost = cost + ((p + v * (DT / DAMPING)) - target).norm(dim=-1)
-    first = cost.argmin(-1) // N_ACTIONS ** (horizon - 1)  # the sequence's first action
-    return first
+    # [E, N, first action, the rest of the sequence]: the best sequence for each first action.
+    return -cost.view(e, n, N_ACTIONS, -1).amin(-1)
+
+
+def oracle_scores(obs: Tensor, n_landmarks: int, view: View, weight: float, horizon: int) -> Tensor:
+    """The scripted oracle's score of each action ``[E, N, 5]`` (higher is better; its action is
+    the ``argmax``) from observations ``[E, N, D]`` of ``n_landmarks`` landmarks seen through
+    ``view``: each agent's landmark of the assignment it solves from its own observation
+    (``assigned_targets``), then ``lookahead_scores`` toward it."""
+    n = obs.shape[1]
+    slots = (
+        n_landmarks if view.landmarks is None else view.landmarks,
+        n - 1 if view.agents is None else view.agents,
+    )
+    # Slots past the real count (k > L, or k > N - 1) are zero padding, not entities.
+    real = (min(slots[0], n_landmarks), min(slots[1], n - 1))
+    vel, _, land, others = parse_observation(obs, *slots)
+    land, others = land[:, :, : real[0]], others[:, :, : real[1]]
+    index_order = view.agents is None  # every other agent, by index
+    shared = view == FULL_VIEW  # everyone sees everything: one problem per env
+    target = assigned_targets(land, others, index_order, shared)
+    return lookahead_scores(vel, target, others, weight, horizon)
 
 
 def within_reach(vel: Tensor, others_rel: Tensor, horizon: int) -> Tensor:
@@ -258,19 +289,11 @@ class ReferenceTrainer:
     def _scripted(self) -> Policy:
         assert isinstance(self.cfg, ScriptedConfig)
         weight, horizon = self.cfg.collision_weight, self.cfg.horizon
-        env_cfg = self.env_cfg
-        slots = (env_cfg.observed_landmarks, env_cfg.observed_agents)
-        # Slots past the real count (k > L, or k > N - 1) are zero padding, not entities.
-        real = (min(slots[0], env_cfg.num_landmarks), min(slots[1], env_cfg.n_agents - 1))
-        index_order = env_cfg.num_agent_neighbors is None  # every other agent, by index
-        shared = env_cfg.view == (None, None)  # everyone sees everything: one problem per env
+        landmarks, view = self.env_cfg.num_landmarks, self.env_cfg.view
 
         @torch.no_grad()
         def act(obs: Tensor) -> tuple[Tensor, Tensor]:
-            vel, _, land, others = parse_observation(obs, *slots)
-            land, others = land[:, :, : real[0]], others[:, :, : real[1]]
-            target = assigned_targets(land, others, index_order, shared)
-            actions = lookahead_actions(vel, target, others, weight, horizon)
+            actions = oracle_scores(obs, landmarks, view, weight, horizon).argmax(-1)
             probs = torch.nn.functional.one_hot(actions, N_ACTIONS).to(obs.dtype)
             return actions, probs
 
