@@ -62,6 +62,7 @@ HAND_LIST = [
     "algo.token_dim",
     "algo.attention_heads",
     "train.curriculum",
+    "train.init_from",
     "algo.normalize_rewards",
     "algo.buffer_episodes",
     "algo.mixing_embed",

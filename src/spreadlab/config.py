@@ -241,10 +241,10 @@ class TrainSettings:
 
     ROLES: ClassVar[dict[str, Role]] = {
         **dict.fromkeys(("checkpoint_every", "keep_checkpoints"), Role.LOGGING),
-        "curriculum": Role.FIXED,
+        **dict.fromkeys(("curriculum", "init_from"), Role.FIXED),
     }
     """How often a run is made safe does not change what it learns; a resumed run keeps its
-    curriculum (the stage it is in is in its checkpoints)."""
+    curriculum (the stage it is in is in its checkpoints) and where its policy started."""
 
     env_steps: int = 10_000_000
     """Total joint env steps over all parallel envs (one joint step: every agent acts once)."""
@@ -265,6 +265,12 @@ class TrainSettings:
     equal share of half the budget (from the least N that fills an MLP's view); empty: none.
     Needs weights that fit every N: algo.net=attention, or an MLP without agent ids or a
     centralised critic on a k-nearest view (preset=many)."""
+
+    init_from: str = ""
+    """Start the policy from another run: RUN_DIR, whose latest valid checkpoint's actor and
+    observation statistics this run's actor takes (e.g. an algo=imitate run, then algo=ippo);
+    the two runs' network keys (algo.net, hidden, layers, ...) and observation sizes must match.
+    Empty: a fresh policy."""
 
     def __post_init__(self) -> None:
         names = (

@@ -218,6 +218,8 @@ def train_run(
     stages = Stages(cfg)
     trainer = build_trainer(stages.config(0))
     stages.enter(trainer, 0, 0)
+    if cfg.train.init_from and not resume:  # a resumed run's policy is in its checkpoints
+        init_policy(trainer, cfg)
     total = trainer.iterations * trainer.steps_per_iteration
     say = Progress(cfg.log.progress, total=total, stream=stream, label=label)
     with RunLock(paths) as lock:
@@ -241,6 +243,49 @@ def train_run(
         if not resume:
             say.message(f"run directory {run_dir}")
         return _train(cfg, paths, trainer, say, writer_class, stages, wandb_board)
+
+
+def init_policy(trainer: Trainer, cfg: RunConfig) -> None:
+    """Load the policy of ``cfg.train.init_from``'s latest valid checkpoint into ``trainer``; a
+    RunError, naming what differs, where that run's actor does not fit this one's."""
+    from spreadlab.algos.ippo import NetworkConfig
+    from spreadlab.config import ConfigError, load_saved, resolve
+
+    source = Path(cfg.train.init_from)
+    where = f"train.init_from: {source}"
+    paths = RunPaths(source)
+    if not paths.config.is_file():
+        raise RunError(f"{where} is not a run directory (no config.yaml)")
+    try:
+        other = resolve(load_saved(paths.config), [])
+    except ConfigError as err:
+        raise RunError(f"{where}: its config.yaml does not load ({err})") from None
+    if not isinstance(cfg.algo, NetworkConfig) or not isinstance(other.algo, NetworkConfig):
+        raise RunError(
+            f"{where}: a policy passes between runs of algo=ippo, mappo or imitate, not from "
+            f"{other.algo_name} to {cfg.algo_name}"
+        )
+    differ = [
+        f"algo.{f.name} is {getattr(other.algo, f.name)} there, {getattr(cfg.algo, f.name)} here"
+        for f in dataclasses.fields(NetworkConfig)
+        if getattr(other.algo, f.name) != getattr(cfg.algo, f.name)
+    ]
+    if differ:
+        raise RunError(f"{where}: its actor does not fit this run's: {'; '.join(differ)}")
+    theirs, mine = other.env.task().obs_dim, cfg.env.task().obs_dim
+    if theirs != mine:
+        raise RunError(
+            f"{where}: its agents observe {theirs} numbers, this run's {mine} (the env's view "
+            "or N differs: a k-nearest view, env.num_landmark_neighbors and "
+            "env.num_agent_neighbors, fixes the size)"
+        )
+    found = latest_valid(paths.checkpoints)
+    if found is None:
+        raise RunError(f"{where} has no valid checkpoint")
+    try:
+        trainer.load_policy_state(found[1]["trainer"])
+    except (KeyError, ValueError, RuntimeError) as err:
+        raise RunError(f"{where}: {found[0].name} does not fit ({first_line(err)})") from None
 
 
 def _check_evaluation_fits(cfg: RunConfig) -> None:

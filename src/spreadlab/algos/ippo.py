@@ -54,7 +54,8 @@ from spreadlab.common.nets import (
     state_like_parameters,
 )
 from spreadlab.common.returns import discounted_returns, episode_rows, gae
-from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
+from spreadlab.envs.spread import AGENT_SIZE, N_ACTIONS, BatchedEnv, SpreadConfig
+from spreadlab.eval.metrics import DELTA
 from spreadlab.eval.rollout import Policy
 from spreadlab.roles import Role
 
@@ -196,6 +197,18 @@ class IPPOConfig(NetworkConfig):
     """Gradient-norm clip; None for no clipping."""
     clip_per_network: bool = True
     """Clip the actor's and the critic's gradients separately instead of their joint norm."""
+    excuse_matched_contacts: bool = False
+    """Training only: no contact penalty between two touching agents that each sit on a
+    different landmark (within 0.1 of it, their nearest). Landmarks closer than 0.3 can only
+    both be covered by agents that touch, which the env's reward punishes and success needs.
+    Evaluation and the logged returns are the env's."""
+    coverage_bonus: float = 0.0
+    """Training only: each step every agent also gets this times the fraction of landmarks
+    held (by an agent within 0.1 whose nearest landmark it is): a signal at the success radius,
+    where the env's distance term barely changes. Evaluation and logged returns are the env's."""
+    critic_warmup: int = 0
+    """Iterations at the start in which only the critics learn (the actor acts, unchanged): a
+    critic fitted to a policy that ``train.init_from`` gave before PPO moves that policy."""
     compile: bool | Literal["auto"] = "auto"
     """torch.compile each minibatch's whole step (forward, backward, gradient clip and Adam in
     one graph) and the rollout's policy and value passes: the same function to float rounding,
@@ -207,6 +220,7 @@ class IPPOConfig(NetworkConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check.at_least(self, ("num_envs", "rollout_steps", "epochs", "minibatches"), 1)
+        check.at_least(self, ("critic_warmup", "coverage_bonus"), 0)
         if self.net == "attention" and self.critic_heads:
             raise ValueError("critic_heads is for net=mlp (the attention critic is per agent)")
         check.at_least(self, ("value_coef", "entropy_coef", "entropy_coef_final"), 0)
@@ -433,6 +447,33 @@ def assignment_rewards(
     return _own_coverage(reward, dist, own_t, weight)
 
 
+def success_shaped(
+    reward: Tensor,
+    agent_pos: Tensor,
+    landmark_pos: Tensor,
+    contact_penalty: float,
+    excuse_contacts: bool,
+    bonus: float,
+) -> Tensor:
+    """``reward [E, N]`` with the training signals aligned with success (``excuse_matched_contacts``
+    and ``coverage_bonus``): an agent sits on its nearest landmark when within ``DELTA`` of it;
+    each contact between two agents sitting on different landmarks gives back its
+    ``contact_penalty`` (the env's ``local_ratio`` per contact), and every agent gets ``bonus``
+    times the fraction of landmarks some agent sits on. Positions ``[E, N, 2]``, ``[E, L, 2]``."""
+    near, nearest = _distances(agent_pos, landmark_pos).min(dim=-1)  # [E, N]
+    sits = near < DELTA
+    if excuse_contacts:
+        gap = (agent_pos.unsqueeze(2) - agent_pos.unsqueeze(1)).norm(dim=-1)  # [E, N, N]
+        apart = nearest.unsqueeze(2) != nearest.unsqueeze(1)  # different landmarks (never i, i)
+        excused = (gap < 2 * AGENT_SIZE) & apart & sits.unsqueeze(2) & sits.unsqueeze(1)
+        reward = reward + contact_penalty * excused.sum(-1).to(reward.dtype)
+    if bonus:
+        count = landmark_pos.shape[1]
+        held = (nn.functional.one_hot(nearest, count) * sits.unsqueeze(-1)).amax(dim=1)  # [E, L]
+        reward = reward + bonus * held.sum(-1, keepdim=True).to(reward.dtype) / count
+    return reward
+
+
 def policy_pass(agent: IPPOAgent, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """What the rollout asks the policy at each step: ``(prepared obs, normalised obs, action
     log-probabilities)`` (``ObservationInput``: prepared is float32 with the entities in the
@@ -509,6 +550,11 @@ def collect(
                 )  # fmt: skip
             elif cfg.credit == "assignment":  # matched once per rollout, on the host
                 where_l.append((info["final_agent_pos"], info["final_landmark_pos"]))
+            if cfg.excuse_matched_contacts or cfg.coverage_bonus:
+                reward = success_shaped(
+                    reward, info["final_agent_pos"], info["final_landmark_pos"],
+                    env.config.local_ratio, cfg.excuse_matched_contacts, cfg.coverage_bonus,
+                )  # fmt: skip
             rew_l.append(reward)
             term_l.append(terminated)
             trunc_l.append(truncated)
@@ -585,7 +631,7 @@ def ppo_loss(
     # Clipped surrogate, Schulman et al. (2017) Eq. 7 (the paper's Eq. 11).
     surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv)
     policy_loss = -surrogate.mean()
-    value_loss = 0.5 * (agent.critic_output(obs) - agent.value_target(returns)).pow(2).mean()
+    value_loss = critic_loss(agent, obs, returns)
     entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
     loss = policy_loss + cfg.value_coef * value_loss - entropy_coef * entropy
     with torch.no_grad():
@@ -593,6 +639,11 @@ def ppo_loss(
         clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
         stats = torch.stack((policy_loss, value_loss, entropy, approx_kl, clip_frac))
     return loss, stats
+
+
+def critic_loss(agent: IPPOAgent, obs: Tensor, returns: Tensor) -> Tensor:
+    """Half the mean squared error of the critics' outputs against their targets."""
+    return 0.5 * (agent.critic_output(obs) - agent.value_target(returns)).pow(2).mean()
 
 
 Minibatch = tuple[Tensor, Tensor, Tensor, Tensor, Tensor]
@@ -639,6 +690,29 @@ def eager_step(
         grad_norm = clip_grad_norm(agent.parameters(), cfg.max_grad_norm)
     optimizer.step()
     return torch.cat((stats, grad_norm.reshape(1)))
+
+
+def critic_step(
+    agent: IPPOAgent,
+    optimizer: torch.optim.Optimizer,
+    cfg: IPPOConfig,
+    minibatch: Minibatch,
+    entropy_coef: float,
+) -> Tensor:
+    """``eager_step`` with the actor left as it is (``critic_warmup``): the value loss alone,
+    the critics' gradient clip and step (Adam passes over parameters without a gradient); the
+    same values as ``eager_step``'s, the policy's and its ratio's 0."""
+    obs, _, _, _, returns = minibatch
+    value_loss = critic_loss(agent, obs, returns)
+    optimizer.zero_grad(set_to_none=True)
+    (cfg.value_coef * value_loss).backward()
+    grad_norm = clip_grad_norm(agent.critic.parameters(), cfg.max_grad_norm)
+    optimizer.step()
+    with torch.no_grad():
+        log_probs = torch.log_softmax(agent.logits(obs), dim=-1)
+        entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+    zero = value_loss.new_zeros(())
+    return torch.stack((zero, value_loss.detach(), entropy, zero, zero, grad_norm))
 
 
 class CompiledStep:
@@ -749,9 +823,11 @@ def ppo_update(
     entropy_coef: float,
     generator: torch.Generator,
     compiled: CompiledStep | None = None,
+    critic_only: bool = False,
 ) -> dict[str, float]:
     """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks,
-    each trained on by ``eager_step`` or ``compiled`` (the same step as one compiled graph)."""
+    each trained on by ``eager_step`` or ``compiled`` (the same step as one compiled graph), or
+    by ``critic_step`` (``critic_only``)."""
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
     actions, old_logp = batch.actions.flatten(0, 1), batch.logp.flatten(0, 1)
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
@@ -762,6 +838,8 @@ def ppo_update(
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
     step = compiled if compiled is not None else partial(eager_step, agent, optimizer, cfg)
+    if critic_only:
+        step = partial(critic_step, agent, optimizer, cfg)
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
@@ -856,8 +934,9 @@ class IPPOTrainer:
         batch = collect(self.agent, self.env, cfg, self.action_generator, self.passes)
         t1 = time.perf_counter()
         row = ppo_update(
-            self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator, self.compiled_step
-        )
+            self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator,
+            self.compiled_step, critic_only=self.iteration < cfg.critic_warmup,
+        )  # fmt: skip
         t2 = time.perf_counter()
         self.iteration += 1
         if batch.episode_returns.numel():
