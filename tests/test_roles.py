@@ -73,6 +73,8 @@ HAND_LIST = [
     "algo.teacher_view",
     "algo.buffer_size",
     "algo.labels",
+    "algo.imitation_steps",
+    "algo.own_position",
 ]
 
 

@@ -7,7 +7,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from spreadlab.algos.imitate import ImitateConfig, ImitateTrainer, LabelBuffer
+from spreadlab.algos.dagger import LabelBuffer
+from spreadlab.algos.imitate import ImitateConfig, ImitateTrainer
 from spreadlab.algos.teachers import ScriptedTeacher
 from spreadlab.cli import main
 from spreadlab.envs.config import FULL_VIEW, View
@@ -19,7 +20,7 @@ from .learning import train_and_score
 @pytest.mark.parametrize("labels", ["hard", "soft"])
 def test_dagger_learns_to_cover_in_seconds(labels):
     env_cfg = SpreadConfig(n_agents=2)
-    cfg = ImitateConfig(num_envs=32, hidden=32, minibatch_size=256, labels=labels)
+    cfg = ImitateConfig(num_envs=32, hidden=32, imitation_minibatch=256, labels=labels)
     trainer = ImitateTrainer(SpreadEnv(env_cfg, num_envs=32, seed=0), cfg, 32 * 25 * 12, 0)
     learned, rand, row = train_and_score(trainer, env_cfg)
     # Measured at this budget (seed 0): success 0.55 (hard) and 0.51 (soft), random 0.00.
@@ -51,7 +52,7 @@ def test_labels_are_the_teachers_choice_from_the_state(view):
     for labels in ("hard", "soft"):
         cfg = ImitateConfig(num_envs=16, labels=labels, teacher_view=view, temperature=0.1)
         trainer = ImitateTrainer(env, cfg, 400, 0)
-        actions, given = trainer.teach(FULL_VIEW if view == "full" else env_cfg.view)
+        actions, given = trainer.dagger.teach(FULL_VIEW if view == "full" else env_cfg.view)
         scores = ScriptedTeacher().scores(env.state, FULL_VIEW if view == "full" else env_cfg.view)
         assert torch.equal(actions, scores.argmax(-1))
         if labels == "hard":
@@ -66,11 +67,13 @@ def test_a_teacher_of_ones_own_teaches_hard_labels_only():
             return torch.full(state.agent_pos.shape[:2], 2, dtype=torch.int64)
 
     env = SpreadEnv(SpreadConfig(n_agents=2), num_envs=8, seed=0)
-    trainer = ImitateTrainer(env, ImitateConfig(num_envs=8), 400, 0, teacher=AlwaysRight())
+    hard = ImitateConfig(num_envs=8, labels="hard")
+    trainer = ImitateTrainer(env, hard, 400, 0, teacher=AlwaysRight())
     trainer.iterate()
-    assert (trainer.buffer.labels[: trainer.buffer.size] == 2).all()
+    buffer = trainer.dagger.buffer
+    assert (buffer.labels[: buffer.size] == 2).all()
     with pytest.raises(ValueError, match="labels=soft needs a teacher with scores"):
-        ImitateTrainer(env, ImitateConfig(num_envs=8, labels="soft"), 400, 0, AlwaysRight())
+        ImitateTrainer(env, ImitateConfig(num_envs=8), 400, 0, AlwaysRight())
 
 
 @pytest.mark.parametrize(
@@ -78,7 +81,7 @@ def test_a_teacher_of_ones_own_teaches_hard_labels_only():
     [
         ("algo.teacher_share=1.5", "algo.teacher_share must be in [0, 1], got 1.5"),
         ("algo.beta_decay=-0.1", "algo.beta_decay must be in [0, 1], got -0.1"),
-        ("algo.labels=fuzzy", "algo.labels must be one of hard, soft, got 'fuzzy'"),
+        ("algo.labels=fuzzy", "algo.labels must be one of soft, hard, got 'fuzzy'"),
         ("algo.teacher_view=mine", "algo.teacher_view must be one of full, own"),
         ("algo.temperature=0", "algo.temperature must be > 0"),
         ("algo.horizon=5", "algo.horizon must be <= 4"),
@@ -90,3 +93,32 @@ def test_bad_imitation_settings_give_one_line_and_exit_2(setting, message, capsy
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
     assert not run.exists()
+
+
+def test_an_ippo_run_imitates_first_then_warms_its_critic_then_ppo_and_resumes_anywhere():
+    from spreadlab.algos.ippo import IPPOConfig, IPPOTrainer
+
+    from .test_contract import saved, untimed
+
+    env_cfg = SpreadConfig(n_agents=2, max_cycles=10)
+    cfg = IPPOConfig(num_envs=4, rollout_steps=5, hidden=8, epochs=2, minibatches=2,
+                     imitation_steps=40, critic_warmup=1, imitation_minibatch=8)  # fmt: skip
+
+    def fresh() -> IPPOTrainer:
+        return IPPOTrainer(SpreadEnv(env_cfg, num_envs=4, seed=2), cfg, 100, seed=2)
+
+    trainer, states, rows = fresh(), [], []
+    while trainer.iteration < trainer.iterations:
+        states.append(saved(trainer))
+        rows.append(untimed(trainer.iterate()))
+    assert trainer.imitation_iterations == 2 and len(rows) == 5
+    assert all("loss/imitation" in r and "loss/policy" not in r for r in rows[:2])
+    assert (
+        "dagger" in states[1]["trainer"] and "dagger" not in states[2]["trainer"]
+    )  # at the switch
+    assert rows[2]["loss/policy"] == 0.0 and rows[2]["loss/value"] > 0  # the critic alone
+    assert all(r["loss/policy"] != 0.0 for r in rows[3:])
+    for k, state in enumerate(states):
+        restored = fresh()
+        restored.load_state_dict(state["trainer"])
+        assert untimed(restored.iterate()) == rows[k], k

@@ -427,3 +427,21 @@ def test_a_new_env_config_makes_the_compiled_passes_check_every_guard(monkeypatc
     agent = IPPOAgent(SpreadConfig(n_agents=3), cfg)
     agent.set_env_config(SpreadConfig(n_agents=4))
     assert calls == [1] and agent.n_agents == 4
+
+
+def test_own_position_is_kept_scaled_to_the_world_or_left_out():
+    small = SpreadConfig(n_agents=3, num_landmark_neighbors=2, num_agent_neighbors=2)
+    grown = SpreadConfig(n_agents=12, scale_world=True, num_landmark_neighbors=2,
+                         num_agent_neighbors=2)  # fmt: skip
+    obs = SpreadEnv(grown, num_envs=4, seed=0).observations()
+    prepared = {}
+    for own in ("absolute", "scaled", "none"):
+        cfg = IPPOConfig(own_position=own, agent_ids=False, centralized_critic=False)
+        agent = IPPOAgent(small, cfg)
+        agent.set_env_config(grown)  # the world half-width is 2 at N = 12
+        prepared[own] = agent.prepare(obs)
+    assert torch.equal(prepared["absolute"], obs)
+    assert torch.equal(prepared["scaled"][..., 2:4], obs[..., 2:4] / 2.0)
+    assert (prepared["none"][..., 2:4] == 0).all()
+    for out in prepared.values():  # the rest of the observation is relative: left alone
+        assert torch.equal(out[..., :2], obs[..., :2]) and torch.equal(out[..., 4:], obs[..., 4:])

@@ -57,3 +57,13 @@ def test_a_planner_of_ones_own_is_a_teacher():
             return torch.zeros(state.agent_pos.shape[:2], dtype=torch.int64)
 
     assert isinstance(StandStill(), Teacher) and not isinstance(StandStill(), ScoringTeacher)
+
+
+def test_the_documented_example_runs():
+    from spreadlab.algos import teachers
+
+    doc = teachers.__doc__ or ""
+    code = doc.split("```python\n", 1)[1].split("```", 1)[0]
+    scope: dict[str, object] = {}
+    exec(code, scope)  # the module docstring's example, as a reader would paste it
+    assert scope["actions"].shape == (512, 6) and scope["labels"].shape == (512, 6, N_ACTIONS)

@@ -23,6 +23,7 @@ from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
 from torch.optim.adam import adam
 
+from spreadlab.algos.dagger import Dagger, DaggerConfig
 from spreadlab.common import validation as check
 from spreadlab.common.compiling import (
     Fallback,
@@ -54,6 +55,7 @@ from spreadlab.common.nets import (
     state_like_parameters,
 )
 from spreadlab.common.returns import discounted_returns, episode_rows, gae
+from spreadlab.common.sampling import sample, sample_weights
 from spreadlab.envs.spread import AGENT_SIZE, N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.metrics import DELTA
 from spreadlab.eval.rollout import Policy
@@ -79,6 +81,7 @@ class NetworkConfig:
             "agent_ids",
             "normalize_obs",
             "sort_entities",
+            "own_position",
         ),
         Role.FIXED,
     )
@@ -112,10 +115,16 @@ class NetworkConfig:
     EntityOrder). No effect where partial observability already sorts. False: index order, as
     the env lists them (the paper preset)."""
 
+    own_position: str = "absolute"
+    """The agent's own position in what the networks see: absolute (as the env gives it),
+    scaled (divided by the world's half-width: the same range at every N with
+    env.scale_world) or none (left out, read as 0). The rest of an observation is relative."""
+
     def __post_init__(self) -> None:
         check.at_least(self, ("hidden", "token_dim", "attention_heads"), 1)
         check.at_least(self, ("layers",), 0)
         check.one_of(self, "net", ("mlp", "attention"))
+        check.one_of(self, "own_position", ("absolute", "scaled", "none"))
         check.one_of(self, "activation", ("tanh", "relu"))
         if self.net == "attention":
             if not self.share_parameters:
@@ -132,14 +141,21 @@ class NetworkConfig:
 
 
 @dataclass(frozen=True)
-class IPPOConfig(NetworkConfig):
+class IPPOConfig(NetworkConfig, DaggerConfig):
     """Hyperparameters of the fast IPPO (defaults: the ``fast`` preset; its search's choice on
     seed 100 did not learn on seeds 0 and 1, so they are not that choice: docs/algorithms.md)."""
 
     ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
-        ("num_envs", "rollout_steps", "centralized_critic", "critic_heads", "value_norm"),
+        (
+            "num_envs",
+            "rollout_steps",
+            "centralized_critic",
+            "critic_heads",
+            "value_norm",
+            "imitation_steps",
+        ),
         Role.FIXED,
-    ) | {"compile": Role.LOGGING}  # the same function to float rounding, compiled or not
+    ) | {"compile": Role.LOGGING}  # fmt: skip (compile: the same function to float rounding)
     """Keys a resumed run must keep (they shape the critics or the samples per iteration; the
     networks' keys are ``NetworkConfig``'s), and ``compile``, which does not define the
     experiment (``roles.ALGO_LOGGING_KEYS``)."""
@@ -206,9 +222,14 @@ class IPPOConfig(NetworkConfig):
     """Training only: each step every agent also gets this times the fraction of landmarks
     held (by an agent within 0.1 whose nearest landmark it is): a signal at the success radius,
     where the env's distance term barely changes. Evaluation and logged returns are the env's."""
+    imitation_steps: int = 0
+    """Env steps of imitation before PPO, in the same run: DAgger from the teacher (the
+    imitation keys: teacher, labels, imitation_lr, ...; algos/dagger.py), then PPO from the
+    student it made. 0: PPO alone."""
     critic_warmup: int = 0
-    """Iterations at the start in which only the critics learn (the actor acts, unchanged): a
-    critic fitted to a policy that ``train.init_from`` gave before PPO moves that policy."""
+    """Iterations in which only the critics learn (the actor acts, unchanged) at the start of
+    PPO (after the imitation steps): critics fitted to a policy that imitation or
+    ``train.init_from`` gave before PPO moves it."""
     compile: bool | Literal["auto"] = "auto"
     """torch.compile each minibatch's whole step (forward, backward, gradient clip and Adam in
     one graph) and the rollout's policy and value passes: the same function to float rounding,
@@ -218,9 +239,10 @@ class IPPOConfig(NetworkConfig):
     for runs of at least 200 iterations (``COMPILE_ITERATIONS``); true/false: always/never."""
 
     def __post_init__(self) -> None:
-        super().__post_init__()
+        NetworkConfig.__post_init__(self)
+        DaggerConfig.__post_init__(self)
         check.at_least(self, ("num_envs", "rollout_steps", "epochs", "minibatches"), 1)
-        check.at_least(self, ("critic_warmup", "coverage_bonus"), 0)
+        check.at_least(self, ("imitation_steps", "critic_warmup", "coverage_bonus"), 0)
         if self.net == "attention" and self.critic_heads:
             raise ValueError("critic_heads is for net=mlp (the attention critic is per agent)")
         check.at_least(self, ("value_coef", "entropy_coef", "entropy_coef_final"), 0)
@@ -253,6 +275,11 @@ def mlp_is_n_free(env_cfg: SpreadConfig, cfg: IPPOConfig) -> bool:
     return view and cfg.share_parameters and not cfg.agent_ids and not cfg.centralized_critic
 
 
+def own_position_scale(own_position: str, env_cfg: SpreadConfig) -> float | None:
+    """``ObservationInput.position_scale`` of ``algo.own_position`` in a world of ``env_cfg``."""
+    return {"absolute": None, "scaled": 1.0 / env_cfg.arena, "none": 0.0}[own_position]
+
+
 class IPPOAgent(ObservationInput, nn.Module):
     """Actors and critics for N agents (shared or independent weights, or with
     ``net=attention`` entity networks that run at any N)."""
@@ -268,6 +295,8 @@ class IPPOAgent(ObservationInput, nn.Module):
         self.centralized = cfg.centralized_critic
         self.entities = cfg.net == "attention"
         self.value_norm = ValueNorm() if cfg.value_norm else None
+        self.own_position = cfg.own_position
+        self.position_scale = own_position_scale(cfg.own_position, env_cfg)
         self.heads = False
         self.n_free = self.entities
         if self.entities:
@@ -322,6 +351,7 @@ class IPPOAgent(ObservationInput, nn.Module):
                 "agent_ids=false and a critic on the agent's own observation"
             )
         self.n_agents = env_cfg.n_agents
+        self.position_scale = own_position_scale(self.own_position, env_cfg)
 
     def logits(self, obs_n: Tensor) -> Tensor:
         """Action logits ``[B, N, 5]`` from normalised observations ``[B, N, D]``."""
@@ -358,24 +388,6 @@ class Rollout:
     advantages: Tensor  # [T, E, N]
     returns: Tensor  # [T, E, N]
     episode_returns: Tensor  # [K, N] per-agent returns of the episodes that ended in this rollout
-
-
-def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
-    """Categorical sample ``[B, N]`` from logits ``[B, N, 5]`` with an explicit generator (so a
-    checkpoint can capture it and evaluation cannot disturb it): by inverting the cumulative
-    distribution at one uniform draw per agent (a third of ``torch.multinomial``'s time here).
-    The draw is scaled by the total so float rounding of the sum never favours the last action,
-    and ``<=`` never picks an action of probability 0."""
-    return sample_weights(torch.softmax(logits, dim=-1), generator)
-
-
-def sample_weights(weights: Tensor, generator: torch.Generator) -> Tensor:
-    """``sample`` from action weights ``[B, N, 5]`` proportional to the probabilities (they need
-    not sum to 1: the draw is scaled by their total), e.g. ``exp`` of log-probabilities the
-    caller has already (the rollout's: ATen's ``softmax`` over 5 actions costs many ``exp``)."""
-    cdf = weights.cumsum(-1)
-    u = torch.rand((*weights.shape[:-1], 1), generator=generator, device=weights.device)
-    return (cdf <= u * cdf[..., -1:]).sum(-1).clamp_max(N_ACTIONS - 1)
 
 
 def logits_policy(
@@ -898,7 +910,17 @@ class IPPOTrainer:
         self.iteration = 0
         self.anneal_from: int | None = 0
         """Iteration from which lr and entropy anneal to the end of the budget (None: held at
-        their starting values; a curriculum holds them in its earlier stages)."""
+        their starting values; a curriculum holds them in its earlier stages), and never before
+        PPO begins."""
+        self.imitation_iterations = min(
+            self.iterations, math.ceil(cfg.imitation_steps / self.steps_per_iteration)
+        )
+        """The first iterations, which imitate (``algo.imitation_steps``)."""
+        generators = (self.generator, self.action_generator)
+        self.dagger = (
+            Dagger(self.agent, env, cfg, cfg.rollout_steps, generators)
+            if self.imitation_iterations else None
+        )  # fmt: skip
 
     @property
     def env_steps(self) -> int:
@@ -912,17 +934,30 @@ class IPPOTrainer:
         self.agent.set_env_config(env.config)
         self.env = env
         self.env_cfg = env.config
+        if self.dagger is not None:
+            self.dagger.set_env(env)
 
     @property
     def progress(self) -> float:
         """How far the schedules (lr, entropy) have annealed: 0 at ``anneal_from``, 1 at the end."""
         if self.anneal_from is None:
             return 0.0
-        left = self.iterations - self.anneal_from
-        return max(0.0, (self.iteration - self.anneal_from) / left) if left > 0 else 1.0
+        start = max(self.anneal_from, self.imitation_iterations)
+        left = self.iterations - start
+        return max(0.0, (self.iteration - start) / left) if left > 0 else 1.0
+
+    @property
+    def imitating(self) -> bool:
+        """Whether the next iteration imitates (``algo.imitation_steps``)."""
+        return self.iteration < self.imitation_iterations
 
     def iterate(self) -> dict[str, float]:
-        """One rollout and one PPO update; returns that iteration's train/, loss/, time/ values."""
+        """One rollout and one PPO update (or, in the imitation steps, one DAgger iteration);
+        returns that iteration's train/, loss/, time/ values."""
+        if self.dagger is not None and self.imitating:
+            row = self.dagger.iterate(self.iteration, self.imitation_iterations)
+            self.iteration += 1
+            return row
         cfg = self.cfg
         progress = self.progress
         # Set every iteration (not only when annealing), so a resumed run uses the config's lr.
@@ -935,7 +970,8 @@ class IPPOTrainer:
         t1 = time.perf_counter()
         row = ppo_update(
             self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator,
-            self.compiled_step, critic_only=self.iteration < cfg.critic_warmup,
+            self.compiled_step,
+            critic_only=self.iteration < self.imitation_iterations + cfg.critic_warmup,
         )  # fmt: skip
         t2 = time.perf_counter()
         self.iteration += 1
@@ -963,6 +999,8 @@ class IPPOTrainer:
             "action_generator": self.action_generator.get_state().cpu(),
             "env": self.env.state_dict(),
             "iteration": self.iteration,
+            # The label buffer, until PPO begins (PPO does not read it).
+            **({"dagger": self.dagger.state_dict()} if self.dagger and self.imitating else {}),
         }
 
     def load_policy_state(self, state: dict[str, Any]) -> None:
@@ -978,6 +1016,8 @@ class IPPOTrainer:
         self.action_generator.set_state(state["action_generator"])
         self.env.load_state_dict(state["env"])
         self.iteration = int(state["iteration"])
+        if self.dagger is not None and self.imitating:
+            self.dagger.load_state_dict(state["dagger"])
 
 
 def make_trainer(env: BatchedEnv, cfg: IPPOConfig, env_steps: int, seed: int) -> IPPOTrainer:

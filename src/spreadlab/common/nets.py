@@ -372,9 +372,13 @@ class ObservationInput:
 
     obs_norm: RunningNorm | None
     order: EntityOrder | None
+    position_scale: float | None = None
+    """The agent's own position is multiplied by this (0: left out; None: as the env gives it)."""
 
     def prepare(self, obs: Tensor) -> Tensor:
         obs = obs.to(torch.float32)
+        if self.position_scale is not None:  # [vel, pos, ...]: a new tensor, never the env's
+            obs = torch.cat((obs[..., :2], obs[..., 2:4] * self.position_scale, obs[..., 4:]), -1)
         return obs if self.order is None else self.order(obs)
 
     def normalize(self, obs: Tensor) -> Tensor:
