@@ -3,7 +3,7 @@
     python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
-        [--cases n3,n6,n12,n24,n100] [--steps-scale 1.0] [--zero-shot n24]
+        [--cases n3,n3-imitate,n3-taught,n6,n12,n24,n100] [--steps-scale 1.0] [--zero-shot n24]
         [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -26,7 +26,8 @@ Measures here, one part after the other (so no part slows another):
    ``--net-agents``, and the activation bytes autograd keeps for the backward pass;
 5. a sweep's wall-clock on 1 and on 2 workers: the same 4 short IPPO runs, from scratch each time;
 6. with ``--cases``, the learning targets (``CASES``): each a ``spreadlab train`` command line
-   (the fast preset at N = 3; ``preset=many`` at N = 6 in mpe2's world and at N = 12, 24 and 100
+   (the fast preset at N = 3, and beside it DAgger alone and imitation then PPO
+   (``preset=taught``); ``preset=many`` at N = 6 in mpe2's world and at N = 12, 24 and 100
    in worlds grown with N), trained alone in a child process (resumed if a previous benchmark
    was stopped), with its wall-clock against the target's limit, env steps/s of training, peak
    resident memory, and greedy success and coverage on 1,000 episodes beside the scripted
@@ -215,6 +216,10 @@ CASES = {
         # beside the limit, so a slower or faster machine shows as such).
         Case("n3", "N = 3, default world, spreadlab train (4M steps)",
              ("env.n_agents=3", "train.env_steps=4000000"), 10),
+        Case("n3-imitate", "N = 3, default world, algo=imitate (1M steps)",
+             ("algo=imitate", "env.n_agents=3", "train.env_steps=1000000"), 10),
+        Case("n3-taught", "N = 3, default world, preset=taught (imitation, then PPO; 4M steps)",
+             ("preset=taught", "env.n_agents=3"), 10),
         Case("n6", "N = 6, default world, preset=many", ("preset=many", "env.n_agents=6"), 20),
         Case("n12", "N = 12, scale_world, preset=many",
              ("preset=many", "env.n_agents=12", "env.scale_world=true"), 30),

@@ -109,3 +109,54 @@ def test_success_shaping_by_hand():
     spot = torch.tensor([[[0.05, 0.0], [2.0, 2.0], [5.0, 5.0]]])
     both = success_shaped(zero, crowd, spot, 0.5, excuse_contacts=True, bonus=0.3)
     assert torch.allclose(both, torch.full((1, 3), 0.1))
+    # A bonus per env (the last step's, where an episode ended): only that env's agents get it.
+    agents2, landmarks2 = agents.expand(2, 3, 2), landmarks.expand(2, 3, 2)
+    per_env = torch.tensor([[0.0], [3.0]])
+    final = success_shaped(torch.zeros(2, 3), agents2, landmarks2, 0.5, False, per_env)
+    assert torch.allclose(final, torch.tensor([[0.0] * 3, [2.0] * 3]))
+
+
+def test_the_final_step_bonus_is_paid_where_episodes_end_only():
+    from spreadlab.algos.ippo import IPPOConfig, IPPOTrainer, collect
+    from spreadlab.envs.spread import SpreadConfig, SpreadEnv
+
+    returns = []
+    for max_cycles in (1, 2):  # the step ends every episode, or none
+        for bonus in (0.0, 100.0):
+            cfg = IPPOConfig(num_envs=8, rollout_steps=1, hidden=8, final_coverage_bonus=bonus)
+            env = SpreadEnv(SpreadConfig(n_agents=2, max_cycles=max_cycles), num_envs=8, seed=1)
+            landmarks = env.state.landmark_pos.clone()
+            # At rest on their landmarks: a step moves no agent (positions move by the old
+            # velocity), so every landmark is held after it.
+            env.set_state(landmarks.clone(), torch.zeros_like(landmarks), landmarks)
+            trainer = IPPOTrainer(env, cfg, 8, seed=1)
+            returns.append(collect(trainer.agent, env, cfg, trainer.action_generator).returns)
+    assert torch.allclose(returns[1] - returns[0], torch.full_like(returns[0], 100.0))
+    assert torch.equal(returns[3], returns[2])
+
+
+@pytest.mark.parametrize("kill_after_rows", [2, 5])  # while imitating; after the switch
+def test_imitation_then_ppo_in_one_run_resumes_exactly_on_either_side(tmp_path, kill_after_rows):
+    args = [*PPO, "algo.imitation_steps=600", "algo.critic_warmup=1"]
+    whole = tmp_path / "whole"
+    done = spreadlab("train", "--run-dir", str(whole), *args)
+    assert done.returncode == 0, done.stderr
+    got = rows(whole)
+    assert ["loss/imitation" in r for r in got] == [True] * 3 + [False] * 7
+    assert got[3]["loss/policy"] == 0.0 and got[4]["loss/policy"] != 0.0
+    run = tmp_path / "killed"
+    proc = spreadlab("train", "--run-dir", str(run), *args, wait=False)
+    wait_for_rows(run, kill_after_rows, proc)
+    proc.kill()
+    proc.wait()
+    resumed = spreadlab("train", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    assert rows(run) == got
+
+
+def test_the_taught_preset_imitates_then_fine_tunes_with_the_success_signals():
+    from spreadlab.config import resolve
+
+    algo = resolve({}, ["preset=taught"]).algo
+    assert algo.imitation_steps > 0 and algo.critic_warmup > 0 and algo.labels == "soft"
+    assert algo.excuse_matched_contacts and algo.coverage_bonus > 0

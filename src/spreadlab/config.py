@@ -422,6 +422,20 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env": {"num_landmark_neighbors": 6, "num_agent_neighbors": 5},
         "train": {"curriculum": "auto", "env_steps": 4_000_000},
     },
+    # The fast IPPO taught first: DAgger from the scripted oracle (soft labels) for the first
+    # 1M env steps, then PPO from the student (its critics trained alone for 5 iterations, a
+    # lower lr) with the training signals aligned with success (docs/teachers.md).
+    "taught": {
+        "algo": {
+            "name": "ippo",
+            "imitation_steps": 1_000_000,
+            "critic_warmup": 5,
+            "lr": 3e-4,
+            "excuse_matched_contacts": True,
+            "coverage_bonus": 0.5,
+        },
+        "train": {"env_steps": 4_000_000},
+    },
     # The paper's IPPO (sections 3.3, 4.2, 4.3, Table 4); where the paper is silent, the choice is
     # documented in docs/training.md.
     "paper": {

@@ -222,6 +222,9 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
     """Training only: each step every agent also gets this times the fraction of landmarks
     held (by an agent within 0.1 whose nearest landmark it is): a signal at the success radius,
     where the env's distance term barely changes. Evaluation and logged returns are the env's."""
+    final_coverage_bonus: float = 0.0
+    """Training only: at the last step of each episode (where success is judged) every agent
+    also gets this times the fraction of landmarks held, as ``coverage_bonus`` counts them."""
     imitation_steps: int = 0
     """Env steps of imitation before PPO, in the same run: DAgger from the teacher (the
     imitation keys: teacher, labels, imitation_lr, ...; algos/dagger.py), then PPO from the
@@ -242,7 +245,8 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
         NetworkConfig.__post_init__(self)
         DaggerConfig.__post_init__(self)
         check.at_least(self, ("num_envs", "rollout_steps", "epochs", "minibatches"), 1)
-        check.at_least(self, ("imitation_steps", "critic_warmup", "coverage_bonus"), 0)
+        check.at_least(self, ("imitation_steps", "critic_warmup"), 0)
+        check.at_least(self, ("coverage_bonus", "final_coverage_bonus"), 0)
         if self.net == "attention" and self.critic_heads:
             raise ValueError("critic_heads is for net=mlp (the attention critic is per agent)")
         check.at_least(self, ("value_coef", "entropy_coef", "entropy_coef_final"), 0)
@@ -465,13 +469,14 @@ def success_shaped(
     landmark_pos: Tensor,
     contact_penalty: float,
     excuse_contacts: bool,
-    bonus: float,
+    bonus: float | Tensor,
 ) -> Tensor:
     """``reward [E, N]`` with the training signals aligned with success (``excuse_matched_contacts``
     and ``coverage_bonus``): an agent sits on its nearest landmark when within ``DELTA`` of it;
     each contact between two agents sitting on different landmarks gives back its
     ``contact_penalty`` (the env's ``local_ratio`` per contact), and every agent gets ``bonus``
-    times the fraction of landmarks some agent sits on. Positions ``[E, N, 2]``, ``[E, L, 2]``."""
+    (a number, or one per env ``[E, 1]``) times the fraction of landmarks some agent sits on.
+    Positions ``[E, N, 2]``, ``[E, L, 2]``."""
     near, nearest = _distances(agent_pos, landmark_pos).min(dim=-1)  # [E, N]
     sits = near < DELTA
     if excuse_contacts:
@@ -479,7 +484,7 @@ def success_shaped(
         apart = nearest.unsqueeze(2) != nearest.unsqueeze(1)  # different landmarks (never i, i)
         excused = (gap < 2 * AGENT_SIZE) & apart & sits.unsqueeze(2) & sits.unsqueeze(1)
         reward = reward + contact_penalty * excused.sum(-1).to(reward.dtype)
-    if bonus:
+    if isinstance(bonus, Tensor) or bonus:
         count = landmark_pos.shape[1]
         held = (nn.functional.one_hot(nearest, count) * sits.unsqueeze(-1)).amax(dim=1)  # [E, L]
         reward = reward + bonus * held.sum(-1, keepdim=True).to(reward.dtype) / count
@@ -562,10 +567,14 @@ def collect(
                 )  # fmt: skip
             elif cfg.credit == "assignment":  # matched once per rollout, on the host
                 where_l.append((info["final_agent_pos"], info["final_landmark_pos"]))
-            if cfg.excuse_matched_contacts or cfg.coverage_bonus:
+            if cfg.excuse_matched_contacts or cfg.coverage_bonus or cfg.final_coverage_bonus:
+                bonus: float | Tensor = cfg.coverage_bonus
+                if cfg.final_coverage_bonus:  # [E, 1]: more where an episode ended
+                    ended_now = (terminated | truncated).unsqueeze(-1).to(reward.dtype)
+                    bonus = bonus + cfg.final_coverage_bonus * ended_now
                 reward = success_shaped(
                     reward, info["final_agent_pos"], info["final_landmark_pos"],
-                    env.config.local_ratio, cfg.excuse_matched_contacts, cfg.coverage_bonus,
+                    env.config.local_ratio, cfg.excuse_matched_contacts, bonus,
                 )  # fmt: skip
             rew_l.append(reward)
             term_l.append(terminated)
