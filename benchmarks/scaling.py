@@ -3,8 +3,8 @@
     python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
-        [--cases n3,n3-imitate,n3-taught,n6,n12,n24,n100] [--steps-scale 1.0] [--zero-shot n24]
-        [--zero-shot-agents 3,6,12,24,48,96]
+        [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n24,n100]
+        [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
 
@@ -221,6 +221,15 @@ CASES = {
         Case("n3-taught", "N = 3, default world, preset=taught (imitation, then PPO; 4M steps)",
              ("preset=taught", "env.n_agents=3"), 10),
         Case("n6", "N = 6, default world, preset=many", ("preset=many", "env.n_agents=6"), 20),
+        Case("n6-imitate", "N = 6, default world, algo=imitate, 6/5 view, 2 x 128 (2M steps)",
+             ("algo=imitate", "env.n_agents=6", "env.num_landmark_neighbors=6",
+              "env.num_agent_neighbors=5", "algo.agent_ids=false", "algo.hidden=128",
+              "train.env_steps=2000000"), 20),
+        Case("n6-taught", "N = 6, default world, preset=many, 2 x 128, imitation 2M then PPO 2M "
+             "with taught's PPO settings",
+             ("preset=many", "env.n_agents=6", "algo.hidden=128", "algo.imitation_steps=2000000",
+              "algo.critic_warmup=5", "algo.lr=3e-4", "algo.excuse_matched_contacts=true",
+              "algo.coverage_bonus=0.5", "algo.final_coverage_bonus=5"), 20),
         Case("n12", "N = 12, scale_world, preset=many",
              ("preset=many", "env.n_agents=12", "env.scale_world=true"), 30),
         Case("n24", "N = 24, scale_world, preset=many (2M steps)",

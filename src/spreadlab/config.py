@@ -424,7 +424,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     # The fast IPPO taught first: DAgger from the scripted oracle (soft labels) for the first
     # 1M env steps, then PPO from the student (its critics trained alone for 5 iterations, a
-    # lower lr) with the training signals aligned with success (docs/teachers.md).
+    # lower lr) with the training signals aligned with success, the last step's bonus among
+    # them (docs/teachers.md).
     "taught": {
         "algo": {
             "name": "ippo",
@@ -433,6 +434,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "lr": 3e-4,
             "excuse_matched_contacts": True,
             "coverage_bonus": 0.5,
+            "final_coverage_bonus": 5.0,
         },
         "train": {"env_steps": 4_000_000},
     },
