@@ -160,3 +160,16 @@ def test_the_taught_preset_imitates_then_fine_tunes_with_the_success_signals():
     algo = resolve({}, ["preset=taught"]).algo
     assert algo.imitation_steps > 0 and algo.critic_warmup > 0 and algo.labels == "soft"
     assert algo.excuse_matched_contacts and algo.coverage_bonus > 0
+
+
+def test_a_run_restarted_from_the_beginning_starts_from_the_other_runs_policy(student, tmp_path):
+    run = tmp_path / "ppo"
+    warm = [*PPO, "train.env_steps=600", f"train.init_from={student}"]  # all critic warm-up
+    assert spreadlab("train", "--run-dir", str(run), *warm).returncode == 0
+    for checkpoint in (run / "checkpoints").glob("*.pt"):
+        checkpoint.write_bytes(b"damaged")  # no usable checkpoint left
+    restarted = spreadlab("train", "--resume", str(run), "--restart")
+    assert restarted.returncode == 0, restarted.stderr
+    assert "policy from" in restarted.stderr
+    theirs, mine = weights(student, "actor."), weights(run, "actor.")
+    assert all(torch.equal(theirs[k], mine[k]) for k in mine)  # not a fresh actor

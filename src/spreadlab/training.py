@@ -218,8 +218,9 @@ def train_run(
     stages = Stages(cfg)
     trainer = build_trainer(stages.config(0))
     stages.enter(trainer, 0, 0)
-    if cfg.train.init_from and not resume:  # a resumed run's policy is in its checkpoints
-        init_policy(trainer, cfg)
+    # A new run's policy source is checked and loaded before anything is written; a resumed
+    # run's policy is in its own checkpoints (unless it starts again from the beginning).
+    start = init_policy(trainer, cfg) if cfg.train.init_from and not resume else None
     total = trainer.iterations * trainer.steps_per_iteration
     say = Progress(cfg.log.progress, total=total, stream=stream, label=label)
     with RunLock(paths) as lock:
@@ -229,6 +230,10 @@ def train_run(
         if not resume:
             _check_empty(paths)  # again, now that no other process can start here
         rows = _resume(paths, trainer, say, restart, stages) if resume else []
+        if resume and cfg.train.init_from and trainer.iteration == 0:
+            start = init_policy(trainer, cfg)  # from the beginning, as the fresh run did
+        if start is not None:
+            say.message(f"policy from {start}")
         # W&B starts before the run writes anything: a W&B that cannot start (no login) leaves
         # the folder as it was, so the same command can be run again.
         wandb_board = WandbBoard(paths, cfg, trainer.env_steps) if cfg.log.wandb else None
@@ -245,9 +250,10 @@ def train_run(
         return _train(cfg, paths, trainer, say, writer_class, stages, wandb_board)
 
 
-def init_policy(trainer: Trainer, cfg: RunConfig) -> None:
-    """Load the policy of ``cfg.train.init_from``'s latest valid checkpoint into ``trainer``; a
-    RunError, naming what differs, where that run's actor does not fit this one's."""
+def init_policy(trainer: Trainer, cfg: RunConfig) -> Path:
+    """Load the policy of ``cfg.train.init_from``'s latest valid checkpoint into ``trainer`` and
+    return that checkpoint's path; a RunError, naming what differs, where that run's actor does
+    not fit this one's."""
     from spreadlab.algos.ippo import NetworkConfig
     from spreadlab.config import ConfigError, load_saved, resolve
 
@@ -265,15 +271,16 @@ def init_policy(trainer: Trainer, cfg: RunConfig) -> None:
             f"{where}: a policy passes between runs of algo=ippo, mappo or imitate, not from "
             f"{other.algo_name} to {cfg.algo_name}"
         )
+    theirs_net, mine_net = other.algo.network(), cfg.algo.network()
     differ = [
-        f"algo.{f.name} is {getattr(other.algo, f.name)} there, {getattr(cfg.algo, f.name)} here"
+        f"algo.{f.name} is {getattr(theirs_net, f.name)} there, {getattr(mine_net, f.name)} here"
         for f in dataclasses.fields(NetworkConfig)
-        if getattr(other.algo, f.name) != getattr(cfg.algo, f.name)
+        if getattr(theirs_net, f.name) != getattr(mine_net, f.name)
     ]
     if differ:
         raise RunError(f"{where}: its actor does not fit this run's: {'; '.join(differ)}")
     theirs, mine = other.env.task().obs_dim, cfg.env.task().obs_dim
-    if theirs != mine:
+    if theirs != mine and mine_net.net != "attention":  # attention weights read any layout
         raise RunError(
             f"{where}: its agents observe {theirs} numbers, this run's {mine} (the env's view "
             "or N differs: a k-nearest view, env.num_landmark_neighbors and "
@@ -286,6 +293,7 @@ def init_policy(trainer: Trainer, cfg: RunConfig) -> None:
         trainer.load_policy_state(found[1]["trainer"])
     except (KeyError, ValueError, RuntimeError) as err:
         raise RunError(f"{where}: {found[0].name} does not fit ({first_line(err)})") from None
+    return found[0]
 
 
 def _check_evaluation_fits(cfg: RunConfig) -> None:

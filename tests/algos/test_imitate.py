@@ -122,3 +122,25 @@ def test_an_ippo_run_imitates_first_then_warms_its_critic_then_ppo_and_resumes_a
         restored = fresh()
         restored.load_state_dict(state["trainer"])
         assert untimed(restored.iterate()) == rows[k], k
+
+
+def test_a_budget_that_ends_while_imitating_goes_on_imitating_when_raised():
+    from spreadlab.algos.ippo import IPPOConfig, IPPOTrainer
+
+    from .test_contract import saved
+
+    env_cfg = SpreadConfig(n_agents=2, max_cycles=10)
+    cfg = IPPOConfig(num_envs=4, rollout_steps=5, hidden=8, imitation_steps=60)
+    short = IPPOTrainer(SpreadEnv(env_cfg, num_envs=4, seed=0), cfg, 20, seed=0)
+    short.iterate()  # the whole budget, one of the three imitation iterations
+    longer = IPPOTrainer(SpreadEnv(env_cfg, num_envs=4, seed=0), cfg, 100, seed=0)
+    longer.load_state_dict(saved(short)["trainer"])
+    assert longer.imitating and "loss/imitation" in longer.iterate()
+
+
+def test_a_partly_full_buffer_saves_its_rows_only():
+    buffer = LabelBuffer(1000, (3, 18), soft=True, device="cpu")
+    buffer.add(torch.ones(10, 3, 18), torch.full((10, 3, 5), 0.2))
+    state = buffer.state_dict()
+    assert state["obs"].untyped_storage().nbytes() == 10 * 3 * 18 * 4
+    assert state["labels"].untyped_storage().nbytes() == 10 * 3 * 5 * 4

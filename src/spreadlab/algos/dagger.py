@@ -23,6 +23,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional
 
+from spreadlab.algos.references import check_planner
 from spreadlab.algos.teachers import ScoringTeacher, ScriptedTeacher, Teacher
 from spreadlab.common import validation as check
 from spreadlab.common.nets import clip_grad_norm, state_like_parameters
@@ -83,10 +84,7 @@ class DaggerConfig:
         check.one_of(self, "teacher_view", ("full", "own"))
         check.one_of(self, "labels", ("soft", "hard"))
         check.in_unit_interval(self, ("teacher_share", "beta_decay"))
-        check.at_least(self, ("horizon",), 1)
-        if self.horizon > 4:
-            raise ValueError(f"horizon must be <= 4 (5**horizon sequences), got {self.horizon}")
-        check.at_least(self, ("collision_weight",), 0)
+        check_planner(self)
         check.positive(self, ("temperature", "imitation_epochs", "imitation_lr"))
         norm = self.imitation_max_grad_norm
         if norm is not None and not norm > 0:
@@ -138,9 +136,12 @@ class LabelBuffer:
         self.size = min(self.size + count, self.capacity)
 
     def state_dict(self) -> dict[str, Any]:
+        # A partly full buffer's rows as copies: torch.save writes a view's whole storage.
+        full = self.size == self.capacity
+        obs, labels = self.obs[: self.size], self.labels[: self.size]
         return {
-            "obs": self.obs[: self.size],
-            "labels": self.labels[: self.size],
+            "obs": obs if full else obs.clone(),
+            "labels": labels if full else labels.clone(),
             "position": self.position,
         }
 
@@ -182,7 +183,9 @@ class Dagger:
         self.cfg = cfg
         self.rollout_steps = rollout_steps
         self.generator, self.action_generator = generators
-        self.teacher = teacher or ScriptedTeacher(cfg.horizon, cfg.collision_weight)
+        self.teacher = (
+            teacher if teacher is not None else ScriptedTeacher(cfg.horizon, cfg.collision_weight)
+        )
         self.scoring = isinstance(self.teacher, ScoringTeacher)
         if cfg.labels == "soft" and not self.scoring:
             raise ValueError("algo.labels=soft needs a teacher with scores (a ScoringTeacher)")
@@ -222,7 +225,7 @@ class Dagger:
         ``[K, N]``."""
         env, student, gen = self.env, self.student, self.action_generator
         view = FULL_VIEW if self.cfg.teacher_view == "full" else env.config.view
-        obs_l, label_l, agree_l, return_l = [], [], [], []
+        obs_l, label_l, agree_l, return_l, ended_l = [], [], [], [], []
         for _ in range(self.rollout_steps):
             taught, labels = self.teach(view)
             prepared = student.prepare(env.observations())
@@ -232,9 +235,12 @@ class Dagger:
             obs_l.append(prepared)
             label_l.append(labels)
             agree_l.append(logits.argmax(-1) == taught)
-            _, _, _, truncated, info = env.step(actions)
-            return_l.append(info["episode_return"][truncated])
-        return torch.cat(obs_l), torch.cat(label_l), torch.cat(agree_l), torch.cat(return_l)
+            _, _, terminated, truncated, info = env.step(actions)
+            return_l.append(info["episode_return"])
+            ended_l.append(terminated | truncated)
+        # The episodes that ended, selected once (a selection waits for the device).
+        returns = torch.stack(return_l)[torch.stack(ended_l)]  # [K, N]
+        return torch.cat(obs_l), torch.cat(label_l), torch.cat(agree_l), returns
 
     def fit(self, new_rows: int, lr: float) -> dict[str, float]:
         """Cross-entropy steps on minibatches drawn uniformly from the buffer."""
@@ -243,7 +249,7 @@ class Dagger:
             group["lr"] = lr
         updates = max(1, round(cfg.imitation_epochs * new_rows / cfg.imitation_minibatch))
         size = min(cfg.imitation_minibatch, buffer.size)
-        losses = torch.zeros(2)
+        losses = torch.zeros(2, device=buffer.obs.device)
         for _ in range(updates):
             rows = torch.randint(0, buffer.size, (size,), generator=self.generator)
             rows = rows.to(buffer.obs.device)
@@ -254,7 +260,7 @@ class Dagger:
             loss.backward()
             norm = clip_grad_norm(student.actor.parameters(), cfg.imitation_max_grad_norm)
             self.optimizer.step()
-            losses += torch.stack((loss.detach(), norm.detach())).cpu()
+            losses += torch.stack((loss.detach(), norm.detach()))
         mean = (losses / updates).tolist()
         return {"loss/imitation": mean[0], "loss/imitation_grad_norm": mean[1]}
 

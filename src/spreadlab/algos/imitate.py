@@ -8,8 +8,9 @@ imitate first by itself (``algo.imitation_steps``), in one run directory.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -44,8 +45,7 @@ class ImitateConfig(NetworkConfig, DaggerConfig):
     def student(self) -> IPPOConfig:
         """The IPPO config whose actor is the student (its critic, on the agent's own
         observation, is never trained)."""
-        names = (f.name for f in fields(NetworkConfig))
-        return IPPOConfig(**{n: getattr(self, n) for n in names}, centralized_critic=False)
+        return IPPOConfig(**dataclasses.asdict(self.network()), centralized_critic=False)
 
 
 class ImitateTrainer:

@@ -155,7 +155,7 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
             "imitation_steps",
         ),
         Role.FIXED,
-    ) | {"compile": Role.LOGGING}  # fmt: skip (compile: the same function to float rounding)
+    ) | {"compile": Role.LOGGING}  # compile: the same function to float rounding
     """Keys a resumed run must keep (they shape the critics or the samples per iteration; the
     networks' keys are ``NetworkConfig``'s), and ``compile``, which does not define the
     experiment (``roles.ALGO_LOGGING_KEYS``)."""
@@ -224,7 +224,8 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
     where the env's distance term barely changes. Evaluation and logged returns are the env's."""
     final_coverage_bonus: float = 0.0
     """Training only: at the last step of each episode (where success is judged) every agent
-    also gets this times the fraction of landmarks held, as ``coverage_bonus`` counts them."""
+    also gets this times the fraction of landmarks held, as ``coverage_bonus`` counts them. The
+    observation holds no clock, so the critics learn it as an average over the steps."""
     imitation_steps: int = 0
     """Env steps of imitation before PPO, in the same run: DAgger from the teacher (the
     imitation keys: teacher, labels, imitation_lr, ...; algos/dagger.py), then PPO from the
@@ -921,10 +922,9 @@ class IPPOTrainer:
         """Iteration from which lr and entropy anneal to the end of the budget (None: held at
         their starting values; a curriculum holds them in its earlier stages), and never before
         PPO begins."""
-        self.imitation_iterations = min(
-            self.iterations, math.ceil(cfg.imitation_steps / self.steps_per_iteration)
-        )
-        """The first iterations, which imitate (``algo.imitation_steps``)."""
+        self.imitation_iterations = math.ceil(cfg.imitation_steps / self.steps_per_iteration)
+        """The first iterations, which imitate (``algo.imitation_steps``; a budget can end
+        among them, and a larger one, on resume, goes on with them)."""
         generators = (self.generator, self.action_generator)
         self.dagger = (
             Dagger(self.agent, env, cfg, cfg.rollout_steps, generators)

@@ -25,11 +25,12 @@ import torch
 from torch import Tensor
 from torch.nn.functional import one_hot
 
-from spreadlab.algos.ippo import logits_policy, sample
+from spreadlab.algos.ippo import logits_policy
 from spreadlab.algos.qlearning import polyak
 from spreadlab.common import validation as check
 from spreadlab.common.nets import GroupedMLP, agent_groups, clip_grad_norm, load_parts
 from spreadlab.common.replay import ReplayAgents, ReplayConfig, ReplayTrainer, nstep_targets
+from spreadlab.common.sampling import sample
 from spreadlab.envs.spread import N_ACTIONS, BatchedEnv, SpreadConfig
 from spreadlab.eval.rollout import Policy
 

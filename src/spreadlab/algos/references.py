@@ -70,10 +70,16 @@ class ScriptedConfig:
     """Penalty per unit of predicted overlap with another agent; 0 ignores collisions."""
 
     def __post_init__(self) -> None:
-        check.at_least(self, ("num_envs", "horizon"), 1)
-        check.at_least(self, ("collision_weight",), 0)
-        if self.horizon > 4:  # 5**H sequences x agents x envs: H = 5 needs GBs at 1,000 envs
-            raise ValueError(f"horizon must be <= 4 (5**horizon sequences), got {self.horizon}")
+        check.at_least(self, ("num_envs",), 1)
+        check_planner(self)
+
+
+def check_planner(cfg: Any) -> None:
+    """The planner's settings of a config that has them (``horizon``, ``collision_weight``)."""
+    check.at_least(cfg, ("horizon",), 1)
+    check.at_least(cfg, ("collision_weight",), 0)
+    if cfg.horizon > 4:  # 5**H sequences x agents x envs: H = 5 needs GBs at 1,000 envs
+        raise ValueError(f"horizon must be <= 4 (5**horizon sequences), got {cfg.horizon}")
 
 
 def parse_observation(
