@@ -11,6 +11,7 @@ import torch
 
 from spreadlab.algos.ippo import success_shaped
 from spreadlab.common.checkpoint import latest_valid
+from spreadlab.rundir import RunPaths, write_status
 
 from .test_training import rows, spreadlab, wait_for_rows
 
@@ -168,6 +169,7 @@ def test_a_run_restarted_from_the_beginning_starts_from_the_other_runs_policy(st
     assert spreadlab("train", "--run-dir", str(run), *warm).returncode == 0
     for checkpoint in (run / "checkpoints").glob("*.pt"):
         checkpoint.write_bytes(b"damaged")  # no usable checkpoint left
+    write_status(RunPaths(run), "interrupted")  # as a stopped run's, so there is work to resume
     restarted = spreadlab("train", "--resume", str(run), "--restart")
     assert restarted.returncode == 0, restarted.stderr
     assert "policy from" in restarted.stderr
