@@ -16,12 +16,10 @@ from typing import Any, ClassVar
 import torch
 
 from spreadlab.algos.dagger import Dagger, DaggerConfig
-from spreadlab.algos.ippo import IPPOAgent, IPPOConfig, NetworkConfig, logits_policy
+from spreadlab.algos.ippo import ActorPolicy, IPPOAgent, IPPOConfig, NetworkConfig
 from spreadlab.algos.teachers import Teacher
 from spreadlab.common import validation as check
-from spreadlab.common.nets import all_finite, load_parts
 from spreadlab.envs.spread import BatchedEnv
-from spreadlab.eval.rollout import Policy
 from spreadlab.roles import Role
 
 
@@ -48,7 +46,7 @@ class ImitateConfig(NetworkConfig, DaggerConfig):
         return IPPOConfig(**dataclasses.asdict(self.network()), centralized_critic=False)
 
 
-class ImitateTrainer:
+class ImitateTrainer(ActorPolicy):
     """One DAgger run: ``iterate()`` does one mixed rollout, labels it and fits the student;
     everything it needs to continue exactly is in ``state_dict()``."""
 
@@ -84,35 +82,12 @@ class ImitateTrainer:
         self.iteration += 1
         return row
 
-    def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
-        """The student, decentralised: obs -> (actions, probabilities)."""
-        agent = self.agent
-        return logits_policy(lambda obs: agent.logits(agent.normalize(obs)), greedy, generator)
-
-    def parameters_finite(self) -> bool:
-        return all_finite(self.agent.parameters())
-
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "agent": self.agent.state_dict(),
-            "dagger": self.dagger.state_dict(),
-            "generator": self.generator.get_state(),
-            "action_generator": self.action_generator.get_state().cpu(),
-            "env": self.env.state_dict(),
-            "iteration": self.iteration,
-        }
-
-    def load_policy_state(self, state: dict[str, Any]) -> None:
-        """The student alone (its actor and observation statistics)."""
-        load_parts(self.agent, state["agent"], ("actor.", "obs_norm."))
+        return {**self.core_state(), "dagger": self.dagger.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.agent.load_state_dict(state["agent"])
+        self.load_core_state(state)
         self.dagger.load_state_dict(state["dagger"])
-        self.generator.set_state(state["generator"])
-        self.action_generator.set_state(state["action_generator"])
-        self.env.load_state_dict(state["env"])
-        self.iteration = int(state["iteration"])
 
 
 def make_trainer(env: BatchedEnv, cfg: ImitateConfig, env_steps: int, seed: int) -> ImitateTrainer:

@@ -879,7 +879,49 @@ def ppo_update(
     return {f"loss/{k}": v for k, v in zip((*STAT_NAMES, "grad_norm"), means, strict=True)}
 
 
-class IPPOTrainer:
+class ActorPolicy:
+    """What a trainer of an ``IPPOAgent``'s actor (IPPO, MAPPO, imitation) gives the driver to
+    evaluate and move its policy."""
+
+    agent: IPPOAgent
+    env: BatchedEnv
+    generator: torch.Generator
+    action_generator: torch.Generator
+    iteration: int
+
+    def core_state(self) -> dict[str, Any]:
+        """What every such trainer checkpoints: networks, generators, env, iteration."""
+        return {
+            "agent": self.agent.state_dict(),
+            "generator": self.generator.get_state(),
+            "action_generator": self.action_generator.get_state().cpu(),
+            "env": self.env.state_dict(),
+            "iteration": self.iteration,
+        }
+
+    def load_core_state(self, state: dict[str, Any]) -> None:
+        """``core_state``'s part of a ``state_dict`` back into the trainer."""
+        self.agent.load_state_dict(state["agent"])
+        self.generator.set_state(state["generator"])
+        self.action_generator.set_state(state["action_generator"])
+        self.env.load_state_dict(state["env"])
+        self.iteration = int(state["iteration"])
+
+    def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
+        """The current decentralised policy for evaluation: obs -> (actions, probabilities)."""
+        agent = self.agent
+        return logits_policy(lambda obs: agent.logits(agent.normalize(obs)), greedy, generator)
+
+    def parameters_finite(self) -> bool:
+        return all_finite(self.agent.parameters())
+
+    def load_policy_state(self, state: dict[str, Any]) -> None:
+        """Only what acting needs (the actor and the observation statistics), so a policy can be
+        evaluated on an env whose critic input differs (another N), or start another run."""
+        load_parts(self.agent, state["agent"], ("actor.", "obs_norm."))
+
+
+class IPPOTrainer(ActorPolicy):
     """One IPPO run: ``iterate()`` does one rollout and one update; everything it needs to
     continue exactly is in ``state_dict()``."""
 
@@ -992,39 +1034,18 @@ class IPPOTrainer:
         row["time/update_s"] = t2 - t1
         return row
 
-    def policy(self, greedy: bool, generator: torch.Generator | None = None) -> Policy:
-        """The current decentralised policy for evaluation: obs -> (actions, probabilities)."""
-        agent = self.agent
-        return logits_policy(lambda obs: agent.logits(agent.normalize(obs)), greedy, generator)
-
-    def parameters_finite(self) -> bool:
-        return all_finite(self.agent.parameters())
-
     def state_dict(self) -> dict[str, Any]:
         return {
-            "agent": self.agent.state_dict(),
+            **self.core_state(),
             "optimizer": self.optimizer.state_dict(),
-            "generator": self.generator.get_state(),
-            "action_generator": self.action_generator.get_state().cpu(),
-            "env": self.env.state_dict(),
-            "iteration": self.iteration,
             # The label buffer, until PPO begins (PPO does not read it).
             **({"dagger": self.dagger.state_dict()} if self.dagger and self.imitating else {}),
         }
 
-    def load_policy_state(self, state: dict[str, Any]) -> None:
-        """Only what acting needs (the actor and the observation statistics), so a policy can be
-        evaluated on an env whose critic input differs (another N)."""
-        load_parts(self.agent, state["agent"], ("actor.", "obs_norm."))
-
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.agent.load_state_dict(state["agent"])
+        self.load_core_state(state)
         self.optimizer.load_state_dict(state["optimizer"])
         state_like_parameters(self.optimizer)
-        self.generator.set_state(state["generator"])
-        self.action_generator.set_state(state["action_generator"])
-        self.env.load_state_dict(state["env"])
-        self.iteration = int(state["iteration"])
         if self.dagger is not None and self.imitating:
             self.dagger.load_state_dict(state["dagger"])
 
