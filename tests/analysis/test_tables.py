@@ -43,6 +43,16 @@ def test_the_repository_docs_match_their_results_files():
     assert regions, "no generated table in docs/"
 
 
+def test_every_results_file_names_a_command_a_reader_can_rerun_from_the_repository():
+    # An absolute path is of the machine that measured (its scratch folders), not the reader's.
+    absolute = {}
+    for path in sorted((ROOT / "results").glob("*.json")):
+        command = json.loads(path.read_text()).get("command", "")
+        if any(word.startswith("/") for word in command.split()):
+            absolute[path.name] = command
+    assert absolute == {}
+
+
 def test_a_region_is_rendered_with_its_source_line(tmp_path):
     root = repo(
         tmp_path, "x\n<!-- table: scaling-targets results/t.json -->\nold\n<!-- /table -->\ny\n"
