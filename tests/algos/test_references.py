@@ -188,3 +188,42 @@ def test_random_reference_and_other_algorithms_beside_a_preset(tmp_path, capsys)
     capsys.readouterr()
     assert main(["train", "--resume", str(scripted), "algo.horizon=2"]) == 2
     assert "algo.horizon" in capsys.readouterr().err
+
+
+def test_a_moving_landmark_is_intercepted_and_followed():
+    """An agent on a landmark that moves at 0.5 along +x, with its speed: the intercepting plan
+    keeps going (a kick adds 0.5 to the speed, so it coasts rather than overshoot); planned as if
+    the landmark stood still, it brakes. Near a wall the landmark's reflection is foreseen: the
+    plan brakes there."""
+    moving = SpreadConfig(n_agents=1, landmark_speed=0.5, observe_landmark_velocity=True)
+    env = SpreadEnv(moving, 1, dtype="float64")
+    obs = env.set_state(
+        torch.tensor([[[0.0, 0.0]]], dtype=torch.float64),
+        torch.tensor([[[0.5, 0.0]]], dtype=torch.float64),
+        torch.tensor([[[0.0, 0.0]]], dtype=torch.float64),
+        landmark_vel=torch.tensor([[[0.5, 0.0]]], dtype=torch.float64),
+    )
+    intercept = ReferenceTrainer(env, ScriptedConfig(), seed=0).policy(greedy=True)
+    still = SpreadConfig(n_agents=1)
+    static = ReferenceTrainer(SpreadEnv(still, 1), ScriptedConfig(), seed=0).policy(greedy=True)
+    assert intercept(obs)[0].item() == 0  # coast
+    assert static(obs[..., : still.obs_dim])[0].item() == 1  # -x: brake toward a still target
+    # At the wall (x = 1 - 0.02) the landmark bounces back this step: the plan does not chase
+    # it into the wall.
+    obs = env.set_state(
+        torch.tensor([[[0.98, 0.0]]], dtype=torch.float64),
+        torch.tensor([[[0.5, 0.0]]], dtype=torch.float64),
+        torch.tensor([[[0.98, 0.0]]], dtype=torch.float64),
+        landmark_vel=torch.tensor([[[0.5, 0.0]]], dtype=torch.float64),
+    )
+    assert intercept(obs)[0].item() == 1
+
+
+def test_the_scripted_oracle_intercepts_moving_landmarks_far_better_than_it_chases_them():
+    moving = SpreadConfig(n_agents=3, landmark_speed=0.5, observe_landmark_velocity=True)
+    blind = SpreadConfig(n_agents=3, landmark_speed=0.5)
+    scores = {}
+    for name, cfg in (("intercept", moving), ("chase", blind)):
+        policy = ReferenceTrainer(SpreadEnv(cfg, 1), ScriptedConfig(), seed=0).policy(True)
+        scores[name] = compute_metrics(rollout_episodes(policy, cfg, 200, seed=0)).summary()
+    assert scores["intercept"]["success"] > 0.65 > 0.1 > scores["chase"]["success"], scores

@@ -67,3 +67,19 @@ def test_the_documented_example_runs():
     scope: dict[str, object] = {}
     exec(code, scope)  # the module docstring's example, as a reader would paste it
     assert scope["actions"].shape == (512, 6) and scope["labels"].shape == (512, 6, N_ACTIONS)
+
+
+@pytest.mark.parametrize("view", [FULL_VIEW, View(2, 1)], ids=["full", "2/1 view"])
+def test_with_moving_landmarks_the_teacher_plans_as_the_scripted_policy_that_sees_them(view):
+    config = SpreadConfig(
+        n_agents=3, landmark_speed=0.5, observe_landmark_velocity=True,
+        num_landmark_neighbors=view.landmarks, num_agent_neighbors=view.agents,
+    )  # fmt: skip
+    env = SpreadEnv(config, num_envs=64, seed=4)
+    policy = ReferenceTrainer(env, ScriptedConfig(), seed=0).policy(greedy=True)
+    teacher = ScriptedTeacher(arena=config.arena)
+    assert env.state.landmark_vel is not None
+    for _ in range(12):
+        scripted, _ = policy(env.observations())
+        assert torch.equal(teacher.act(env.state, view), scripted)
+        env.step(scripted)

@@ -29,7 +29,7 @@ def permuted_observations(env_cfg: SpreadConfig, perm_agents, perm_landmarks, se
     """Observations of a world and of the same world with its agents and landmarks renumbered
     (the env lists entities in index order under a full view, so every slot moves)."""
     env = world(env_cfg, seed=seed)
-    pos, vel, landmarks = (t.clone() for t in env.state)
+    pos, vel, landmarks = (t.clone() for t in env.state[:3])
     obs = env.set_state(pos, vel, landmarks).clone()
     moved = env.set_state(pos[:, perm_agents], vel[:, perm_agents], landmarks[:, perm_landmarks])
     return obs.float(), moved.float()
@@ -147,3 +147,9 @@ def test_observation_scales_are_three_numbers_that_keep_the_geometry():
 def test_bad_network_settings_are_clear_errors(settings, message):
     with pytest.raises(ValueError, match=message):
         IPPOConfig(**settings)
+
+
+def test_the_attention_network_refuses_observed_landmark_velocities():
+    moving = SpreadConfig(n_agents=3, landmark_speed=0.5, observe_landmark_velocity=True)
+    with pytest.raises(ValueError, match=r"use algo\.net=mlp"):
+        EntityLayout.of(moving)

@@ -164,6 +164,21 @@ def test_entity_order_moves_whole_slots():
     assert out[10:14].tolist() == [0.5, 0.5, 0.0, -5.0] and out[14:].abs().sum() == 0
 
 
+def test_entity_order_moves_each_landmarks_velocity_with_it():
+    """The full view sorted nearest first is the env's own L-nearest view, velocities included."""
+    moving = {"landmark_speed": 0.5, "observe_landmark_velocity": True}
+    full = SpreadConfig(n_agents=4, **moving)
+    everything = SpreadConfig(n_agents=4, num_landmark_neighbors=4, num_agent_neighbors=3,
+                              **moving)  # fmt: skip
+    env = SpreadEnv(full, num_envs=32, seed=2, dtype="float64")
+    sorted_env = SpreadEnv(everything, num_envs=32, dtype="float64")
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        obs, *_ = env.step(torch.randint(0, 5, (32, 4), generator=g))
+        expected = sorted_env.set_state(*env.state)
+        assert torch.equal(EntityOrder(full)(obs), expected)
+
+
 @pytest.mark.parametrize(("groups", "ids", "shape"), [(1, 3, (5, 3, 4)), (3, 0, (5, 3, 4)),
                                                       (2, 0, (5, 4))])  # fmt: skip
 def test_column_major_keeps_the_values_and_the_function(groups, ids, shape):

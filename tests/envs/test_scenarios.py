@@ -181,7 +181,7 @@ def test_every_scenario_checkpoints_and_resumes_exactly():
                        obs_noise=0.05, action_delay=1, accel_spread=0.3, max_speed=1.5)  # fmt: skip
     g = torch.Generator().manual_seed(3)
     env = SpreadEnv(cfg, num_envs=16, seed=4)
-    env.set_state(*(t.clone() for t in env.state), steps=torch.arange(16) % 7)  # staggered ends
+    env.set_state(*(t.clone() for t in env.state[:3]), steps=torch.arange(16) % 7)  # staggered ends
     for _ in range(5):
         env.step(torch.randint(0, 5, (16, 3), generator=g))
     saved, actions = env.state_dict(), [torch.randint(0, 5, (16, 3), generator=g) for _ in range(9)]
@@ -266,3 +266,32 @@ def test_set_state_checks_moving_landmarks_before_changing_anything():
     env.set_state(FAR, torch.zeros(1, 3, 2), inside, landmark_vel=velocity)
     velocity += 1.0  # the env took a copy
     assert env.landmark_vel.max().item() == 1.0
+
+
+def test_observed_landmark_velocities_follow_the_landmarks_they_belong_to():
+    landmarks = torch.tensor([[[0.5, 0.0], [-0.8, 0.1], [0.0, 0.7]]], dtype=torch.float64)
+    velocity = torch.tensor([[[0.5, 0.0], [0.0, -0.5], [0.3, 0.4]]], dtype=torch.float64)
+    agents = torch.tensor([[[0.4, 0.0], [-0.9, 0.0], [0.0, 0.9]]], dtype=torch.float64)
+    full = env_with(landmark_speed=0.5, observe_landmark_velocity=True)
+    plain = env_with(landmark_speed=0.5)
+    assert full.obs_dim == plain.obs_dim + 6
+    obs = full.set_state(agents, torch.zeros(1, 3, 2), landmarks, landmark_vel=velocity)
+    # mpe2's layout first, then every landmark's velocity in index order, for every agent.
+    same = plain.set_state(agents, torch.zeros(1, 3, 2), landmarks, landmark_vel=velocity)
+    assert torch.equal(obs[..., : plain.obs_dim], same)
+    assert torch.equal(obs[0, :, plain.obs_dim :], velocity.reshape(1, 6).expand(3, 6))
+    # A 1-nearest view holds its landmark's velocity: agent 0 sees landmark 0, 1 sees 1, 2 sees 2.
+    near = env_with(landmark_speed=0.5, observe_landmark_velocity=True, num_landmark_neighbors=1)
+    obs = near.set_state(agents, torch.zeros(1, 3, 2), landmarks, landmark_vel=velocity)
+    torch.testing.assert_close(obs[0, :, 4:6], landmarks[0] - agents[0])
+    assert torch.equal(obs[0, :, -2:], velocity[0])
+    # After a step (a bounce included) the observation holds the new velocities.
+    obs, *_ = full.step(torch.zeros(1, 3, dtype=torch.int64))
+    assert torch.equal(obs[0, 0, plain.obs_dim :], full.landmark_vel[0].reshape(6))
+
+
+def test_observing_landmark_velocities_needs_moving_landmarks():
+    with pytest.raises(ValueError, match="needs moving landmarks"):
+        SpreadConfig(observe_landmark_velocity=True)
+    with pytest.raises(ValueError, match="true or false"):
+        SpreadConfig(landmark_speed=0.5, observe_landmark_velocity="yes")

@@ -144,7 +144,7 @@ def test_only_finished_envs_reset():
         steps=torch.tensor([0, 1, 0]),
     )
     env.step(torch.full((3, 2), 2))  # everyone moves: velocities become non-zero
-    before = SpreadState(*(t.clone() for t in env.state))
+    before = SpreadState(*(None if t is None else t.clone() for t in env.state))
     obs, _, _, truncated, info = env.step(torch.full((3, 2), 4))
     assert truncated.tolist() == [False, True, False]
     assert env.steps.tolist() == [2, 0, 2]
@@ -522,7 +522,7 @@ def test_partial_observation_size_does_not_depend_on_n():
 def test_reset_envs_starts_over_only_where_asked():
     env = SpreadEnv(SpreadConfig(n_agents=2), num_envs=3, seed=0)
     env.step(torch.full((3, 2), 2))
-    before = SpreadState(*(t.clone() for t in env.state))
+    before = SpreadState(*(None if t is None else t.clone() for t in env.state))
     obs = env.reset_envs(torch.tensor([False, True, False]))
     assert env.steps.tolist() == [1, 0, 1]
     after = env.state

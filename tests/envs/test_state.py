@@ -93,7 +93,7 @@ def test_checkpoint_keys_are_the_field_names_as_before():
 def test_a_checkpoint_with_every_scenario_round_trips_through_torch_save():
     cfg = SpreadConfig(n_agents=3, max_cycles=5, continuous_actions=True, **EVERY_SCENARIO)
     env = SpreadEnv(cfg, num_envs=6, seed=1, dtype="float64")
-    env.set_state(*(t.clone() for t in env.state), steps=torch.arange(6) % 5)  # staggered ends
+    env.set_state(*(t.clone() for t in env.state[:3]), steps=torch.arange(6) % 5)  # staggered ends
     g = torch.Generator().manual_seed(2)
     actions = [torch.rand((6, 3, 5), generator=g) for _ in range(12)]  # float32 in a float64 env
     for a in actions[:4]:
@@ -125,7 +125,7 @@ def test_a_staggered_auto_reset_changes_only_the_done_envs():
     cfg = SpreadConfig(n_agents=3, max_cycles=4, **options)
     env = SpreadEnv(cfg, num_envs=5, seed=3, dtype="float64")
     g = torch.Generator().manual_seed(4)
-    env.set_state(*(t.clone() for t in env.state), steps=torch.tensor([0, 0, 1, 0, 0]))
+    env.set_state(*(t.clone() for t in env.state[:3]), steps=torch.tensor([0, 0, 1, 0, 0]))
     for _ in range(2):  # velocities, queues, holds and returns away from zero
         env.step(torch.randint(0, 5, (5, 3), generator=g))
     # Delivery counters away from zero too, and in env 2 landmark 0 where agent 0 will be after

@@ -183,15 +183,19 @@ class Dagger:
         self.cfg = cfg
         self.rollout_steps = rollout_steps
         self.generator, self.action_generator = generators
-        self.teacher = (
-            teacher if teacher is not None else ScriptedTeacher(cfg.horizon, cfg.collision_weight)
-        )
+        self.scripted = teacher is None
+        """Whether the teacher is the scripted oracle of ``cfg`` (rebuilt for each env's walls)."""
+        self.teacher = teacher if teacher is not None else self.scripted_teacher(env)
         self.scoring = isinstance(self.teacher, ScoringTeacher)
         if cfg.labels == "soft" and not self.scoring:
             raise ValueError("algo.labels=soft needs a teacher with scores (a ScoringTeacher)")
         self.optimizer = torch.optim.Adam(student.actor.parameters(), lr=cfg.imitation_lr, eps=1e-5)
         self.env = env
         self.buffer = self.new_buffer(env)
+
+    def scripted_teacher(self, env: BatchedEnv) -> ScriptedTeacher:
+        """The scripted oracle of the config, knowing the walls moving landmarks bounce off."""
+        return ScriptedTeacher(self.cfg.horizon, self.cfg.collision_weight, env.config.arena)
 
     def new_buffer(self, env: BatchedEnv) -> LabelBuffer:
         rows = max(1, self.cfg.buffer_size // env.n_agents)
@@ -201,6 +205,8 @@ class Dagger:
         """Imitate in ``env`` from now on, with a new, empty buffer if its observations have
         another shape (a curriculum's next N)."""
         self.env = env
+        if self.scripted:
+            self.teacher = self.scripted_teacher(env)
         if self.buffer.obs.shape[1:] != (env.n_agents, env.obs_dim):
             self.buffer = self.new_buffer(env)
 

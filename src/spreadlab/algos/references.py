@@ -10,7 +10,9 @@ distances) and steers toward its own landmark by model-predictive control with t
 integrator: of every sequence of ``horizon`` actions it takes the first action of the one whose
 predicted positions stay nearest the landmark (and whose resting point afterwards is near it
 too), with a penalty for coming within touching distance (2 x 0.15) of another agent, whose
-velocity it cannot see and assumes zero; it re-plans every step.
+velocity it cannot see and assumes zero; it re-plans every step. Where the observation holds
+the landmarks' velocities (``env.observe_landmark_velocity``) it plans against their motion: it
+intercepts them, their reflections at the walls included.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
 from spreadlab.common import validation as check
+from spreadlab.envs import scenarios
 from spreadlab.envs.config import FULL_VIEW, View
 from spreadlab.envs.spread import (
     ACTION_DIRECTIONS,
@@ -100,7 +103,16 @@ def parse_observation(
 def assigned_targets(
     land_rel: Tensor, others_rel: Tensor, index_order: bool = True, shared: bool = False
 ) -> Tensor:
-    """Each agent's own landmark (relative to itself) ``[E, N, 2]``, from its own view.
+    """Each agent's own landmark (relative to itself) ``[E, N, 2]``, from its own view: the slot
+    ``assigned_landmarks`` gives it."""
+    slot = assigned_landmarks(land_rel, others_rel, index_order, shared)
+    return land_rel.gather(2, slot[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+
+
+def assigned_landmarks(
+    land_rel: Tensor, others_rel: Tensor, index_order: bool = True, shared: bool = False
+) -> Tensor:
+    """Each agent's own landmark, as its slot in the agent's view ``[E, N]`` (int64).
 
     Agent i rebuilds everyone it sees relative to itself (0 for itself, ``others_rel`` for the
     others), solves the minimum-total-distance assignment of those agents to the landmarks it
@@ -117,7 +129,7 @@ def assigned_targets(
     e, n = land_rel.shape[:2]
     rel = land_rel.detach().cpu().numpy().astype(np.float64)
     oth = others_rel.detach().cpu().numpy().astype(np.float64)
-    target = np.zeros((e, n, 2))
+    slot = np.zeros((e, n), dtype=np.int64)
     if shared:
         everyone = np.insert(oth[:, 0], 0, 0.0, axis=1)  # [E, N, 2], relative to agent 0
         for env in range(e):
@@ -125,8 +137,8 @@ def assigned_targets(
             rows, cols = linear_sum_assignment(cost)
             landmark = cost.argmin(axis=1)  # agents the matching leaves out: their nearest
             landmark[rows] = cols
-            target[env] = rel[env, np.arange(n), landmark]
-        return torch.as_tensor(target, dtype=land_rel.dtype, device=land_rel.device)
+            slot[env] = landmark
+        return torch.as_tensor(slot, device=land_rel.device)
     for i in range(n):
         row = i if index_order else 0
         # Everyone agent i sees, relative to it: [E, M + 1, 2], agent i at the origin.
@@ -135,9 +147,8 @@ def assigned_targets(
             cost = _distances(everyone[env], rel[env, i])
             rows, cols = linear_sum_assignment(cost)
             mine = cols[rows == row]
-            landmark = mine[0] if mine.size else int(np.argmin(cost[row]))
-            target[env, i] = rel[env, i, landmark]
-    return torch.as_tensor(target, dtype=land_rel.dtype, device=land_rel.device)
+            slot[env, i] = mine[0] if mine.size else int(np.argmin(cost[row]))
+    return torch.as_tensor(slot, device=land_rel.device)
 
 
 def _distances(agents: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
@@ -157,15 +168,27 @@ def action_sequences(horizon: int, dtype: torch.dtype, device: torch.device) -> 
 
 
 def lookahead_actions(
-    vel: Tensor, target_rel: Tensor, others_rel: Tensor, weight: float, horizon: int
+    vel: Tensor,
+    target_rel: Tensor,
+    others_rel: Tensor,
+    weight: float,
+    horizon: int,
+    target_vel: Tensor | None = None,
 ) -> Tensor:
     """The first action ``[E, N]`` of the action sequence whose predicted positions over the next
     ``horizon`` steps stay nearest the target: the best of ``lookahead_scores``."""
-    return lookahead_scores(vel, target_rel, others_rel, weight, horizon).argmax(-1)
+    return lookahead_scores(vel, target_rel, others_rel, weight, horizon, target_vel).argmax(-1)
 
 
 def lookahead_scores(
-    vel: Tensor, target_rel: Tensor, others_rel: Tensor, weight: float, horizon: int
+    vel: Tensor,
+    target_rel: Tensor,
+    others_rel: Tensor,
+    weight: float,
+    horizon: int,
+    target_vel: Tensor | None = None,
+    own_pos: Tensor | None = None,
+    arena: float | None = None,
 ) -> Tensor:
     """Each first action's score ``[E, N, 5]``: minus the cost of the best sequence of
     ``horizon`` actions that starts with it, the cost being how far the predicted positions stay
@@ -183,6 +206,13 @@ def lookahead_scores(
     The collision penalty is scored only for the pairs of agents ``within_reach`` (the others add
     exactly 0, so the plan is the same up to the rounding of the sum), so its cost follows the
     crowding, not N^2: at N = 100 in a grown world an agent has a few neighbours in reach, not 99.
+
+    A moving target (``target_vel`` ``[E, N, 2]``, its velocity) is intercepted: each predicted
+    position is scored against where the target will be at that step (it moves first, as in the
+    env), and the resting point against the target's last predicted position with the agent's
+    velocity taken relative to the target's (the plan ends matching its motion, not at rest).
+    Given the agent's own position ``own_pos`` ``[E, N, 2]`` and the walls' ``arena``, the
+    target's reflections at the walls are predicted too (``scenarios.drift``).
     """
     seqs = action_sequences(horizon, vel.dtype, vel.device)  # [S, H, 2]
     e, n = vel.shape[:2]
@@ -199,7 +229,9 @@ def lookahead_scores(
     if e > chunk:
         return torch.cat([
             lookahead_scores(vel[a : a + chunk], target_rel[a : a + chunk],
-                             others_rel[a : a + chunk], weight, horizon)
+                             others_rel[a : a + chunk], weight, horizon,
+                             None if target_vel is None else target_vel[a : a + chunk],
+                             None if own_pos is None else own_pos[a : a + chunk], arena)
             for a in range(0, e, chunk)
         ])  # fmt: skip
     agent, other = near.reshape(e * n, -1).nonzero().unbind(1)  # the pairs, agent-major
@@ -208,7 +240,10 @@ def lookahead_scores(
     p = torch.zeros_like(v)
     cost = torch.zeros(v.shape[:3], dtype=vel.dtype, device=vel.device)  # [E, N, S]
     target = target_rel.unsqueeze(2)
+    drift = None if target_vel is None else target_vel.unsqueeze(2)  # [E, N, 1, 2]
     for k in range(horizon):
+        if drift is not None:
+            target, drift = _drift_target(target, drift, own_pos, arena)
         p = p + v * DT
         v = (1.0 - DAMPING) * v + SENSITIVITY * DT * seqs[:, k]
         cost = cost + (p - target).norm(dim=-1)
@@ -218,16 +253,41 @@ def lookahead_scores(
             penalty = torch.zeros(e * n, s, dtype=vel.dtype, device=vel.device)
             cost = cost + weight * penalty.index_add_(0, agent, overlap).reshape(e, n, s)
     # And where it would come to rest afterwards, so the plan does not trade the future away.
-    cost = cost + ((p + v * (DT / DAMPING)) - target).norm(dim=-1)
+    relative = v if drift is None else v - drift
+    cost = cost + ((p + relative * (DT / DAMPING)) - target).norm(dim=-1)
     # [E, N, first action, the rest of the sequence]: the best sequence for each first action.
     return -cost.view(e, n, N_ACTIONS, -1).amin(-1)
 
 
-def oracle_scores(obs: Tensor, n_landmarks: int, view: View, weight: float, horizon: int) -> Tensor:
+def _drift_target(
+    target: Tensor, velocity: Tensor, own_pos: Tensor | None, arena: float | None
+) -> tuple[Tensor, Tensor]:
+    """A moving target ``[E, N, 1, 2]`` (relative to the agent) one step on, and its velocity:
+    reflected at the walls of ``[-arena, arena]^2`` as the env's ``drift`` does, where the
+    agent's own position ``[E, N, 2]`` and the arena are known (None: straight on)."""
+    if own_pos is None or arena is None:
+        return target + velocity * DT, velocity
+    origin = own_pos.unsqueeze(2)
+    moved, velocity = scenarios.drift(target + origin, velocity, DT, arena)  # elementwise
+    return moved - origin, velocity
+
+
+def oracle_scores(
+    obs: Tensor,
+    n_landmarks: int,
+    view: View,
+    weight: float,
+    horizon: int,
+    motion: bool = False,
+    arena: float | None = None,
+) -> Tensor:
     """The scripted oracle's score of each action ``[E, N, 5]`` (higher is better; its action is
     the ``argmax``) from observations ``[E, N, D]`` of ``n_landmarks`` landmarks seen through
     ``view``: each agent's landmark of the assignment it solves from its own observation
-    (``assigned_targets``), then ``lookahead_scores`` toward it."""
+    (``assigned_landmarks``), then ``lookahead_scores`` toward it. ``motion``: the observations
+    end with the landmarks' velocities (``env.observe_landmark_velocity``), and the plan
+    intercepts its landmark (see ``lookahead_scores``); the assignment then matches agents to
+    where the landmarks will be ``INTERCEPT_LEAD`` steps on."""
     n = obs.shape[1]
     slots = (
         n_landmarks if view.landmarks is None else view.landmarks,
@@ -235,12 +295,24 @@ def oracle_scores(obs: Tensor, n_landmarks: int, view: View, weight: float, hori
     )
     # Slots past the real count (k > L, or k > N - 1) are zero padding, not entities.
     real = (min(slots[0], n_landmarks), min(slots[1], n - 1))
-    vel, _, land, others = parse_observation(obs, *slots)
+    vel, own_pos, land, others = parse_observation(obs, *slots)
     land, others = land[:, :, : real[0]], others[:, :, : real[1]]
     index_order = view.agents is None  # every other agent, by index
     shared = view == FULL_VIEW  # everyone sees everything: one problem per env
-    target = assigned_targets(land, others, index_order, shared)
-    return lookahead_scores(vel, target, others, weight, horizon)
+    if not motion:
+        target = assigned_targets(land, others, index_order, shared)
+        return lookahead_scores(vel, target, others, weight, horizon)
+    moving = obs[..., obs.shape[-1] - 2 * slots[0] :].unflatten(-1, (slots[0], 2))
+    moving = moving[:, :, : real[0]]
+    ahead = land + moving * (INTERCEPT_LEAD * DT)
+    slot = assigned_landmarks(ahead, others, index_order, shared)[..., None, None]
+    pick = slot.expand(-1, -1, 1, 2)
+    target, target_vel = land.gather(2, pick).squeeze(2), moving.gather(2, pick).squeeze(2)
+    return lookahead_scores(vel, target, others, weight, horizon, target_vel, own_pos, arena)
+
+
+INTERCEPT_LEAD = 2
+"""Steps ahead at which moving landmarks are matched to agents (``oracle_scores``)."""
 
 
 def within_reach(vel: Tensor, others_rel: Tensor, horizon: int) -> Tensor:
@@ -296,10 +368,12 @@ class ReferenceTrainer:
         assert isinstance(self.cfg, ScriptedConfig)
         weight, horizon = self.cfg.collision_weight, self.cfg.horizon
         landmarks, view = self.env_cfg.num_landmarks, self.env_cfg.view
+        motion = self.env_cfg.observe_landmark_velocity
+        arena = self.env_cfg.arena
 
         @torch.no_grad()
         def act(obs: Tensor) -> tuple[Tensor, Tensor]:
-            actions = oracle_scores(obs, landmarks, view, weight, horizon).argmax(-1)
+            actions = oracle_scores(obs, landmarks, view, weight, horizon, motion, arena).argmax(-1)
             probs = torch.nn.functional.one_hot(actions, N_ACTIONS).to(obs.dtype)
             return actions, probs
 

@@ -31,7 +31,7 @@ from torch import Tensor
 
 from spreadlab.algos.references import oracle_scores
 from spreadlab.envs.config import FULL_VIEW, View
-from spreadlab.envs.spread import SpreadState, observe_state, to_envs_last
+from spreadlab.envs.spread import SpreadState, observe_motion, observe_state, to_envs_last
 
 
 @runtime_checkable
@@ -61,23 +61,29 @@ class ScriptedTeacher:
     then model-predictive control toward it) as a teacher. With the full view it plans on the
     whole state; with a k-nearest view it plans from each agent's own observation, exactly as
     ``algo=scripted`` does in an env of that view. A score is minus the cost of the best
-    ``horizon``-step action sequence that starts with the action."""
+    ``horizon``-step action sequence that starts with the action. Moving landmarks (a state
+    with ``landmark_vel``) are intercepted, as ``algo=scripted`` does where it observes their
+    velocities."""
 
     horizon: int = 3
     """Steps of lookahead, 1-4 (``algo=scripted``'s ``horizon``)."""
     collision_weight: float = 0.5
     """Penalty per unit of predicted overlap with another agent (``algo=scripted``'s)."""
+    arena: float | None = None
+    """Half-width of the walls moving landmarks bounce off (``SpreadConfig.arena``), so their
+    reflections are planned for; None: they are predicted to move straight on."""
 
     @torch.no_grad()
     def scores(self, state: SpreadState, view: View = FULL_VIEW) -> Tensor:
-        obs = observe_state(
-            to_envs_last(state.agent_pos),
-            to_envs_last(state.agent_vel),
-            to_envs_last(state.landmark_pos),
-            view,
-        )
+        pos, landmarks = to_envs_last(state.agent_pos), to_envs_last(state.landmark_pos)
+        obs = observe_state(pos, to_envs_last(state.agent_vel), landmarks, view)
+        moving = state.landmark_vel is not None
+        if state.landmark_vel is not None:  # the teacher sees the targets' motion, always
+            motion = observe_motion(pos, landmarks, to_envs_last(state.landmark_vel), view)
+            obs = torch.cat((obs, motion), dim=-1)
         n_landmarks = state.landmark_pos.shape[1]
-        return oracle_scores(obs, n_landmarks, view, self.collision_weight, self.horizon)
+        weight, horizon = self.collision_weight, self.horizon
+        return oracle_scores(obs, n_landmarks, view, weight, horizon, moving, self.arena)
 
     def act(self, state: SpreadState, view: View = FULL_VIEW) -> Tensor:
         return self.scores(state, view).argmax(-1)

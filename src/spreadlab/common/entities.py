@@ -56,6 +56,11 @@ class EntityLayout(NamedTuple):
 
     @classmethod
     def of(cls, env_cfg: SpreadConfig) -> EntityLayout:
+        if env_cfg.observe_landmark_velocity:
+            raise ValueError(
+                "env.observe_landmark_velocity: the attention network does not read landmark "
+                "velocities; use algo.net=mlp"
+            )
         others = env_cfg.n_agents - 1
         return cls(
             env_cfg.observed_landmarks,

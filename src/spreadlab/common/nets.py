@@ -347,6 +347,12 @@ class EntityOrder:
         self.landmarks = env_cfg.num_landmarks if env_cfg.num_landmark_neighbors is None else 0
         self.others = env_cfg.n_agents - 1 if env_cfg.num_agent_neighbors is None else 0
         self.other_start = 4 + 2 * env_cfg.observed_landmarks
+        self.motion_start = (
+            env_cfg.obs_dim - 2 * env_cfg.observed_landmarks
+            if env_cfg.observe_landmark_velocity else None
+        )  # fmt: skip
+        """Where the landmarks' velocities begin (``observe_landmark_velocity``; None: absent):
+        they move with their landmarks."""
 
     @property
     def active(self) -> bool:
@@ -357,12 +363,24 @@ class EntityOrder:
         if not self.active:
             return obs
         out = obs.clone()
+        if self.motion_start is not None and self.landmarks > 1:
+            self._sort_moving_landmarks(obs, out)
         for start, count in ((4, self.landmarks), (self.other_start, self.others)):
-            if count > 1:
+            if count > 1 and not (start == 4 and self.motion_start is not None):
                 stop = start + 2 * count
                 xy = obs[..., start:stop].unflatten(-1, (count, 2))  # [..., count, 2]
                 out[..., start:stop] = nearest_first(xy).flatten(-2)
         return out
+
+    def _sort_moving_landmarks(self, obs: Tensor, out: Tensor) -> None:
+        """Landmarks nearest first into ``out``, each velocity in its landmark's new slot."""
+        count, start, motion = self.landmarks, 4, self.motion_start
+        assert motion is not None
+        xy = obs[..., start : start + 2 * count].unflatten(-1, (count, 2))
+        vel = obs[..., motion : motion + 2 * count].unflatten(-1, (count, 2))
+        order = (xy * xy).sum(-1).argsort(dim=-1, stable=True).unsqueeze(-1).expand_as(xy)
+        out[..., start : start + 2 * count] = xy.gather(-2, order).flatten(-2)
+        out[..., motion : motion + 2 * count] = vel.gather(-2, order).flatten(-2)
 
 
 class ObservationInput:

@@ -60,6 +60,10 @@ class SpreadConfig:
     landmark_speed: float = 0.0
     """Moving targets: landmarks drift at this speed (world units per second; an agent's top
     speed is 2) on a random heading each episode, bouncing off the arena's walls. 0: fixed."""
+    observe_landmark_velocity: bool = False
+    """With moving landmarks: each observation also holds the velocity of every landmark it
+    sees (appended after the comm slots, in the landmarks' slot order), so a policy without
+    memory can plan against their motion. False: mpe2's layout."""
     delivery_hold: int | None = None
     """Deliveries: a landmark held (an agent within 0.1) for this many steps in a row is served
     and respawns elsewhere; None: landmarks stay for the whole episode."""
@@ -104,6 +108,15 @@ class SpreadConfig:
                 f"landmark_speed must be <= {2 * self.arena / DT:g} in a world of half-width "
                 f"{self.arena:g} (one wall per step), got {self.landmark_speed!r}"
             )
+        if not isinstance(self.observe_landmark_velocity, bool):
+            raise ValueError(
+                "observe_landmark_velocity must be true or false, got "
+                f"{self.observe_landmark_velocity!r}"
+            )
+        if self.observe_landmark_velocity and not self.landmark_speed:
+            raise ValueError(
+                "observe_landmark_velocity needs moving landmarks (landmark_speed > 0)"
+            )
         if self.delivery_hold is not None:
             _check_int("delivery_hold", self.delivery_hold, 1)
         _check_number("delivery_reward", self.delivery_reward)
@@ -120,8 +133,8 @@ class SpreadConfig:
     def scenarios(self) -> list[str]:
         """The scenario options set away from simple_spread (names of ``SpreadConfig`` fields)."""
         defaults = SpreadConfig()
-        names = ("landmark_speed", "delivery_hold", "obs_noise", "action_delay", "accel_spread",
-                 "max_speed")  # fmt: skip
+        names = ("landmark_speed", "observe_landmark_velocity", "delivery_hold", "obs_noise",
+                 "action_delay", "accel_spread", "max_speed")  # fmt: skip
         return [n for n in names if getattr(self, n) != getattr(defaults, n)]
 
     @property
@@ -155,8 +168,10 @@ class SpreadConfig:
     @property
     def obs_dim(self) -> int:
         """D = vel 2 + pos 2 + landmarks 2L + other agents 2(N-1) + their (silent) comm 2(N-1),
-        with k slots instead of L or N - 1 under partial observability."""
-        return 4 + 2 * self.observed_landmarks + (2 + COMM_DIM) * self.observed_agents
+        with k slots instead of L or N - 1 under partial observability; then the landmarks'
+        velocities 2L (or 2k) with ``observe_landmark_velocity``."""
+        motion = 2 * self.observed_landmarks if self.observe_landmark_velocity else 0
+        return 4 + 2 * self.observed_landmarks + (2 + COMM_DIM) * self.observed_agents + motion
 
     @property
     def state_dim(self) -> int:

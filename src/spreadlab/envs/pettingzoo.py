@@ -223,7 +223,7 @@ class PettingZooSpreadEnv(BatchedEnv):
                 f"env state: saved {len(state['np_random'])} envs, this backend has {self.num_envs}"
             )
         self.set_state(
-            state["agent_pos"], state["agent_vel"], state["landmark_pos"], state["steps"]
+            state["agent_pos"], state["agent_vel"], state["landmark_pos"], steps=state["steps"]
         )
         for env, rng_state in zip(self.envs, state["np_random"], strict=True):
             env.unwrapped.np_random.bit_generator.state = rng_state
@@ -236,9 +236,14 @@ class PettingZooSpreadEnv(BatchedEnv):
         agent_pos: Tensor,
         agent_vel: Tensor,
         landmark_pos: Tensor,
+        landmark_vel: Tensor | None = None,
+        *,
         steps: Tensor | int = 0,
     ) -> Tensor:
-        """Write a state into the mpe2 worlds (float64, as mpe2 stores it); returns observations."""
+        """Write a state into the mpe2 worlds (float64, as mpe2 stores it); returns observations.
+        ``landmark_vel`` must be None (mpe2's landmarks do not move)."""
+        if landmark_vel is not None:
+            raise ValueError("landmark_vel needs moving landmarks, which mpe2 does not have")
         checked = check_state(
             self.config, self.num_envs, agent_pos, agent_vel, landmark_pos, steps, self.dtype
         )

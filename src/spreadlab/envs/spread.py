@@ -66,6 +66,7 @@ class SpreadState(NamedTuple):
     agent_pos: Tensor  # [E, N, 2]
     agent_vel: Tensor  # [E, N, 2]
     landmark_pos: Tensor  # [E, L, 2]
+    landmark_vel: Tensor | None = None  # [E, L, 2] where landmarks move (landmark_speed)
 
 
 # ----------------------------------------------------------------------------- pure functions
@@ -229,19 +230,36 @@ def observe(
     return obs
 
 
-def nearest(rel: Tensor, k: int) -> Tensor:
+def nearest(rel: Tensor, k: int, carried: Tensor | None = None) -> Tensor:
     """The k nearest of M relative positions per agent, nearest first: ``[N, M, 2, E] ->
-    [N, k, 2, E]``, zero slots where M < k (mpe2's ``padded_relative_positions``)."""
+    [N, k, 2, E]``, zero slots where M < k (mpe2's ``padded_relative_positions``). With
+    ``carried`` (``[N, M, 2, E]``, e.g. the entities' velocities) its entries come back instead,
+    in the order of the nearest positions."""
     n, m, _, e = rel.shape
     keep = min(k, m)
+    out = rel if carried is None else carried
     if keep:
         order = _norm(rel).topk(keep, dim=1, largest=False, sorted=True).indices  # [N, keep, E]
-        rel = rel.gather(1, order.unsqueeze(2).expand(n, keep, 2, e))
+        out = out.gather(1, order.unsqueeze(2).expand(n, keep, 2, e))
     else:
-        rel = rel[:, :0]
+        out = out[:, :0]
     if keep < k:
-        rel = torch.cat((rel, rel.new_zeros(n, k - keep, 2, e)), dim=1)
-    return rel
+        out = torch.cat((out, out.new_zeros(n, k - keep, 2, e)), dim=1)
+    return out
+
+
+def observe_motion(
+    agent_pos: Tensor, landmark_pos: Tensor, landmark_vel: Tensor, view: View = FULL_VIEW
+) -> Tensor:
+    """The landmarks' velocities as each agent sees them ``[E, N, 2k]`` (``observe_landmark_
+    velocity``): every landmark's in index order, or under a k-nearest view those of the k
+    landmarks its observation holds, in their slot order (zero slots where it holds none).
+    Envs-last inputs: ``[N, 2, E]``, ``[L, 2, E]``, ``[L, 2, E]``."""
+    n, e = agent_pos.shape[0], agent_pos.shape[2]
+    vel = landmark_vel.unsqueeze(0).expand(n, *landmark_vel.shape)  # [N, L, 2, E]
+    if view.landmarks is not None:
+        vel = nearest(_landmark_rel(agent_pos, landmark_pos), view.landmarks, vel)
+    return vel.reshape(n, -1, e).permute(2, 0, 1)
 
 
 def off_diagonal(pairs: Tensor) -> Tensor:
@@ -626,10 +644,14 @@ class SpreadEnv(BatchedEnv):
 
     @property
     def state(self) -> SpreadState:
-        """The current physical state, ``[E, N, 2]`` etc. (views: clone before changing them)."""
+        """The current physical state, ``[E, N, 2]`` etc., with moving landmarks' velocities
+        (views: clone before changing them)."""
         s = self._state
         return SpreadState(
-            to_envs_first(s.agent_pos), to_envs_first(s.agent_vel), to_envs_first(s.landmark_pos)
+            to_envs_first(s.agent_pos),
+            to_envs_first(s.agent_vel),
+            to_envs_first(s.landmark_pos),
+            None if s.landmark_vel is None else to_envs_first(s.landmark_vel),
         )
 
     @property
@@ -700,10 +722,12 @@ class SpreadEnv(BatchedEnv):
         agent_pos: Tensor,
         agent_vel: Tensor,
         landmark_pos: Tensor,
-        steps: Tensor | int = 0,
         landmark_vel: Tensor | None = None,
+        *,
+        steps: Tensor | int = 0,
     ) -> Tensor:
         """Put every env into a given state (for tests and replays); returns the observations.
+        ``set_state(*env.state)`` puts back what ``state`` read.
 
         ``steps`` is how far into its episode each env is (default 0: a fresh episode). Episode
         returns restart at zero, so with ``steps > 0`` the ``episode_return`` reported when that
@@ -778,6 +802,8 @@ class SpreadEnv(BatchedEnv):
         reward, obs = out.reward, out.obs
         if self.config.delivery_hold is not None:
             state, reward, obs = self._deliver(state, out)
+        if self.config.observe_landmark_velocity:
+            obs = self._with_motion(obs, out.agent_pos, state)
         if self.config.obs_noise:
             obs = self._noisy(obs)
         state = state._replace(
@@ -877,7 +903,15 @@ class SpreadEnv(BatchedEnv):
 
     def _observe(self, state: EnvState) -> Tensor:
         obs = observe_state(state.agent_pos, state.agent_vel, state.landmark_pos, self.config.view)
+        if self.config.observe_landmark_velocity:
+            obs = self._with_motion(obs, state.agent_pos, state)
         return self._noisy(obs) if self.config.obs_noise else obs
+
+    def _with_motion(self, obs: Tensor, agent_pos: Tensor, state: EnvState) -> Tensor:
+        """``obs`` with the seen landmarks' velocities appended (``observe_motion``)."""
+        assert state.landmark_vel is not None
+        motion = observe_motion(agent_pos, state.landmark_pos, state.landmark_vel, self.config.view)
+        return torch.cat((obs, motion), dim=-1)
 
     def _noisy(self, obs: Tensor) -> Tensor:
         observed = 4 + 2 * (self.config.observed_landmarks + self.config.observed_agents)
@@ -1032,6 +1066,7 @@ __all__ = [
     "integrate",
     "nearest",
     "observe",
+    "observe_motion",
     "observe_state",
     "off_diagonal",
     "pairwise",
