@@ -3,7 +3,8 @@
     python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
-        [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n24,n100]
+        [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,n12-taught,
+                 m3,m3-imitate,m3-taught,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -199,6 +200,13 @@ def network_cost(agents: list[int], view: tuple[int, int], repeats: int = 5) -> 
     return rows
 
 
+TAUGHT_PPO = ("algo.critic_warmup=5", "algo.lr=3e-4", "algo.excuse_matched_contacts=true",
+              "algo.coverage_bonus=0.5", "algo.final_coverage_bonus=5")  # fmt: skip
+"""preset=taught's PPO settings, for the cases that imitate first on other presets."""
+VIEW_12 = ("env.num_landmark_neighbors=12", "env.num_agent_neighbors=11")
+MOVING = ("env.landmark_speed=0.5", "env.observe_landmark_velocity=true")
+
+
 class Case(NamedTuple):
     """One learning target: a ``spreadlab train`` command line and its wall-clock limit."""
 
@@ -228,10 +236,29 @@ CASES = {
         Case("n6-taught", "N = 6, default world, preset=many, 2 x 128, imitation 2M then PPO 2M "
              "with taught's PPO settings",
              ("preset=many", "env.n_agents=6", "algo.hidden=128", "algo.imitation_steps=2000000",
-              "algo.critic_warmup=5", "algo.lr=3e-4", "algo.excuse_matched_contacts=true",
-              "algo.coverage_bonus=0.5", "algo.final_coverage_bonus=5"), 20),
+              *TAUGHT_PPO), 20),
         Case("n12", "N = 12, scale_world, preset=many",
              ("preset=many", "env.n_agents=12", "env.scale_world=true"), 30),
+        Case("n12-imitate", "N = 12, scale_world, algo=imitate, 12/11 view, 2 x 256, own "
+             "position scaled (1.2M steps)",
+             ("algo=imitate", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
+              "algo.agent_ids=false", "algo.hidden=256", "algo.own_position=scaled",
+              "train.env_steps=1200000"), 20),
+        Case("n12-taught", "N = 12, scale_world, preset=many, 12/11 view, 2 x 256, own position "
+             "scaled, imitation 1.2M then PPO 1.5M (3 epochs) with taught's PPO settings",
+             ("preset=many", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
+              "algo.hidden=256", "algo.own_position=scaled", "algo.imitation_steps=1200000",
+              "algo.epochs=3", *TAUGHT_PPO, "train.env_steps=2700000"), 20),
+        Case("m3", "N = 3, landmark_speed 0.5, velocities observed, spreadlab train (4M steps)",
+             ("env.n_agents=3", *MOVING, "train.env_steps=4000000"), 10),
+        Case("m3-imitate", "N = 3, landmark_speed 0.5, velocities observed, algo=imitate (1M "
+             "steps)", ("algo=imitate", "env.n_agents=3", *MOVING, "train.env_steps=1000000"), 10),
+        Case("m3-taught", "N = 3, landmark_speed 0.5, velocities observed, preset=taught",
+             ("preset=taught", "env.n_agents=3", *MOVING), 10),
+        Case("m6-taught", "N = 6, landmark_speed 0.5, velocities observed, preset=many, 2 x 128, "
+             "imitation 2M then PPO 2M with taught's PPO settings",
+             ("preset=many", "env.n_agents=6", *MOVING, "algo.hidden=128",
+              "algo.imitation_steps=2000000", *TAUGHT_PPO), 20),
         Case("n24", "N = 24, scale_world, preset=many (2M steps)",
              ("preset=many", "env.n_agents=24", "env.scale_world=true",
               "train.env_steps=2000000"), 30),
@@ -240,7 +267,12 @@ CASES = {
               "train.env_steps=400000"), 30),
     )
 }  # fmt: skip
-WORLD_KEYS = ("env.n_agents", "env.scale_world", "env.world_size")
+WORLD_KEYS = ("env.n_agents", "env.scale_world", "env.world_size", "env.landmark_speed",
+              "env.observe_landmark_velocity")  # fmt: skip
+"""The keys of a case's world, which its references play in too."""
+TAGGED_BY_VALUE = WORLD_KEYS[:3]
+"""World keys whose values alone name a reference's run directory (the names earlier
+benchmarks wrote); the others are named by key and value."""
 
 
 def spreadlab(args: list[str]) -> tuple[int, float, float]:
@@ -265,7 +297,7 @@ def references(
     found = {}
     for algo in algos:
         # World keys by value (the names earlier benchmarks wrote), view keys by name too.
-        tag = "_".join(value if key in WORLD_KEYS else f"{key.rsplit('.', 1)[1]}{value}"
+        tag = "_".join(value if key in TAGGED_BY_VALUE else f"{key.rsplit('.', 1)[1]}{value}"
                        for key, value in (a.split("=", 1) for a in world))  # fmt: skip
         run_dir = out / "references" / f"{algo}-{tag}"
         if not (run_dir / "eval" / "final_greedy.json").is_file():

@@ -34,6 +34,7 @@ HAND_LIST = [
     "env.num_landmark_neighbors",
     "env.num_agent_neighbors",
     "env.landmark_speed",
+    "env.observe_landmark_velocity",
     "env.delivery_hold",
     "env.delivery_reward",
     "env.obs_noise",

@@ -264,16 +264,42 @@ def test_learning_figures_put_the_learned_policy_beside_both_references():
     learning, zero_shot = plots.scaling(LEARNING)
     success, coverage = learning.panels
     names = [t.name for t in success.traces if t.legend]
-    assert names == ["learned", "scripted", "scripted, same view", "random"]
+    assert names == ["PPO alone", "scripted", "scripted, same view", "random"]
     assert success.traces[0].x.tolist() == [3.0, 12.0]  # sorted by N
     assert success.traces[0].y.tolist() == [0.9, 0.4]
     seen = success.traces[4].y  # the oracle with the policy's view: only where it was measured
     assert math.isnan(seen[0]) and seen[1] == 0.45
     zero_names = [t.name for t in zero_shot.panels[0].traces if t.legend]
     assert zero_names == ["learned", "scripted", "random"]
+    assert len({t.color for t in success.traces if t.legend}) == 4
     assert coverage.traces[2].y.tolist() == [0.95, 0.91]  # scripted's coverage, by N
     assert "N = 12 (N = 12): 25.0 min of 30 allowed, 900 env steps/s, peak RSS 800 MB" in (
         learning.caption
     )
     assert zero_shot.panels[1].traces[0].y.tolist() == [0.7, 0.8]
     assert "the n24 run's" in zero_shot.caption
+
+
+def test_learning_figures_draw_a_line_per_method_and_moving_targets_apart():
+    def case(n, args, success, scripted=0.6):
+        return {"case": f"n{n}", "label": f"N = {n}", "n_agents": n, "args": args,
+                "train_s": 60.0, "limit_s": 600.0, "steps_per_s": 1e4, "success": success,
+                "coverage": 0.9, "scripted_success": scripted, "scripted_coverage": 0.9,
+                "random_success": 0.0, "random_coverage": 0.0}  # fmt: skip
+
+    rows = [case(3, [], 0.8), case(3, ["algo=imitate"], 0.85), case(3, ["preset=taught"], 0.91),
+            case(6, ["algo.imitation_steps=2000000"], 0.65), case(6, [], 0.37),
+            case(3, ["env.landmark_speed=0.5"], 0.3, scripted=0.8)]  # fmt: skip
+    learning, moving = plots.scaling({"learning": rows})
+    assert (learning.name, moving.name) == ("scaling_learning", "scaling_moving")
+    lines = {t.name: t for t in learning.panels[0].traces if t.kind == "line"}
+    assert list(lines) == ["PPO alone", "DAgger", "imitation + PPO", "scripted", "random"]
+    assert lines["PPO alone"].x.tolist() == [3.0, 6.0] and lines["PPO alone"].y.tolist() == [
+        0.8,
+        0.37,
+    ]
+    assert lines["imitation + PPO"].y.tolist() == [0.91, 0.65]
+    assert lines["DAgger"].x.tolist() == [3.0] and lines["scripted"].y.tolist() == [0.6, 0.6]
+    assert len({t.color for t in lines.values()}) == 5
+    moved = {t.name: t for t in moving.panels[0].traces if t.kind == "line"}
+    assert moved["PPO alone"].y.tolist() == [0.3] and moved["scripted"].y.tolist() == [0.8]

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from spreadlab.analysis import tables
 from spreadlab.analysis.tables import TableError, render, short, stale, write_all
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -416,3 +417,26 @@ def test_the_learning_ab_table_reads_each_curve_at_shares_of_its_budget(tmp_path
         "| fast | 0 | before (ab12) | 1,000,000 | 0.100 | 0.790 | 0.850 | 750,000 | 100 | 10,000 |",
         "| fast | 0 | now | 1,000,000 | n/a | n/a | 0.500 | not reached | 80 | 12,500 |",
     ]
+
+
+def test_the_methods_table_puts_each_method_beside_the_references_at_each_n():
+    def case(n, args, success, **extra):
+        return {"n_agents": n, "args": args, "success": success, "coverage": 0.9,
+                "scripted_success": 0.6, "scripted_coverage": 0.87, "random_success": 0.0,
+                "random_coverage": 0.02, **extra}  # fmt: skip
+
+    seen = {"view": "6/5", "scripted_view_success": 0.2, "scripted_view_coverage": 0.8}
+    data = {"learning": [
+        case(6, [], 0.372), case(6, ["algo=imitate"], 0.559), case(12, ["preset=many"], 0.004,
+        scale_world=True, **seen), case(3, ["preset=taught", "env.landmark_speed=0.5"], 0.7),
+        case(6, ["preset=many", "algo.imitation_steps=2000000"], 0.648),
+    ]}  # fmt: skip
+    assert tables.learning_method(data["learning"][4]) == "imitation + PPO"
+    lines = tables.scaling_methods(data)
+    assert lines[0].startswith("| world | N | PPO alone | DAgger | imitation + PPO | scripted")
+    assert lines[2] == ("| static targets | 6 | 0.372 / 0.900 | 0.559 / 0.900 | 0.648 / 0.900 "
+                        "| 0.600 / 0.870 | - | 0.000 / 0.020 |")  # fmt: skip
+    assert lines[3].startswith("| static targets, scale_world | 12 | 0.004 / 0.900 | - | - |")
+    assert "0.200 / 0.800 (6/5)" in lines[3]
+    assert lines[4].startswith("| moving targets | 3 | - | - | 0.700 / 0.900 |")
+    assert len(lines) == 5

@@ -18,6 +18,7 @@ import numpy as np
 from spreadlab.analysis.aggregate import band, moving_average
 from spreadlab.analysis.figure import FigureSpec, Panel, Trace, color
 from spreadlab.analysis.runs import Run
+from spreadlab.analysis.tables import METHODS, learning_method, learning_world
 from spreadlab.envs.config import VIEW_MARGIN
 from spreadlab.eval.metrics import (
     FAILURE_CLASSES,
@@ -313,48 +314,73 @@ METRICS_AGAINST_N = (("success", "success (final step)"), ("coverage", "coverage
 
 
 def _against_n(
-    rows: list[dict[str, Any]], series: list[tuple[str, str]], key: str, label: str
+    rows: list[dict[str, Any]],
+    series: list[tuple[str, str]],
+    key: str,
+    label: str,
+    first_color: int = 0,
 ) -> Panel:
-    """One panel of ``key`` against N: a line per (prefix, name) series, ``prefix + key``."""
+    """One panel of ``key`` against N: a line per (prefix, name) series, ``prefix + key``, in
+    colours from ``first_color`` on."""
     rows = sorted(rows, key=lambda r: r["n_agents"])
     ns = np.array([r["n_agents"] for r in rows], dtype=float)
     traces = []
-    for i, (prefix, name) in enumerate(series):
+    for i, (prefix, name) in enumerate(series, start=first_color):
         ys = np.array([r.get(f"{prefix}{key}", np.nan) for r in rows], dtype=float)
         traces.append(Trace("line", ns, ys, name, color(i), width=2.0))
         traces.append(Trace("scatter", ns, ys, name, color(i), legend=False))
     return Panel(traces, label, "agents N", label, ylim=(0.0, 1.0))
 
 
-def _series(rows: list[dict[str, Any]]) -> list[tuple[str, str]]:
+def _series(rows: list[dict[str, Any]], learned: str = "learned") -> list[tuple[str, str]]:
     """Learned, scripted, scripted with the policy's view (where measured), random."""
-    series = [("", "learned"), ("scripted_", "scripted")]
+    series = [("", learned), ("scripted_", "scripted")]
     if any("scripted_view_success" in r for r in rows):
         series.append(("scripted_view_", "scripted, same view"))
     return [*series, ("random_", "random")]
 
 
+def _by_method(rows: list[dict[str, Any]], key: str, label: str) -> Panel:
+    """One panel of ``key`` against N for learning cases of one world: a line per method, then
+    the references (one value per N: every case at an N plays the same world)."""
+    panels = [
+        _against_n(members, [("", method)], key, label, i)
+        for i, method in enumerate(m for m in METHODS if any(learning_method(r) == m for r in rows))
+        if (members := [r for r in rows if learning_method(r) == method])
+    ]
+    at_n = {r["n_agents"]: r for r in rows}  # the references of each N (the last case's)
+    panels.append(_against_n(list(at_n.values()), _series(rows)[1:], key, label, len(panels)))
+    traces = [t for p in panels for t in p.traces]
+    return Panel(traces, label, "agents N", label, ylim=(0.0, 1.0))
+
+
 def _learning_figures(data: dict[str, Any]) -> list[FigureSpec]:
     """``scaling.json``'s learning targets and zero-shot scores: success and coverage against
-    N, the learned policy beside the scripted oracle and random actions in the same world."""
+    N, each method's policies (PPO alone, DAgger, imitation then PPO) beside the scripted oracle
+    and random actions in the same world; moving targets in a figure of their own."""
     specs = []
     learned = data.get("learning") or []
-    if learned:
-        series = _series(learned)
-        panels = [_against_n(learned, series, k, label) for k, label in METRICS_AGAINST_N]
+    for world in ("static targets", "moving targets"):
+        rows = [r for r in learned if learning_world(r) == world]
+        if not rows:
+            continue
+        panels = [_by_method(rows, k, label) for k, label in METRICS_AGAINST_N]
         cases = "; ".join(
             f"N = {r['n_agents']} ({r['label']}): {r['train_s'] / 60:.1f} min of "
             f"{r['limit_s'] / 60:g} allowed, {r['steps_per_s']:,.0f} env steps/s"
             + (f", peak RSS {r['peak_rss_mb']:,.0f} MB" if r.get("peak_rss_mb") else "")
-            for r in learned
+            for r in rows
         )
         caption = (
             "Each target trained alone on this machine, greedy final evaluation over 1,000 "
             "episodes; scripted and random in the same world (full view), and scripted with "
             "the policy's own view where that is k-nearest. " + cases + "."
         )
-        specs.append(FigureSpec("scaling_learning", "Learning against N", panels, cols=2,
-                                caption=caption))  # fmt: skip
+        name, title = (
+            ("scaling_learning", "Learning against N") if world == "static targets"
+            else ("scaling_moving", "Moving targets: learning against N")
+        )  # fmt: skip
+        specs.append(FigureSpec(name, title, panels, cols=2, caption=caption))
     shots = data.get("zero_shot") or []
     if shots:
         series = _series(shots)

@@ -84,6 +84,58 @@ def scaling_targets(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+METHODS = ("PPO alone", "DAgger", "imitation + PPO")
+"""How a learning case trains (``learning_method``), in the order tables and figures list them."""
+
+
+def learning_method(row: dict[str, Any]) -> str:
+    """A ``scaling.json`` learning case's method, from its command line: ``algo=imitate`` is
+    DAgger alone, imitation steps (or ``preset=taught``) are imitation then PPO, the rest PPO."""
+    args = row.get("args", [])
+    if "algo=imitate" in args:
+        return METHODS[1]
+    if "preset=taught" in args or any(a.startswith("algo.imitation_steps=") for a in args):
+        return METHODS[2]
+    return METHODS[0]
+
+
+def learning_world(row: dict[str, Any]) -> str:
+    """A learning case's world: "moving targets" (``env.landmark_speed``) or "static targets"."""
+    moving = any(a.startswith("env.landmark_speed=") for a in row.get("args", []))
+    return "moving targets" if moving else "static targets"
+
+
+def scaling_methods(data: dict[str, Any]) -> list[str]:
+    """The learning cases side by side, one row per world and N: each method's success /
+    coverage, the scripted oracle with the full view and with the students' views, random."""
+    groups: dict[tuple[str, int, bool], list[dict[str, Any]]] = {}
+    for r in data.get("learning", []):
+        key = (learning_world(r), r["n_agents"], bool(r.get("scale_world")))
+        groups.setdefault(key, []).append(r)
+    lines = [
+        "| world | N | " + " | ".join(METHODS) + " | scripted, full view | scripted, same view "
+        "| random |",
+        "|---|---:|" + "---:|" * (len(METHODS) + 3),
+    ]
+    order = sorted(groups, key=lambda g: (g[0] != "static targets", g[1]))  # static first, by N
+    for world, n, grown in order:
+        rows = groups[(world, n, grown)]
+        by_method = {learning_method(r): r for r in rows}
+        cells = [
+            _pair(by_method[m]["success"], by_method[m]["coverage"]) if m in by_method else "-"
+            for m in METHODS
+        ]
+        seen = "; ".join(dict.fromkeys(_seen(r) for r in rows if _seen(r) != "-")) or "-"
+        first = rows[0]
+        where = world + (", scale_world" if grown else "")
+        lines.append(
+            f"| {where} | {n} | " + " | ".join(cells) + " | "
+            f"{_pair(first['scripted_success'], first['scripted_coverage'])} | {seen} | "
+            f"{_pair(first['random_success'], first['random_coverage'])} |"
+        )
+    return lines
+
+
 def scaling_stages(data: dict[str, Any]) -> list[str]:
     """Each learning case's training evaluations, stage by stage (greedy coverage on the
     training checks' episodes): at the stage's first and last evaluation, and its best."""
@@ -612,6 +664,7 @@ def scaling_workers(data: dict[str, Any]) -> list[str]:
 
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling-targets": ("learning", scaling_targets),
+    "scaling-methods": ("learning", scaling_methods),
     "scaling-stages": ("learning", scaling_stages),
     "scaling-failures": ("learning", scaling_failures),
     "scaling-zero-shot": ("zero_shot", scaling_zero_shot),
