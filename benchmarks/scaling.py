@@ -4,7 +4,7 @@
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
         [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,n12-taught,
-                 m3,m3-imitate,m3-taught,m6-taught,n24,n100]
+                 m3,m3-imitate,m3-taught,m6-imitate,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -251,10 +251,19 @@ CASES = {
               "algo.epochs=3", *TAUGHT_PPO, "train.env_steps=2700000"), 20),
         Case("m3", "N = 3, landmark_speed 0.5, velocities observed, spreadlab train (4M steps)",
              ("env.n_agents=3", *MOVING, "train.env_steps=4000000"), 10),
-        Case("m3-imitate", "N = 3, landmark_speed 0.5, velocities observed, algo=imitate (1M "
-             "steps)", ("algo=imitate", "env.n_agents=3", *MOVING, "train.env_steps=1000000"), 10),
-        Case("m3-taught", "N = 3, landmark_speed 0.5, velocities observed, preset=taught",
-             ("preset=taught", "env.n_agents=3", *MOVING), 10),
+        Case("m3-imitate", "N = 3, landmark_speed 0.5, velocities observed, algo=imitate, "
+             "2 x 256 (2M steps)",
+             ("algo=imitate", "env.n_agents=3", *MOVING, "algo.hidden=256",
+              "train.env_steps=2000000"), 10),
+        Case("m3-taught", "N = 3, landmark_speed 0.5, velocities observed, preset=taught, "
+             "2 x 256, imitation 2M then PPO 2M",
+             ("preset=taught", "env.n_agents=3", *MOVING, "algo.hidden=256",
+              "algo.imitation_steps=2000000"), 15),
+        Case("m6-imitate", "N = 6, landmark_speed 0.5, velocities observed, algo=imitate, 6/5 "
+             "view, 2 x 128 (2M steps)",
+             ("algo=imitate", "env.n_agents=6", *MOVING, "env.num_landmark_neighbors=6",
+              "env.num_agent_neighbors=5", "algo.agent_ids=false", "algo.hidden=128",
+              "train.env_steps=2000000"), 20),
         Case("m6-taught", "N = 6, landmark_speed 0.5, velocities observed, preset=many, 2 x 128, "
              "imitation 2M then PPO 2M with taught's PPO settings",
              ("preset=many", "env.n_agents=6", *MOVING, "algo.hidden=128",

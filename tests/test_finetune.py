@@ -16,6 +16,7 @@ from spreadlab.rundir import RunPaths, write_status
 from .test_training import rows, spreadlab, wait_for_rows
 
 COMMON = [
+    "preset=fast",  # PPO alone (a plain train's default preset imitates first)
     "env.n_agents=2",
     "env.compile=false",
     "algo.num_envs=8",

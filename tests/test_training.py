@@ -16,6 +16,7 @@ import pytest
 from spreadlab.common.checkpoint import list_checkpoints
 
 TINY = [
+    "preset=fast",  # PPO alone (a plain train's default preset imitates first)
     "algo.num_envs=32",
     "train.env_steps=12800",
     "train.eval_every=4",

@@ -77,12 +77,20 @@ def _keys_help() -> str:
     import dataclasses
 
     from spreadlab.algos import ALGOS
-    from spreadlab.config import PRESETS, EnvSettings, LogSettings, TrainSettings, field_docs
+    from spreadlab.config import (
+        DEFAULT_PRESET,
+        PRESETS,
+        EnvSettings,
+        LogSettings,
+        TrainSettings,
+        field_docs,
+    )
 
     lines = [
         "top-level keys:",
         f"  algo=NAME            algorithm: {', '.join(ALGOS)} (default ippo)",
-        f"  preset=NAME          {', '.join(PRESETS)} (default fast)",
+        f"  preset=NAME          {', '.join(PRESETS)} (default {DEFAULT_PRESET}; fast where "
+        "algo= is given)",
         "  seed=INT             seeds networks, envs and evaluation (default 0)",
     ]
     sections: list[tuple[str, type, str]] = [

@@ -388,8 +388,14 @@ def section_roles() -> dict[str, Role]:
     return out
 
 
+DEFAULT_PRESET = "taught"
+"""The preset of a config that names neither a preset nor an algorithm (plain ``spreadlab
+train``): the recipe that ends past the scripted oracle at N = 3. A config that names an
+algorithm gets it plain (``algo=ippo``: the fast preset, PPO alone)."""
+
 PRESETS: dict[str, dict[str, Any]] = {
-    # The default: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults).
+    # PPO alone: the fast IPPO on the batched env (its defaults are the IPPOConfig defaults);
+    # the preset of any config that names an algorithm and no preset.
     "fast": {"algo": {"name": "ippo"}},
     # The fast IPPO for throughput: 4,096 envs and one pass of 4 minibatches over each rollout
     # (several times the fast preset's env steps/s, and tens of times the samples to the same
@@ -483,11 +489,12 @@ def resolve(file_values: Mapping[str, Any], overrides: list[str]) -> RunConfig:
     unknown = sorted(set(user) - set(TOP_LEVEL))
     if unknown:
         raise ConfigError(f"{unknown[0]}: unknown key (known: {', '.join(TOP_LEVEL)})")
-    preset = coerce(str, user.get("preset", "fast"), "preset")
+    chosen = user.get("algo", {}).get("name") if isinstance(user.get("algo"), Mapping) else None
+    default = DEFAULT_PRESET if chosen is None else "fast"
+    preset = coerce(str, user.get("preset", default), "preset")
     if preset not in PRESETS:
         raise ConfigError(f"preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     base = dict(PRESETS[preset])
-    chosen = user.get("algo", {}).get("name") if isinstance(user.get("algo"), Mapping) else None
     if chosen is not None and chosen != base.get("algo", {}).get("name"):
         # Another algorithm than the preset's: the preset's algo keys are not its keys (its env,
         # train and log settings still apply, e.g. preset=paper algo=scripted on mpe2).

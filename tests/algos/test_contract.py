@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 import torch
+import yaml
 
 from spreadlab.algos import ALGOS, VARIANTS, Trainer
 from spreadlab.common.checkpoint import rng_states, set_rng_states
@@ -52,7 +53,7 @@ def build(name: str, seed: int) -> Trainer:
     values: dict[str, Any] = {k: v for k, v in TINY.items() if k in keys}
     for setting in variant.settings if variant else ():
         key, _, text = setting.removeprefix("algo.").partition("=")
-        values[key] = {"true": True, "false": False}.get(text, text)
+        values[key] = yaml.safe_load(text)  # as the config reads a KEY=VALUE
     cfg = algo.config(**values)
     env = SpreadEnv(ENV, num_envs=cfg.num_envs, seed=seed, check_actions=False)
     return algo.make_trainer(env, cfg, BUDGET, seed)

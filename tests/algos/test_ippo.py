@@ -187,7 +187,7 @@ def test_assignment_rewards_follow_the_nearest_one_to_one_matching():
 
 @pytest.mark.parametrize("credit", ["difference", "assignment"])
 def test_per_agent_credit_trains_and_needs_per_agent_values(credit):
-    short = ["algo.num_envs=8", "train.env_steps=400", "env.compile=false"]
+    short = ["preset=fast", "algo.num_envs=8", "train.env_steps=400", "env.compile=false"]
     team = build_trainer(resolve({}, short)).iterate()
     row = build_trainer(resolve({}, [f"algo.credit={credit}", *short])).iterate()
     # The same seed plays the same first rollout: the logged returns are the env's, while the
