@@ -155,3 +155,14 @@ def test_every_setting_has_the_one_line_doc_that_help_prints():
         if not field_docs(cls).get(f.name)
     ]
     assert missing == []
+
+
+def test_a_plain_config_is_the_taught_recipe_and_a_named_algorithm_comes_plain():
+    plain = resolve({}, [])
+    assert plain.preset == "taught" and plain.algo_name == "ippo"
+    assert plain.algo.imitation_steps == 1_000_000 and plain.train.env_steps == 4_000_000
+    for algo in ("ippo", "mappo"):
+        named = resolve({}, [f"algo={algo}"])
+        assert named.preset == "fast" and named.algo.imitation_steps == 0
+    assert resolve({"algo": {"name": "ippo"}}, []).preset == "fast"  # from a file, too
+    assert resolve({}, ["preset=taught", "algo=ippo"]).algo.imitation_steps == 1_000_000

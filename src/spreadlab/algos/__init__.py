@@ -13,7 +13,6 @@ from typing import NamedTuple
 
 from spreadlab.algos import imitate, ippo, iql, maddpg, mappo, qmix, references, vdn
 from spreadlab.algos.base import Trainer, TrainerFactory
-from spreadlab.config import PRESETS
 
 
 class Algo(NamedTuple):
@@ -87,11 +86,6 @@ VARIANTS: dict[str, Variant] = {
         "ippo",
         ("algo.credit=assignment",),
         "IPPO, each agent rewarded for its own landmark of the nearest matching",
-    ),
-    "ippo-taught": Variant(
-        "ippo",
-        tuple(f"algo.{k}={v}" for k, v in PRESETS["taught"]["algo"].items() if k != "name"),
-        "IPPO taught by the scripted oracle first: DAgger, then PPO (preset=taught's settings)",
     ),
     "ippo-attention": Variant(
         "ippo",
