@@ -4,7 +4,7 @@
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
         [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,n12-taught,
-                 m3,m3-imitate,m3-taught,m6-imitate,m6-taught,n24,n100]
+                 m3,m3-imitate,m3-taught-64,m3-taught,m6-imitate,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -222,8 +222,8 @@ CASES = {
     for c in (
         # Budgets in env steps that fit each limit on 2 CPU cores (the wall-clock is reported
         # beside the limit, so a slower or faster machine shows as such).
-        Case("n3", "N = 3, default world, spreadlab train (4M steps)",
-             ("env.n_agents=3", "train.env_steps=4000000"), 10),
+        Case("n3", "N = 3, default world, PPO alone (preset=fast, 4M steps)",
+             ("preset=fast", "env.n_agents=3", "train.env_steps=4000000"), 10),
         Case("n3-imitate", "N = 3, default world, algo=imitate (1M steps)",
              ("algo=imitate", "env.n_agents=3", "train.env_steps=1000000"), 10),
         Case("n3-taught", "N = 3, default world, preset=taught (imitation, then PPO; 4M steps)",
@@ -249,8 +249,10 @@ CASES = {
              ("preset=many", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
               "algo.hidden=256", "algo.own_position=scaled", "algo.imitation_steps=1200000",
               "algo.epochs=3", *TAUGHT_PPO, "train.env_steps=2700000"), 20),
-        Case("m3", "N = 3, landmark_speed 0.5, velocities observed, spreadlab train (4M steps)",
-             ("env.n_agents=3", *MOVING, "train.env_steps=4000000"), 10),
+        Case("m3", "N = 3, landmark_speed 0.5, velocities observed, PPO alone (preset=fast, 4M "
+             "steps)", ("preset=fast", "env.n_agents=3", *MOVING, "train.env_steps=4000000"), 10),
+        Case("m3-taught-64", "N = 3, landmark_speed 0.5, velocities observed, preset=taught "
+             "(2 x 64)", ("preset=taught", "env.n_agents=3", *MOVING), 10),
         Case("m3-imitate", "N = 3, landmark_speed 0.5, velocities observed, algo=imitate, "
              "2 x 256 (2M steps)",
              ("algo=imitate", "env.n_agents=3", *MOVING, "algo.hidden=256",
