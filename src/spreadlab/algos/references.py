@@ -168,16 +168,11 @@ def action_sequences(horizon: int, dtype: torch.dtype, device: torch.device) -> 
 
 
 def lookahead_actions(
-    vel: Tensor,
-    target_rel: Tensor,
-    others_rel: Tensor,
-    weight: float,
-    horizon: int,
-    target_vel: Tensor | None = None,
+    vel: Tensor, target_rel: Tensor, others_rel: Tensor, weight: float, horizon: int
 ) -> Tensor:
     """The first action ``[E, N]`` of the action sequence whose predicted positions over the next
     ``horizon`` steps stay nearest the target: the best of ``lookahead_scores``."""
-    return lookahead_scores(vel, target_rel, others_rel, weight, horizon, target_vel).argmax(-1)
+    return lookahead_scores(vel, target_rel, others_rel, weight, horizon).argmax(-1)
 
 
 def lookahead_scores(
@@ -299,15 +294,15 @@ def oracle_scores(
     land, others = land[:, :, : real[0]], others[:, :, : real[1]]
     index_order = view.agents is None  # every other agent, by index
     shared = view == FULL_VIEW  # everyone sees everything: one problem per env
-    if not motion:
-        target = assigned_targets(land, others, index_order, shared)
-        return lookahead_scores(vel, target, others, weight, horizon)
-    moving = obs[..., obs.shape[-1] - 2 * slots[0] :].unflatten(-1, (slots[0], 2))
-    moving = moving[:, :, : real[0]]
-    ahead = land + moving * (INTERCEPT_LEAD * DT)
-    slot = assigned_landmarks(ahead, others, index_order, shared)[..., None, None]
+    moving = None
+    if motion:  # the velocities after every other slot: [E, N, L, 2]
+        moving = obs[..., obs.shape[-1] - 2 * slots[0] :].unflatten(-1, (slots[0], 2))
+        moving = moving[:, :, : real[0]]
+    aim = land if moving is None else land + moving * (INTERCEPT_LEAD * DT)
+    slot = assigned_landmarks(aim, others, index_order, shared)[..., None, None]
     pick = slot.expand(-1, -1, 1, 2)
-    target, target_vel = land.gather(2, pick).squeeze(2), moving.gather(2, pick).squeeze(2)
+    target = land.gather(2, pick).squeeze(2)
+    target_vel = None if moving is None else moving.gather(2, pick).squeeze(2)
     return lookahead_scores(vel, target, others, weight, horizon, target_vel, own_pos, arena)
 
 
