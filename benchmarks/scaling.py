@@ -4,7 +4,7 @@
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
         [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,n12-taught,
-                 m3,m3-imitate,m3-taught-64,m3-taught,m6-imitate,m6-taught,n24,n100]
+                 n24-imitate,m3,m3-imitate,m3-taught-64,m3-taught,m6-imitate,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -249,6 +249,12 @@ CASES = {
              ("preset=many", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
               "algo.hidden=256", "algo.own_position=scaled", "algo.imitation_steps=1200000",
               "algo.epochs=3", *TAUGHT_PPO, "train.env_steps=2700000"), 20),
+        Case("n24-imitate", "N = 24, scale_world, DAgger through IPPO (imitation_steps = "
+             "env_steps), 12/11 view, 2 x 256, own position scaled, curriculum N = 12 for 0.8M "
+             "steps, then N = 24 for 1.1M",
+             ("preset=many", "env.n_agents=24", "env.scale_world=true", *VIEW_12,
+              "algo.hidden=256", "algo.own_position=scaled", "algo.imitation_steps=1900000",
+              "train.env_steps=1900000", "train.curriculum=12:800000"), 30),
         Case("m3", "N = 3, landmark_speed 0.5, velocities observed, PPO alone (preset=fast, 4M "
              "steps)", ("preset=fast", "env.n_agents=3", *MOVING, "train.env_steps=4000000"), 10),
         Case("m3-taught-64", "N = 3, landmark_speed 0.5, velocities observed, preset=taught "
@@ -528,7 +534,10 @@ def main() -> int:
             data["learning"] = [done[c] for c in CASES if c in done]
             save()
         if args.zero_shot in args.cases:
-            data["zero_shot"] = zero_shot(out, CASES[args.zero_shot], args.zero_shot_agents)
+            others = [r for r in data.get("zero_shot", []) if r["policy"] != args.zero_shot]
+            data["zero_shot"] = others + zero_shot(
+                out, CASES[args.zero_shot], args.zero_shot_agents
+            )
             save()
     if not args.skip_nets:
         data["networks"] = network_cost(args.net_agents, (6, 5))
