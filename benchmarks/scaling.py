@@ -3,8 +3,9 @@
     python benchmarks/scaling.py [--out runs/scaling] [--agents 3,10,30,100] [--envs 256,1024,4096]
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
-        [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,n12-taught,
-                 n24-imitate,m3,m3-imitate,m3-taught-64,m3-taught,m6-imitate,m6-taught,n24,n100]
+        [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,
+                 n12-imitate-512,n12-taught,n24-imitate,m3,m3-imitate,m3-taught-64,
+                 m3-taught,m6-imitate,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
@@ -243,6 +244,11 @@ CASES = {
              "position scaled (1.2M steps)",
              ("algo=imitate", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
               "algo.agent_ids=false", "algo.hidden=256", "algo.own_position=scaled",
+              "train.env_steps=1200000"), 20),
+        Case("n12-imitate-512", "N = 12, scale_world, algo=imitate, 12/11 view, 2 x 512, own "
+             "position scaled (1.2M steps)",
+             ("algo=imitate", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
+              "algo.agent_ids=false", "algo.hidden=512", "algo.own_position=scaled",
               "train.env_steps=1200000"), 20),
         Case("n12-taught", "N = 12, scale_world, preset=many, 12/11 view, 2 x 256, own position "
              "scaled, imitation 1.2M then PPO 1.5M (3 epochs) with taught's PPO settings",
