@@ -4,7 +4,7 @@
         [--train-agents 3,6,12] [--budget 1000000] [--neighbors 3] [--seconds 1.0]
         [--skip-env] [--skip-nets] [--net-agents 3,6,12,24,48,96] [--skip-train] [--skip-workers]
         [--cases n3,n3-imitate,n3-taught,n6,n6-imitate,n6-taught,n12,n12-imitate,
-                 n12-imitate-512,n12-taught,n24-imitate,m3,m3-imitate,m3-taught-64,
+                 n12-imitate-long,n12-imitate-512,n12-taught,n24-imitate,m3,m3-imitate,m3-taught-64,
                  m3-taught,m6-imitate,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
     python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
@@ -245,6 +245,11 @@ CASES = {
              ("algo=imitate", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
               "algo.agent_ids=false", "algo.hidden=256", "algo.own_position=scaled",
               "train.env_steps=1200000"), 20),
+        Case("n12-imitate-long", "N = 12, scale_world, algo=imitate, 12/11 view, 2 x 256, own "
+             "position scaled (2.2M steps)",
+             ("algo=imitate", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
+              "algo.agent_ids=false", "algo.hidden=256", "algo.own_position=scaled",
+              "train.env_steps=2200000"), 20),
         Case("n12-imitate-512", "N = 12, scale_world, algo=imitate, 12/11 view, 2 x 512, own "
              "position scaled (1.2M steps)",
              ("algo=imitate", "env.n_agents=12", "env.scale_world=true", *VIEW_12,
