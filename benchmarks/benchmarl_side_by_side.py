@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.envs.config import SpreadConfig
@@ -228,6 +229,7 @@ def finished_rows(
 
 
 def main(argv: list[str] | None = None) -> int:
+    memory.keep_freed_memory()  # as `spreadlab train` does: the speed measured is its speed
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env-steps", type=int, default=2_000_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])

@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import ConfigError, resolve
 from spreadlab.training import build_trainer
@@ -139,6 +140,7 @@ def check_default(src: Path) -> None:
 
 
 def main() -> None:
+    memory.keep_freed_memory()  # as `spreadlab train` does: the speed measured is its speed
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jaxmarl-src", type=Path, required=True, help="a JaxMARL checkout")
     parser.add_argument(

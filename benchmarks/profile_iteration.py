@@ -240,6 +240,7 @@ def print_case(name: str, row: dict[str, Any]) -> None:
 
 
 def main() -> None:
+    memory.keep_freed_memory()  # as `spreadlab train` does: the speed measured is its speed
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", action="append", default=[], metavar="NAME=OVERRIDES",
                         help="a case, e.g. 'mine=preset=fast algo.num_envs=512' (default: "

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
 from spreadlab.training import build_trainer, evaluate
@@ -108,6 +109,7 @@ def time_to_success(overrides: list[str], eval_every: int, episodes: int) -> dic
 
 
 def main() -> None:
+    memory.keep_freed_memory()  # as `spreadlab train` does: the speed measured is its speed
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="timing per throughput row")
     parser.add_argument(

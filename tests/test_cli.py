@@ -112,3 +112,69 @@ def test_targets_are_judged_from_the_rows():
     table = env_throughput({"rows": [asdict(r) for r in rows], "targets": verdicts})
     assert "| VMAS simple_spread | 3 | 16,384 | 2,000,000 |  | 0.0 |" in table
     assert table[-1] == "- MISSED N=10, E=4,096: 400,000 steps/s (target 500k)"
+
+
+def test_an_internal_error_keeps_its_traceback_and_exits_1(monkeypatch, capsys):
+    """A ValueError that is not a user's (a bug inside a command) is not passed off as bad
+    input: its traceback is printed and the status is 1, not 2."""
+    import spreadlab.compare
+
+    def broken(text: str) -> list[str]:
+        raise ValueError("an internal invariant broke")
+
+    monkeypatch.setattr(spreadlab.compare, "parse_algos", broken)
+    assert main(["compare", "--algos", "ippo", "--out", "unused"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "an internal invariant broke" in err
+    assert "internal error" in err.splitlines()[-1]
+
+
+def test_a_failed_allocation_is_one_line_and_exits_1(monkeypatch, capsys):
+    """torch's CPU allocator fails with a RuntimeError: told in one line (exit 1), as a
+    MemoryError is."""
+    import spreadlab.compare
+
+    def out_of_memory(text: str) -> list[str]:
+        message = "[enforce fail at alloc_cpu.cpp:117] DefaultCPUAllocator: can't allocate memory"
+        raise RuntimeError(message + ": you tried to allocate 10 bytes.\nmore lines")
+
+    monkeypatch.setattr(spreadlab.compare, "parse_algos", out_of_memory)
+    assert main(["compare", "--algos", "ippo", "--out", "unused"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert err.startswith("spreadlab: error: out of memory")
+
+
+def test_user_errors_share_one_base():
+    """Every error bad input causes is a UserError (the one the command line reports as one
+    line, exit 2), and still the ValueError it was."""
+    from spreadlab.analysis.tables import TableError
+    from spreadlab.cli import UsageError
+    from spreadlab.common.checkpoint import CheckpointError
+    from spreadlab.common.errors import InputError, TooLargeError, UserError
+    from spreadlab.config import ConfigError
+    from spreadlab.rundir import RunDirError
+    from spreadlab.training import RunError
+
+    kinds = (TableError, CheckpointError, InputError, TooLargeError, ConfigError, RunDirError)
+    for kind in (*kinds, RunError):
+        assert issubclass(kind, UserError) and issubclass(kind, ValueError), kind
+    assert issubclass(UsageError, UserError)
+
+
+def test_only_the_training_commands_change_malloc(monkeypatch, tmp_path, capsys):
+    """``keep_freed_memory`` changes malloc for the process's life: the commands that train
+    call it (once they have parsed), building a trainer as a library does not, nor does eval."""
+    from spreadlab.common import memory
+    from spreadlab.config import resolve
+    from spreadlab.training import build_trainer
+
+    calls = []
+    monkeypatch.setattr(memory, "keep_freed_memory", lambda: calls.append(1) or True)
+    build_trainer(resolve({}, ["algo=random", "env.n_agents=2"]))
+    assert main(["eval", str(tmp_path / "no-run")]) == 2
+    assert calls == []
+    assert main(["train", "--run-dir", str(tmp_path / "run"), "env.n_agents=zero"]) == 2
+    assert calls == [1]
+    assert not (tmp_path / "run").exists()
+    capsys.readouterr()

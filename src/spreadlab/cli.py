@@ -6,8 +6,10 @@ Commands: ``train`` (a run directory from a config), ``eval`` (score a run's pol
 mpe2 and VMAS), ``compare`` (every algorithm on the same env, budget and seeds), ``tune`` (the
 same hyperparameter search for any learner) and ``sweep`` (a grid of runs from one YAML).
 
-Bad input ends with one line on stderr (``spreadlab: error: ...``) and exit status 2, never a
-traceback.
+Bad input (a ``UserError``: a config value, the command line, a run directory's state) ends with
+one line on stderr (``spreadlab: error: ...``) and exit status 2, never a traceback. Running out of
+memory is one line too, exit status 1. Anything else is a bug: its traceback is printed, exit
+status 1.
 """
 
 from __future__ import annotations
@@ -18,18 +20,19 @@ import logging
 import math
 import sys
 import time
+import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from typing import NoReturn
 
 from spreadlab import __version__
-from spreadlab.common.errors import first_line
+from spreadlab.common.errors import UserError, first_line
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
 
 
-class UsageError(Exception):
+class UsageError(UserError):
     """Bad input from the command line: reported as one line, exit status 2."""
 
 
@@ -713,6 +716,13 @@ def _bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
+TRAINING_COMMANDS = (_train, _reproduce, _compare, _tune, _sweep)
+"""The commands that train in this process or in workers it starts: they set malloc to keep
+freed memory for the process's life (``common/memory.py``; ``SPREADLAB_KEEP_FREED_MEMORY=0``
+opts out). Nothing else does, so eval, render and a notebook or a Ray worker that imports
+spreadlab keep glibc's own behaviour."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="spreadlab: %(levelname)s: %(message)s")
     parser = build_parser()
@@ -726,26 +736,47 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"unrecognized arguments: {' '.join(unknown)}")
         if settings:
             args.overrides = [*args.overrides, *settings]
+        if args.handler in TRAINING_COMMANDS:
+            from spreadlab.common.memory import keep_freed_memory
+
+            keep_freed_memory()  # this process trains: it keeps freed memory (docs/performance.md)
         if getattr(args, "device", None) is not None:
             from spreadlab.envs.spread import resolve_device
 
-            resolve_device(args.device)
+            try:
+                resolve_device(args.device)
+            except ValueError as err:
+                raise UsageError(f"--device: {err}") from None
         return int(args.handler(args))
-    except (UsageError, ValueError) as err:
+    except UserError as err:
         print(f"spreadlab: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as err:  # a path that cannot be read or written
         print(f"spreadlab: error: {err}", file=sys.stderr)
         return EXIT_FAILURE
-    except MemoryError:
-        print("spreadlab: error: out of memory (try fewer envs or agents)", file=sys.stderr)
-        return EXIT_FAILURE
-    except RuntimeError as err:  # torch reports allocation and device failures this way
-        print(f"spreadlab: error: {first_line(err)}", file=sys.stderr)
-        return EXIT_FAILURE
     except KeyboardInterrupt:
         print("spreadlab: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:
+        if out_of_memory(err):
+            print(f"spreadlab: error: out of memory (try fewer envs or agents): "
+                  f"{first_line(err)}", file=sys.stderr)  # fmt: skip
+            return EXIT_FAILURE
+        traceback.print_exc()
+        print("spreadlab: internal error (a bug: please report it with the traceback above)",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_FAILURE
+
+
+def out_of_memory(err: BaseException) -> bool:
+    """Whether ``err`` says an allocation failed: Python's MemoryError, torch's
+    OutOfMemoryError (a device), or the RuntimeError torch's CPU allocator raises."""
+    torch = sys.modules.get("torch")  # not imported by commands that need no torch
+    if isinstance(err, MemoryError):
+        return True
+    if torch is not None and isinstance(err, torch.OutOfMemoryError):
+        return True
+    return isinstance(err, RuntimeError) and "can't allocate memory" in str(err)
 
 
 if __name__ == "__main__":

@@ -112,13 +112,15 @@ def parse_algos(text: str) -> list[str]:
     names = [part.strip() for part in text.split(",") if part.strip()]
     known = [*ALGOS, *VARIANTS]
     if not names:
-        raise ValueError(f"--algos: expected names separated by commas (known: {', '.join(known)})")
+        raise ConfigError(
+            f"--algos: expected names separated by commas (known: {', '.join(known)})"
+        )
     for name in names:
         if name not in known:
-            raise ValueError(f"--algos: unknown algorithm {name!r} (known: {', '.join(known)})")
+            raise ConfigError(f"--algos: unknown algorithm {name!r} (known: {', '.join(known)})")
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
-        raise ValueError(f"--algos: {repeated[0]} is listed twice")
+        raise ConfigError(f"--algos: {repeated[0]} is listed twice")
     return names
 
 
@@ -374,7 +376,7 @@ def compare(
     (the table, the probabilities of improvement and where they come from: command, commit,
     date, machine; what docs tables are generated from) and ``OUT/report.html``."""
     if seeds < 1 or budget < 1 or workers < 1:
-        raise ValueError(f"seeds, budget and jobs must be >= 1, got {seeds}, {budget}, {workers}")
+        raise ConfigError(f"seeds, budget and jobs must be >= 1, got {seeds}, {budget}, {workers}")
     jobs = plan(out, algos, seeds, budget, overrides or [])
     started = time.perf_counter()
     run_jobs(jobs, say, workers)

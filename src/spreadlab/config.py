@@ -22,6 +22,7 @@ import yaml
 
 from spreadlab import curriculum
 from spreadlab.common import validation as check
+from spreadlab.common.errors import UserError
 from spreadlab.common.validation import INT64_MAX, INT64_MIN, exact_int
 from spreadlab.envs.config import MAX_SEED, SpreadConfig
 from spreadlab.roles import ALGO_LOGGING_KEYS, Role, flatten, roles
@@ -29,7 +30,7 @@ from spreadlab.roles import ALGO_LOGGING_KEYS, Role, flatten, roles
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A bad config value; the message names the key path."""
 
 

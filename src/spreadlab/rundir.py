@@ -21,6 +21,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
+from spreadlab.common.errors import UserError
 from spreadlab.common.files import atomic_write, stale_temp_files
 from spreadlab.eval.metrics import Episodes
 
@@ -29,7 +30,7 @@ STEP_KEY = "train/env_steps"
 STATUSES = ("running", "finished", "failed", "interrupted")
 
 
-class RunDirError(ValueError):
+class RunDirError(UserError, ValueError):
     """A run directory that cannot be read or used as asked (one line, exit status 2)."""
 
 

@@ -40,9 +40,8 @@ from spreadlab.common.checkpoint import (
     save_checkpoint,
     set_rng_states,
 )
-from spreadlab.common.errors import first_line
+from spreadlab.common.errors import InputError, UserError, first_line
 from spreadlab.common.files import atomic_write
-from spreadlab.common.memory import keep_freed_memory
 from spreadlab.config import RunConfig, curriculum_start
 from spreadlab.envs import make_env
 from spreadlab.envs.spread import MAX_SEED, check_memory, resolve_device
@@ -684,9 +683,18 @@ def _tensorboard_writer() -> Any:
 
 
 def build_trainer(cfg: RunConfig) -> Trainer:
-    """The env and the algorithm's trainer for a resolved config (fresh, not yet trained).
-    Training reuses its buffers' memory from here on (``keep_freed_memory``)."""
-    keep_freed_memory()
+    """The env and the algorithm's trainer for a resolved config (fresh, not yet trained); an
+    InputError, naming the key, where the env or the algorithm cannot run that config (their
+    own checks: a ValueError each)."""
+    try:
+        return _build_trainer(cfg)
+    except UserError:
+        raise
+    except ValueError as err:
+        raise InputError(str(err)) from err
+
+
+def _build_trainer(cfg: RunConfig) -> Trainer:
     env = build_env(cfg, cfg.seed)
     return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 

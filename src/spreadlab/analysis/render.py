@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from spreadlab.analysis.figure import color
+from spreadlab.common.errors import InputError
 from spreadlab.envs.config import LANDMARK_SIZE, VIEW_MARGIN
 from spreadlab.eval.metrics import AGENT_SIZE, DELTA, Episodes, landmark_distances
 
@@ -52,12 +53,12 @@ def render(
 
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
-        raise ValueError(f"output must end in .gif or .mp4, got {str(out)!r}")
+        raise InputError(f"output must end in .gif or .mp4, got {str(out)!r}")
     if suffix == ".mp4" and shutil.which("ffmpeg") is None:
-        raise ValueError("an .mp4 needs ffmpeg on PATH (apt-get install ffmpeg); use .gif")
+        raise InputError("an .mp4 needs ffmpeg on PATH (apt-get install ffmpeg); use .gif")
     count = min(count, episodes.num_episodes)
     if count < 1:
-        raise ValueError("no episodes to render")
+        raise InputError("no episodes to render")
     t_count, n = episodes.agent_pos.shape[1], episodes.n_agents
     ok = success_steps(episodes.first(count))
     frames = [(e, t) for e in range(count) for t in range(t_count)]

@@ -22,6 +22,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from spreadlab.common.errors import UserError
+
 REGION = re.compile(
     r"^<!-- table: (?P<name>\S+) (?P<source>\S+) -->\n(?P<body>.*?)^<!-- /table -->$",
     re.MULTILINE | re.DOTALL,
@@ -694,7 +696,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
 OPEN, CLOSE = "<!-- table: ", "<!-- /table -->"
 
 
-class TableError(ValueError):
+class TableError(UserError, ValueError):
     """A region names an unknown table or a results file that is missing or not JSON."""
 
 

@@ -21,12 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from spreadlab.common.errors import UserError
 from spreadlab.common.files import atomic_write
 
 PATTERN = re.compile(r"^ckpt_(\d{8})\.pt$")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint that cannot be used (missing, truncated, corrupted, or not ours)."""
 
 

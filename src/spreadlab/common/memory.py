@@ -5,7 +5,7 @@ a minibatch's activations and gradients: tens of MB each at ``preset=wide``). gl
 hands a large block back to the kernel when it is freed (blocks over its mmap threshold, and the
 top of the heap once more than its trim threshold is free), so the next iteration's tensors start
 on fresh pages, and every page's first touch is a page fault: tens of thousands an iteration at
-``preset=wide`` (``benchmarks/profile_iteration.py`` counts them; docs/training.md).
+``preset=wide`` (``benchmarks/profile_iteration.py`` counts them; docs/performance.md).
 
 ``keep_freed_memory`` sets the two thresholds once per process, as the environment variables
 ``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` would: blocks up to 32 MiB come from
@@ -15,6 +15,10 @@ ends, as a caching allocator would. Where the user has chosen malloc's behaviour
 off (``SPREADLAB_KEEP_FREED_MEMORY=0``, that value only: freed memory goes back to the system, as
 glibc decides), or the C library is not glibc, nothing is changed. Only where memory comes from
 changes, not what is computed in it.
+
+It is a setting of the whole process, so only a process's entry calls it: the ``spreadlab``
+commands that train (``cli.TRAINING_COMMANDS``), the local workers they start, and the training
+benchmarks. A library function never does (``build_trainer``, eval, render, a Ray worker).
 """
 
 from __future__ import annotations

@@ -35,6 +35,7 @@ import torch
 from torch import Tensor
 
 from spreadlab.common.compiling import Fallback, compiled_or_eager
+from spreadlab.common.errors import TooLargeError
 from spreadlab.envs import scenarios
 from spreadlab.envs.config import (
     ACTION_DIRECTIONS,
@@ -445,7 +446,7 @@ def restore_state(saved: dict[str, Any], like: EnvState) -> EnvState:
 def check_memory(
     cfg: SpreadConfig, num_envs: int, device: torch.device, dtype: torch.dtype
 ) -> None:
-    """A ValueError, before anything is allocated, where a single tensor of one step would not
+    """A TooLargeError, before anything is allocated, where a single tensor of one step would not
     fit in the memory of ``device`` (the machine's RAM; a GPU's own): the observations
     ``[E, N, D]``, the agent pairs' offsets ``[N, N, 2, E]`` behind their distances, or the
     agent-landmark offsets ``[N, L, 2, E]``, all O(N^2 E) or O(N L E). A step holds several of
@@ -461,7 +462,7 @@ def check_memory(
     total, holder = _total_memory(device)
     if total is not None and need > total:
         sizes = f"n_agents={n}" + ("" if cfg.n_landmarks is None else f", n_landmarks={num_l}")
-        raise ValueError(
+        raise TooLargeError(
             f"{sizes} with num_envs={e} needs about {need / 1e9:,.0f} GB per step for its {what} "
             f"alone ({holder} has {total / 1e9:,.0f} GB); use fewer agents or envs"
         )
