@@ -344,9 +344,9 @@ def test_a_run_being_trained_cannot_be_resumed_or_started_again(run, capsys):
 
 @linux_proc
 def test_a_sweep_goes_on_after_a_worker_is_killed(tmp_path):
-    """A sweep worker killed with SIGKILL mid-run: the sweep does not abort on its broken pool;
-    the killed run is reported on one line as crashed or failed, and every run that had not
-    started then trains on a new pool to the end."""
+    """A sweep run's process killed with SIGKILL mid-run: the sweep does not abort; the killed
+    run is said on one line and resumed once from its last checkpoint, and every run, the
+    killed one and those that had not started, trains to the end."""
     spec = tmp_path / "sweep.yaml"
     spec.write_text(SWEEP)
     out = tmp_path / "out"
@@ -358,7 +358,7 @@ def test_a_sweep_goes_on_after_a_worker_is_killed(tmp_path):
         return found if len(found) == 2 else None
 
     try:
-        # Once both workers train (two runs under way, the others waiting their turn), kill one.
+        # Once both runs train (two under way, the others waiting their turn), kill one.
         busy = wait_until(both_busy, sweep)
         worker, victim = min(busy.items(), key=lambda item: item[1].name)
         not_started = [r for r in runs if not (r / "status.json").exists()]
@@ -369,35 +369,33 @@ def test_a_sweep_goes_on_after_a_worker_is_killed(tmp_path):
     assert "Traceback" not in err, err
     aborted = [x for x in err.splitlines() if x.startswith("spreadlab: error:")]
     assert not aborted, err
-    assert sweep.returncode == 1, err
-    word = re.compile(r"(?i)crash|fail|kill|died")
+    assert sweep.returncode == 0, err
     seed = f"seed {victim.name[1:]}"
-    killed = [x for x in err.splitlines() if seed in x and word.search(x)]
+    killed = [x for x in err.splitlines() if seed in x and "killed" in x and "resuming" in x]
     assert killed, err
     assert not_started, "every run had started before the kill"
-    for path in not_started:
-        assert (path / "status.json").exists(), f"{path.name} never trained: {err}"
+    for path in runs:
         assert status(path)["status"] == "finished", (path.name, err)
 
 
 @linux_proc
-def test_a_killed_resource_tracker_prints_no_traceback(tmp_path):
-    """multiprocessing's resource tracker killed mid-sweep: the runs finish and the sweep's
-    stderr holds no traceback (today the relaunched tracker prints one per semaphore)."""
+def test_a_sweep_s_runs_are_processes_of_their_own(tmp_path):
+    """Each local run is a ``python -m spreadlab.jobs`` process of the sweep's: no
+    multiprocessing pool, so no resource tracker or pool to break when one is killed."""
     spec = tmp_path / "sweep.yaml"
     spec.write_text(SWEEP.replace("seeds: 4", "seeds: 2").replace("budget: 3000", "budget: 1000"))
     out = tmp_path / "out"
     runs = [out / "ippo" / "default" / f"s{seed}" for seed in range(2)]
     sweep = start("sweep", str(spec), "--out", str(out), "--jobs", "2")
     try:
-        wait_until(lambda: training(sweep.pid, runs), sweep)  # a run under way
-        trackers = [p for p in children(sweep.pid) if b"resource_tracker" in cmdline(p)]
-        assert trackers, "no resource tracker among the sweep's children"
-        for pid in trackers:
-            os.kill(pid, signal.SIGKILL)
+        busy = wait_until(lambda: training(sweep.pid, runs), sweep)  # a run under way
+        trainers = [cmdline(pid) for pid in busy]
+        kinds = [cmdline(pid) for pid in children(sweep.pid)]
         _, err = sweep.communicate(timeout=240)
     finally:
         stop_group(sweep)
+    assert trainers and all(b"spreadlab.jobs" in line for line in trainers), trainers
+    assert not [k for k in kinds if b"resource_tracker" in k or b"multiprocessing" in k], kinds
     assert sweep.returncode == 0, err
     assert [status(run)["status"] for run in runs] == ["finished", "finished"]
     assert "Traceback" not in err, err

@@ -460,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend",
         choices=["local", "ray"],
         default="local",
-        help="where runs train: local worker processes, or Ray tasks (pip install "
+        help="where runs train: a local process per run, or Ray tasks (pip install "
         "'spreadlab[ray]'; a local Ray is started unless --address names a cluster)",
     )
     sweep.add_argument(

@@ -4,29 +4,33 @@
 its run directory) handed to ``run_jobs``. Before anything trains, every run directory that
 already holds a run must hold this very config (keys of ``Role.LOGGING`` aside), so a folder of
 other runs is never mixed in or overwritten; a rerun of the same command skips the finished runs
-and resumes interrupted ones. With ``jobs > 1`` the runs train in that many worker processes at
-once (``LocalPool``), or as Ray tasks (``RayPool``), each on its share of the CPU threads
-(wall-clock figures of such runs are then per process, not of the machine alone). A worker that
-dies (SIGKILL, out of memory) is reported and the others go on in a new pool.
+and resumes interrupted ones. With ``jobs > 1`` the runs train that many at once, each in a
+process of its own (``LocalPool``: ``python -m spreadlab.jobs``, which trains one run and exits)
+or as Ray tasks (``RayPool``), each on its share of the CPU threads (wall-clock figures of such
+runs are then per process, not of the machine alone). A run's outcome is its process's exit
+status and its ``status.json``. A run whose process is killed (SIGKILL, out of memory) is
+resumed once from its last checkpoint; killed again, it is reported and the others go on.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import os
+import json
 import signal
+import subprocess
+import sys
+import threading
 import time
-import warnings
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from spreadlab.common.errors import first_line
+import yaml
+
+from spreadlab.common.errors import UserError, first_line
 from spreadlab.common.provenance import cpu_count
 from spreadlab.config import ConfigError, RunConfig, load_saved, resolve, same_run_changes
 from spreadlab.rundir import RunDirError, RunPaths, read_status, write_status
@@ -139,40 +143,40 @@ def _settle(
     return True
 
 
-def _broke(future: Future[int]) -> bool:
-    return future.done() and isinstance(future.exception(), BrokenProcessPool)
+class JobKilledError(Exception):
+    """A run's process ended by a signal the runner did not send (SIGKILL, the kernel's
+    out-of-memory killer)."""
 
 
-def _recover(
+class JobCrashedError(Exception):
+    """A run's process ended on an error of its own (its first line is the message)."""
+
+
+def _killed(
     label: str,
     job: Job,
-    killed: set[int],
-    losses: int,
+    err: JobKilledError,
+    kills: int,
     pending: list[tuple[str, Job]],
     keep_going: bool,
     failures: list[str],
     say: Callable[[str], None],
 ) -> None:
-    """A run that was in progress when its pool broke (for the ``losses``-th time). Finished
-    and failed runs are settled as such. The run of a worker that was ``killed`` (its PID in
-    the run's ``running`` status), or one lost twice, is reported as crashed, resumable; the
-    others (the pool stopped them, checkpointed, or they had not started) go back to the front
-    of the queue."""
+    """A run whose process was killed (for the ``kills``-th time). One that had finished or
+    failed first is settled as such; killed once, it goes back to the front of the queue and
+    resumes from its last checkpoint; killed twice, it is reported as crashed, resumable."""
     paths = RunPaths(job.run_dir)
-    status = read_status(paths)
-    state = status.get("status")
+    state = read_status(paths).get("status")
     if state in ("finished", "failed"):
         code = EXIT_OK if state == "finished" else EXIT_FAILED
         if _settle(label, job, lambda: code, keep_going, failures, say) and state == "finished":
             say(f"{label}: finished")
         return
-    crashed = state == "running" and status.get("pid") in killed
-    if not crashed and losses < 2:
+    if kills < 2:
+        say(f"{label}: its process was killed ({err}); resuming it from its last checkpoint")
         pending.insert(0, (label, job))
         return
-    reason = "its worker process died (killed, or out of memory)"
-    if losses >= 2 and not crashed:
-        reason = "its worker process died twice"
+    reason = f"its process was killed twice ({err})"
     if paths.is_run():
         write_status(paths, "interrupted", reason=reason)  # resumable from its last checkpoint
     message = f"{label} crashed: {reason}; run the same command again to resume it"
@@ -185,7 +189,8 @@ def _recover(
 def _failure(label: str, job: Job, err: Exception) -> str:
     if isinstance(err, RunDirError):  # a RunError, or a directory in use: its own one line
         return str(err)
-    return f"{label} crashed ({first_line(err)}); see {job.run_dir}/status.json"
+    told = str(err) if isinstance(err, JobCrashedError) else first_line(err)
+    return f"{label} crashed ({told}); see {job.run_dir}/status.json"
 
 
 def _parallel(
@@ -196,16 +201,16 @@ def _parallel(
     keep_going: bool = False,
     pool: Pool | None = None,
 ) -> list[str]:
-    """``todo`` on ``pool`` (default: ``workers`` local processes), ``workers`` runs at once. If
-    one fails, or this process is interrupted or sent SIGTERM, the runs in progress are told to
-    stop (each checkpoints first, resumable) before the error is reported, so no run is left
-    training unsupervised."""
-    pool = pool if pool is not None else LocalPool(workers)
+    """``todo`` on ``pool`` (default: local processes), ``workers`` runs at once. If one fails,
+    or this process is interrupted or sent SIGTERM, the runs in progress are told to stop (each
+    checkpoints first, resumable) before the error is reported, so no run is left training
+    unsupervised."""
+    pool = pool if pool is not None else LocalPool()
     threads = pool.threads_per_run(workers)
     failures: list[str] = []
     pending = list(todo)
     running: dict[Future[int], tuple[str, Job, float]] = {}
-    retries: dict[Path, int] = {}  # runs lost with a broken pool, by run directory
+    kills: dict[Path, int] = {}  # runs whose process was killed, by run directory
     try:
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     except ValueError:  # not the main thread: SIGTERM stays as it was
@@ -221,21 +226,14 @@ def _parallel(
                 future = pool.submit(cfg, job.run_dir.absolute(), threads)
                 running[future] = (label, job, time.perf_counter())
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            if any(_broke(f) for f in done):
-                # Every run in progress is lost with the pool; the others in `done` ended first.
-                lost = {f: running.pop(f) for f in list(running) if f not in done or _broke(f)}
-                say(f"a worker process died; {len(lost)} run(s) in progress stop; new pool")
-                killed = pool.restart()  # the old workers have exited (each checkpointed)
-                for future, (label, job, _t0) in reversed(list(lost.items())):
-                    if not _broke(future):  # it ended on its own while the pool went down
-                        _settle(label, job, future.result, keep_going, failures, say)
-                        continue
-                    retries[job.run_dir] = retries.get(job.run_dir, 0) + 1
-                    _recover(label, job, killed, retries[job.run_dir], pending, keep_going,
-                             failures, say)  # fmt: skip
-                continue  # runs that ended on their own before the break are settled next
             for future in done:
                 label, job, t0 = running.pop(future)
+                err = future.exception()
+                if isinstance(err, JobKilledError):
+                    kills[job.run_dir] = kills.get(job.run_dir, 0) + 1
+                    _killed(label, job, err, kills[job.run_dir], pending, keep_going, failures,
+                            say)  # fmt: skip
+                    continue
                 if not _settle(label, job, future.result, keep_going, failures, say):
                     continue
                 durations.setdefault(job.group, []).append(time.perf_counter() - t0)
@@ -272,75 +270,97 @@ class Pool:
     def close(self) -> None:
         raise NotImplementedError
 
-    def restart(self) -> set[int]:
-        """Replace a broken pool by a new one, once the old one's workers have exited; the PIDs
-        of those that were killed (by a signal other than the pool's own SIGTERM)."""
-        raise NotImplementedError
-
 
 class LocalPool(Pool):
-    """Worker processes on this machine (spawned, so each starts clean of this one's state)."""
+    """A process per run on this machine: ``python -m spreadlab.jobs RUN_DIR THREADS`` with the
+    run's config on its stdin (a fresh interpreter, clean of this one's state), which trains
+    the run and writes its outcome as one JSON line on stdout. Its stderr is this process's (the
+    run's notices, labelled with its directory)."""
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self) -> None:
         self.cpus = cpu_count()
-        self._workers = workers
-        self._pool = self._new()
-
-    def _new(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self._workers, mp_context=get_context("spawn"))
-
-    def restart(self) -> set[int]:
-        # A broken executor has told its other workers to stop (SIGTERM: each checkpoints);
-        # shutting it down waits for them, so their status files are final afterwards.
-        workers = list(getattr(self._pool, "_processes", {}).values())
-        _relaunch_tracker_quietly()
-        self._pool.shutdown(wait=True, cancel_futures=True)
-        self._pool = self._new()
-        return {
-            p.pid
-            for p in workers
-            if p.exitcode is not None and p.exitcode < 0 and p.exitcode != -signal.SIGTERM
-        }
+        self._children: dict[Future[int], subprocess.Popen[bytes]] = {}
+        self._stopping = False
 
     def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
-        _relaunch_tracker_quietly()  # a new worker process connects to the tracker
-        return self._pool.submit(_train, cfg, run_dir, threads)
+        future: Future[int] = Future()
+        child = subprocess.Popen(
+            [sys.executable, "-m", "spreadlab.jobs", str(run_dir), str(threads)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+        )
+        self._children[future] = child
+        threading.Thread(target=self._settle, args=(future, child, cfg), daemon=True).start()
+        return future
+
+    def _settle(self, future: Future[int], child: subprocess.Popen[bytes], cfg: RunConfig) -> None:
+        assert child.stdin is not None and child.stdout is not None
+        try:
+            child.stdin.write(yaml.safe_dump(cfg.to_dict()).encode())
+            child.stdin.close()
+        except OSError:  # it ended before reading its config: its exit status tells why
+            pass
+        told = child.stdout.read().decode(errors="replace").strip().splitlines()
+        code = child.wait()
+        self._children.pop(future, None)
+        outcome = _outcome(told[-1]) if told else None
+        if code < 0:
+            if self._stopping and -code in (signal.SIGTERM, signal.SIGINT):
+                future.set_result(EXIT_INTERRUPTED)  # stopped before it could checkpoint
+            else:
+                future.set_exception(JobKilledError(f"signal {signal.Signals(-code).name}"))
+        elif outcome is None:
+            told_why = f"its process exited with status {code} and no outcome; see its traceback"
+            future.set_exception(JobCrashedError(told_why))
+        elif outcome.get("user_error"):
+            future.set_exception(RunError(outcome["user_error"]))
+        elif outcome.get("crash"):
+            future.set_exception(JobCrashedError(outcome["crash"]))
+        else:
+            future.set_result(int(outcome["code"]))
 
     def stop(self) -> None:
-        for process in list(getattr(self._pool, "_processes", {}).values()):
-            if process.is_alive():
-                process.terminate()  # SIGTERM: the worker's train_run checkpoints and exits
-        _relaunch_tracker_quietly()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._stopping = True
+        children = list(self._children.values())
+        for child in children:
+            if child.poll() is None:
+                child.terminate()  # SIGTERM: the run's train_run checkpoints and exits
+        for child in children:
+            child.wait()
 
     def close(self) -> None:
-        _relaunch_tracker_quietly()
-        self._pool.shutdown(wait=True)
+        for child in list(self._children.values()):
+            child.wait()
 
 
-def _relaunch_tracker_quietly() -> None:
-    """If multiprocessing's resource tracker has died (killed by hand, say), start its
-    successor with stderr on /dev/null. The successor never saw the semaphores the pool made
-    before, and prints a KeyError traceback for each one the pool releases (CPython's
-    ``resource_tracker.main``); they are not errors of any run. Where this Python's tracker
-    lacks the private ``_check_alive``, the stdlib relaunches it as usual."""
-    from multiprocessing import resource_tracker
-
-    tracker = getattr(resource_tracker, "_resource_tracker", None)
-    check = getattr(tracker, "_check_alive", None)
-    if tracker is None or check is None or getattr(tracker, "_fd", None) is None or check():
-        return
-    saved = os.dup(2)
-    quiet = os.open(os.devnull, os.O_WRONLY)
+def _outcome(line: str) -> dict[str, Any] | None:
     try:
-        os.dup2(quiet, 2)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "relaunching": what this function is for
-            tracker.ensure_running()
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(quiet)
+        told = json.loads(line)
+    except ValueError:
+        return None
+    return told if isinstance(told, dict) and "code" in told else None
+
+
+def _child(argv: list[str]) -> int:
+    """``python -m spreadlab.jobs RUN_DIR THREADS``: train the run whose config is on stdin, and
+    print its outcome as one JSON line: the exit status, and the message of a user error (the
+    run cannot start or resume as asked) or of a crash."""
+    from spreadlab.common.memory import keep_freed_memory
+
+    run_dir, threads = Path(argv[0]), int(argv[1])
+    keep_freed_memory()  # a training process, as `spreadlab train` is (common/memory.py)
+    outcome: dict[str, Any]
+    try:
+        cfg = resolve(yaml.safe_load(sys.stdin.read()), [])
+        outcome = {"code": _train(cfg, run_dir, threads)}
+    except UserError as err:
+        outcome = {"code": 2, "user_error": str(err)}
+    except KeyboardInterrupt:
+        outcome = {"code": EXIT_INTERRUPTED}
+    except Exception as err:
+        outcome = {"code": EXIT_FAILED, "crash": first_line(err)}
+    print(json.dumps(outcome), flush=True)
+    return int(outcome["code"])
 
 
 class RayPool(Pool):
@@ -389,7 +409,9 @@ class RayPool(Pool):
         return max(1, min(self.cpus // workers, self._largest))
 
     def submit(self, cfg: RunConfig, run_dir: Path, threads: int) -> Future[int]:
-        ref = self._task.options(num_cpus=threads, max_retries=0).remote(cfg, run_dir, threads)
+        # A task whose worker dies is run once more by Ray itself (it resumes the run from its
+        # last checkpoint), as a local run killed once is.
+        ref = self._task.options(num_cpus=threads, max_retries=1).remote(cfg, run_dir, threads)
         future: Future[int] = Future()
 
         def settle(done: Future[int]) -> None:
@@ -464,3 +486,7 @@ def _eta(
         names = ", ".join(sorted(unknown))
         text += f"{' plus' if known else ''} the {names} runs (timed after their first)"
     return text
+
+
+if __name__ == "__main__":
+    sys.exit(_child(sys.argv[1:]))

@@ -438,7 +438,7 @@ def _train(
         boards.append(wandb_board)
     board = Boards(boards, say) if boards else None
     ok = False
-    # The PID tells a pool whose worker died which run it was running (jobs._recover).
+    # The PID says which process trains the run (a reader can tell whether it is alive).
     write_status(paths, "running", iteration=trainer.iteration, pid=os.getpid())
     try:
         with _Stop() as stop:
