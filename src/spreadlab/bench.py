@@ -139,7 +139,7 @@ def bench_spread_env(
 def bench_vmas(
     n_agents: int, num_envs: int, seconds: float, device: torch.device, seed: int = 0
 ) -> Measurement:
-    """VMAS ``simple_spread`` (a different env: 9 actions, other physics: README, "Throughput")."""
+    """VMAS ``simple_spread`` (a different env: 9 actions, other physics: docs/performance.md)."""
     import vmas
 
     t0 = time.perf_counter()

@@ -399,8 +399,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # the preset of any config that names an algorithm and no preset.
     "fast": {"algo": {"name": "ippo"}},
     # The fast IPPO for throughput: 4,096 envs and one pass of 4 minibatches over each rollout
-    # (several times the fast preset's env steps/s, and tens of times the samples to the same
-    # success: docs/training.md, "preset=wide").
+    # (more env steps/s than the fast preset, and many times the samples to the same success:
+    # docs/training.md, "preset=wide").
     "wide": {
         "algo": {
             "name": "ippo",

@@ -4,6 +4,7 @@ region is found, named and never half-written."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -52,6 +53,22 @@ def test_every_results_file_names_a_command_a_reader_can_rerun_from_the_reposito
         if any(word.startswith("/") for word in command.split()):
             absolute[path.name] = command
     assert absolute == {}
+
+
+MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:tmp|work|home|root|Users|mnt|var|opt|srv)/[^\s`'\")]*")
+"""A path of the machine that measured (a scratch folder, a home): no reader has it."""
+
+
+def test_no_path_of_a_machine_in_the_readme_docs_or_results():
+    found = []
+    files = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    files += sorted(p for p in (ROOT / "results").rglob("*") if p.is_file())
+    for path in files:
+        text = path.read_text(errors="replace")
+        found += [f"{path.relative_to(ROOT)}: {m.group(0)}" for m in MACHINE_PATH.finditer(text)]
+    assert found == []
+    assert MACHINE_PATH.search("python x.py --out /tmp/scratch/a")  # the pattern finds one
+    assert not MACHINE_PATH.search("see docs/training.md and runs/tmp/a")
 
 
 def test_a_region_is_rendered_with_its_source_line(tmp_path):

@@ -134,8 +134,8 @@ def test_wraps_an_existing_env_and_refuses_anything_else():
         SpreadTorchRLEnv(env="simple_spread")  # type: ignore[arg-type]
 
 
-def test_the_readme_s_torchrl_snippet_runs_as_printed():
-    readme = (Path(__file__).parents[2] / "README.md").read_text()
+def test_the_docs_torchrl_snippet_runs_as_printed():
+    readme = (Path(__file__).parents[2] / "docs" / "env.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
     (snippet,) = [b for b in blocks if "SpreadTorchRLEnv" in b]
     scope: dict[str, object] = {}

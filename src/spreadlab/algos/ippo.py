@@ -168,7 +168,7 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
     """Critic sees the global state (all observations); False: only the agent's own."""
     critic_heads: bool = False
     """One centralised critic network with a value head per agent (the agents' critics share
-    everything but the last layer: about a third of the critic's work at N=3); False: a whole
+    everything but the last layer: less of the critic's work); False: a whole
     critic per agent. Needs ``centralized_critic``."""
     value_norm: bool = False
     """Critics learn standardised returns (running statistics of the targets; MAPPO's value
@@ -238,7 +238,7 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
     """torch.compile each minibatch's whole step (forward, backward, gradient clip and Adam in
     one graph) and the rollout's policy and value passes: the same function to float rounding,
     with fewer passes over memory and no dispatch per operation (faster on both presets'
-    schedules: docs/training.md, Throughput). The first iteration compiles (tens of seconds,
+    schedules: docs/performance.md). The first iteration compiles (tens of seconds,
     cached for later runs); where torch cannot compile, a warning and eager. auto: on the CPU,
     for runs of at least 200 iterations (``COMPILE_ITERATIONS``); true/false: always/never."""
 
@@ -866,7 +866,7 @@ def ppo_update(
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
         # and epoch, not one per minibatch); the same minibatches as indexing by order's chunks.
-        # index_select: the same rows as part[order], several times faster on the CPU.
+        # index_select: the same rows as part[order], faster on the CPU.
         e_obs, e_act, e_logp, e_adv, e_ret = (
             part.index_select(0, order) for part in (obs, actions, old_logp, adv_all, ret_all)
         )
@@ -941,7 +941,7 @@ class IPPOTrainer(ActorPolicy):
         torch.manual_seed(seed)  # network initialisation
         self.agent = IPPOAgent(env.config, cfg).to(env.device)
         # fused: each parameter's whole Adam step in one kernel, on the CPU as on CUDA (the
-        # foreach version ran about a dozen small ops per parameter: docs/training.md). A run
+        # foreach version ran about a dozen small ops per parameter: docs/performance.md). A run
         # resumed from an earlier version's checkpoint keeps its saved foreach setting.
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5, fused=True)
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)

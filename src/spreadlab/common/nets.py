@@ -41,7 +41,7 @@ class _SigmoidTanh(_TanhFromOutput):
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
-        y = x * 2.0  # then in place (in place on sigmoid's own output ran up to 3x slower here)
+        y = x * 2.0  # then in place (in place on sigmoid's own output was slower)
         return y.sigmoid_().mul_(2.0).sub_(1.0)
 
 
@@ -202,9 +202,9 @@ class GroupedMLP(nn.Module):
 def column_major(module: nn.Module) -> nn.Module:
     """Store each ``GroupedLinear`` weight of ``module`` (``[in, out]`` per group) as ``[out, in]``
     in memory, nn.Linear's layout; the same values and shapes. With MKL on the CPU the products
-    with few outputs (logits, values) and the weight gradients run several times faster so (a
-    gradient follows its weight's layout). Not bit-equal to the row-major products: IPPO/MAPPO
-    use it (their learning checked alike, docs/training.md); the other learners keep
+    with few outputs (logits, values) and the weight gradients run faster so (a gradient follows
+    its weight's layout). Not bit-equal to the row-major products: IPPO/MAPPO
+    use it (their learning checked alike, docs/performance.md); the other learners keep
     row-major."""
     for layer in module.modules():
         if isinstance(layer, GroupedLinear):

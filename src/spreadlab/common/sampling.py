@@ -12,7 +12,7 @@ from spreadlab.envs.config import N_ACTIONS
 def sample(logits: Tensor, generator: torch.Generator) -> Tensor:
     """Categorical sample ``[B, N]`` from logits ``[B, N, 5]`` with an explicit generator (so a
     checkpoint can capture it and evaluation cannot disturb it): by inverting the cumulative
-    distribution at one uniform draw per agent (a third of ``torch.multinomial``'s time here).
+    distribution at one uniform draw per agent (cheaper than ``torch.multinomial``).
     The draw is scaled by the total so float rounding of the sum never favours the last action,
     and ``<=`` never picks an action of probability 0."""
     return sample_weights(torch.softmax(logits, dim=-1), generator)

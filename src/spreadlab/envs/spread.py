@@ -74,8 +74,8 @@ class SpreadState(NamedTuple):
 #
 # The functions below work in an "envs-last" layout: positions are [N, 2, E], landmarks [L, 2, E],
 # so that every elementwise operation runs over E contiguous numbers. With E first and tiny
-# trailing dimensions (N = 3, 2 coordinates) the same operations vectorize poorly and run about
-# 10x slower on CPU. ``SpreadEnv`` converts to and from the public [E, N, ...] layout once per step.
+# trailing dimensions (N = 3, 2 coordinates) the same operations vectorize poorly and run much
+# slower on CPU. ``SpreadEnv`` converts to and from the public [E, N, ...] layout once per step.
 
 
 class Transition(NamedTuple):
@@ -170,8 +170,8 @@ def _pair_indices(n: int) -> Tensor:
 
 def _contact_force_dense(agent_pos: Tensor) -> Tensor:
     """``contact_force`` over the full N x N matrix: twice the arithmetic, but no scatter, which
-    the compiler fuses into one loop (1.5-2x faster compiled than the pair form; eagerly the
-    pair form wins). The diagonal has zero offset; adding 1 to its distance avoids 0 / 0."""
+    the compiler fuses into one loop (faster compiled than the pair form; eagerly the pair form
+    wins). The diagonal has zero offset; adding 1 to its distance avoids 0 / 0."""
     rel, dist = pairwise(agent_pos)  # rel[i, j] = pos_j - pos_i
     n = agent_pos.shape[0]
     eye = torch.eye(n, dtype=agent_pos.dtype, device=agent_pos.device).unsqueeze(-1)  # [N, N, 1]
