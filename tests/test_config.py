@@ -166,3 +166,30 @@ def test_a_plain_config_is_the_taught_recipe_and_a_named_algorithm_comes_plain()
         assert named.preset == "fast" and named.algo.imitation_steps == 0
     assert resolve({"algo": {"name": "ippo"}}, []).preset == "fast"  # from a file, too
     assert resolve({}, ["preset=taught", "algo=ippo"]).algo.imitation_steps == 1_000_000
+
+
+def test_a_key_given_twice_is_refused_in_one_line_naming_it(tmp_path, capsys):
+    """PyYAML keeps the last of two equal keys silently: ``env`` twice would train N = 4."""
+    from spreadlab.cli import main
+    from spreadlab.rundir import RunDirError, RunPaths, read_config
+
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("env: {n_agents: 3}\nalgo: ippo\nenv: {n_agents: 4}\n")
+    with pytest.raises(ConfigError, match=r"twice\.yaml: key 'env' appears twice .*line 3"):
+        load_yaml(twice)
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("env:\n  n_agents: 3\n  n_agents: 4\n")
+    with pytest.raises(ConfigError, match=r"key 'n_agents' appears twice"):
+        load_yaml(nested)
+    merged = tmp_path / "merged.yaml"  # a merge key may be overridden: that is YAML's own rule
+    merged.write_text("base: &b {n_agents: 3}\nenv:\n  <<: *b\n  n_agents: 4\n")
+    assert load_yaml(merged)["env"] == {"n_agents": 4}
+    run = tmp_path / "run"
+    assert main(["train", "--config", str(twice), "--run-dir", str(run)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "key 'env' appears twice" in err, err
+    assert not run.exists()
+    run.mkdir()
+    (run / "config.yaml").write_text(twice.read_text())
+    with pytest.raises(RunDirError, match=r"config\.yaml: key 'env' appears twice"):
+        read_config(RunPaths(run))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import json
 import os
 import re
@@ -18,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -238,6 +240,23 @@ def test_resume_with_every_checkpoint_corrupt_refuses_and_keeps_the_rows(run, ca
     line = one_error_line(err)
     assert OLDER in line and NEWEST in line, line
     assert (run / "metrics.jsonl").read_bytes() == before
+
+
+def test_eval_names_each_refused_checkpoint_and_why(run, capsys):
+    """Every checkpoint refused: eval says which file and why, in one line (as resume does),
+    and no library warning reaches the user, however the file was damaged."""
+    truncate(run / "checkpoints" / NEWEST)  # no longer matches its checksum
+    older = run / "checkpoints" / OLDER
+    damaged = b"\x80\x04" + older.read_bytes()[2:]  # a pickle header torch would warn about
+    older.write_bytes(damaged)
+    older.with_suffix(".sha256").write_text(hashlib.sha256(damaged).hexdigest())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning of torch's would fail the command here
+        code, err = run_main(capsys, "eval", str(run), "--episodes", "2")
+    assert code == 2, err
+    line = one_error_line(err)
+    assert f"{NEWEST}: checksum mismatch" in line and f"{OLDER}: unreadable" in line, line
+    assert "Warning" not in err, err
 
 
 def test_restart_keeps_the_previous_rows_beside_the_new_ones(run, capsys):
@@ -566,3 +585,33 @@ def test_an_evaluation_too_big_for_the_machine_is_refused_before_training(tmp_pa
     line = one_error_line(err)
     assert "evaluating 100,000,000 episodes" in line and "n_agents=1000" in line, line
     assert not run.exists()
+
+
+# ----------------------------------------------------------------------------- 9: closed pipes
+
+
+@pytest.mark.parametrize("closed", ["stdout", "stderr"])
+def test_a_reader_that_goes_away_does_not_fail_the_run(tmp_path, closed):
+    """``spreadlab train ... 2>&1 | head -n 1``: the progress stream's reader goes after the
+    first line; the run goes on and finishes (its files are the record), exit status 0."""
+    run = tmp_path / "run"
+    args = [a for a in TINY if not a.startswith("log.progress")]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "spreadlab.cli", "train", "--run-dir", str(run), *args,
+         "log.progress=lines"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT if closed == "stdout" else subprocess.PIPE,
+        text=True, env=cli_env(),
+    )  # fmt: skip
+    try:
+        stream = proc.stdout if closed == "stdout" else proc.stderr
+        assert stream is not None
+        first = stream.readline()
+        stream.close()  # the reader has gone: every later write meets a broken pipe
+        code = proc.wait(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert first.startswith("spreadlab: run directory"), first
+    assert code == 0
+    assert status(run)["status"] == "finished"
+    assert (run / "eval" / "final_greedy.json").is_file()

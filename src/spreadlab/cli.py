@@ -513,7 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _say(message: str) -> None:
     """Progress of report, render, reproduce and compare: on stderr, so stdout holds only the
     result."""
-    print(f"spreadlab: {message}", file=sys.stderr, flush=True)
+    from spreadlab.progress import write
+
+    write(sys.stderr, f"spreadlab: {message}\n")  # nothing raised if stderr's reader has gone
 
 
 def _report(args: argparse.Namespace) -> int:

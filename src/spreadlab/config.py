@@ -22,6 +22,7 @@ import yaml
 
 from spreadlab import curriculum
 from spreadlab.common import validation as check
+from spreadlab.common import yamls
 from spreadlab.common.errors import UserError
 from spreadlab.common.validation import INT64_MAX, INT64_MIN, exact_int
 from spreadlab.envs.config import MAX_SEED, SpreadConfig
@@ -79,7 +80,9 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file (expected YAML)") from None
     try:
-        data = yaml.safe_load(text)
+        data = yamls.safe_load(text)
+    except yamls.DuplicateKeyError as err:
+        raise ConfigError(f"{path}: {err}") from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""

@@ -2,16 +2,40 @@
 
 ``mode``: ``bar`` (rewrite one line in place), ``lines`` (a full line at most every
 ``line_every`` seconds, for logs and CI), ``off``, or ``auto`` (bar when the stream is a terminal).
+
+Progress is not worth a run: a stream whose reader has gone (``spreadlab train ... 2>&1 | head``)
+or that was closed takes no more output (``write``), and the run goes on; its files are the
+record.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
 import time
 from typing import Any, TextIO
 
 BAR_WIDTH = 24
+
+
+def write(stream: TextIO, text: str) -> bool:
+    """Write and flush ``text``; False, and nothing raised, where the stream cannot take it (a
+    pipe whose reader has gone, a closed file). A broken pipe's descriptor then points at
+    /dev/null, so that neither later writes nor Python's flush at exit fail on it."""
+    try:
+        stream.write(text)
+        stream.flush()
+    except BrokenPipeError:
+        with contextlib.suppress(OSError, ValueError):
+            quiet = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(quiet, stream.fileno())
+            os.close(quiet)
+        return False
+    except (OSError, ValueError):  # closed, or an error of the device: give up on it
+        return False
+    return True
 
 
 def format_duration(seconds: float) -> str:
@@ -72,15 +96,12 @@ class Progress:
             return
         text = self.text(steps, row, evaluation)
         if self.mode == "bar":
-            self.stream.write("\r" + text + "\x1b[K")
-            self.stream.flush()
-            self.open_bar = True
+            self.open_bar = write(self.stream, "\r" + text + "\x1b[K")
             return
         now = time.perf_counter()
         if now - self.last_line >= self.line_every or steps >= self.total:
             self.last_line = now
-            self.stream.write(text + "\n")
-            self.stream.flush()
+            write(self.stream, text + "\n")
 
     def message(self, text: str) -> None:
         """A line of its own (after the bar, if one is showing); none with mode ``off``."""
@@ -92,11 +113,9 @@ class Progress:
         off (a checkpoint skipped, rows that could not be kept, why a run stopped)."""
         self.close()
         who = f"{self.label}: " if self.label else ""
-        self.stream.write(f"spreadlab: {who}{text}\n")
-        self.stream.flush()
+        write(self.stream, f"spreadlab: {who}{text}\n")
 
     def close(self) -> None:
         if self.open_bar:
-            self.stream.write("\n")
-            self.stream.flush()
+            write(self.stream, "\n")
             self.open_bar = False

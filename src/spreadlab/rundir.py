@@ -21,6 +21,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
+from spreadlab.common import yamls
 from spreadlab.common.errors import UserError
 from spreadlab.common.files import atomic_write, stale_temp_files
 from spreadlab.eval.metrics import Episodes
@@ -128,9 +129,11 @@ def read_status(paths: RunPaths) -> dict[str, Any]:
 def read_config(paths: RunPaths) -> dict[str, Any]:
     """``config.yaml`` as a plain mapping (not resolved: no algorithm is imported)."""
     try:
-        config = yaml.safe_load(paths.config.read_text())
+        config = yamls.safe_load(paths.config.read_text())
     except OSError as err:
         raise RunDirError(f"{paths.config}: cannot read ({err.strerror or err})") from None
+    except yamls.DuplicateKeyError as err:
+        raise RunDirError(f"{paths.config}: {err}") from None
     except (yaml.YAMLError, UnicodeDecodeError):
         raise RunDirError(f"{paths.config}: not valid YAML") from None
     config = config or {}

@@ -39,6 +39,7 @@ from spreadlab.common.checkpoint import (
     rng_states,
     save_checkpoint,
     set_rng_states,
+    why_none_valid,
 )
 from spreadlab.common.errors import InputError, UserError, first_line
 from spreadlab.common.files import atomic_write
@@ -287,7 +288,7 @@ def init_policy(trainer: Trainer, cfg: RunConfig) -> Path:
         )
     found = latest_valid(paths.checkpoints)
     if found is None:
-        raise RunError(f"{where} has no valid checkpoint")
+        raise RunError(f"{where} has no valid checkpoint ({why_none_valid(paths.checkpoints)})")
     try:
         trainer.load_policy_state(found[1]["trainer"])
     except (KeyError, ValueError, RuntimeError) as err:
@@ -736,7 +737,8 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     target = resolve(saved, overrides) if overrides else cfg
     found = latest_valid(paths.checkpoints)
     if found is None:
-        raise RunError(f"{run_dir}: no valid checkpoint to evaluate")
+        reasons = why_none_valid(paths.checkpoints)
+        raise RunError(f"{run_dir}: no valid checkpoint to evaluate ({reasons})")
     trainer = build_trainer(_on_torch(target) if overrides else cfg)
     # A checkpoint of an earlier curriculum stage holds another N's env: only its policy fits.
     stage = found[1].get("curriculum", {}).get("stage")

@@ -427,12 +427,26 @@ def test_bad_discrete_actions(actions, message):
         (torch.zeros((2, 3)), r"shape \[2, 3, 5\] \(continuous\)"),
         (torch.zeros((2, 3, 5), dtype=torch.int64), "floating-point"),
         (torch.full((2, 3, 5), float("nan")), "NaN"),
+        (torch.full((2, 3, 5), float("inf")), "must be finite, got an infinite value"),
+        (torch.full((2, 3, 5), -float("inf")), "must be finite, got an infinite value"),
     ],
 )
 def test_bad_continuous_actions(actions, message):
     env = SpreadEnv(SpreadConfig(continuous_actions=True), num_envs=2)
     with pytest.raises(ValueError, match=message):
         env.step(actions)
+    assert env.steps.tolist() == [0, 0], "a rejected step must not advance the env"
+
+
+def test_finite_continuous_actions_out_of_range_are_clipped_as_mpe2_clips():
+    """1e30 is finite: clipped to 1 (mpe2's ClipOutOfBoundsWrapper), the same step as 1."""
+    big, one = (SpreadEnv(SpreadConfig(continuous_actions=True), num_envs=2, seed=0)
+                for _ in range(2))  # fmt: skip
+    huge = torch.full((2, 3, 5), 1e30)
+    huge[..., 1] = -1e30
+    clipped = torch.ones((2, 3, 5))
+    clipped[..., 1] = 0.0
+    torch.testing.assert_close(big.step(huge)[0], one.step(clipped)[0])
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ import hashlib
 import io
 import random
 import re
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -114,7 +115,9 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if hashlib.sha256(data).hexdigest() != expected:
         raise CheckpointError(f"{path.name}: checksum mismatch (truncated or corrupted)")
     try:
-        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's own notes on a file it refuses: said below
+            warnings.simplefilter("ignore")
+            payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as err:
         raise CheckpointError(f"{path.name}: unreadable ({type(err).__name__})") from None
     if not isinstance(payload, dict):
@@ -142,6 +145,12 @@ def newest_first(folder: Path) -> Iterator[tuple[Path, dict[str, Any] | Checkpoi
 def checkpoint_iteration(path: Path) -> int:
     """The iteration a checkpoint file is of, from its name."""
     return _number(path)
+
+
+def why_none_valid(folder: Path) -> str:
+    """Why no checkpoint of ``folder`` can be used: each file and its reason, newest first."""
+    reasons = [str(err) for _, err in newest_first(folder) if isinstance(err, CheckpointError)]
+    return "; ".join(reasons) if reasons else f"no checkpoint files in {folder.name}/"
 
 
 def latest_valid(folder: Path) -> tuple[Path, dict[str, Any], list[str]] | None:

@@ -1012,10 +1012,11 @@ def check_actions(
 
     Discrete indices outside 0..4 are an error (never clamped or wrapped). Continuous values are
     clipped to [0, 1] exactly as mpe2's ``ClipOutOfBoundsWrapper`` does (``np.clip`` to the Box);
-    NaN is an error. ``check_values=False`` skips the two value checks (one device sync each) for
-    callers that produce valid actions by construction; shape and dtype are always checked. Without
-    the checks a bad index is undefined behaviour: on CPU, -1 indexes the last action (a silent
-    +y) and 5 raises IndexError; on CUDA it is a device-side assert that ends the process.
+    NaN and infinities are errors. ``check_values=False`` skips the two value checks (one device
+    sync each) for callers that produce valid actions by construction; shape and dtype are always
+    checked. Without the checks a bad index is undefined behaviour: on CPU, -1 indexes the last
+    action (a silent +y) and 5 raises IndexError; on CUDA it is a device-side assert that ends
+    the process.
     """
     if not isinstance(actions, Tensor):
         actions = torch.as_tensor(actions)
@@ -1033,8 +1034,12 @@ def check_actions(
             raise ValueError(
                 f"actions must be a floating-point tensor (continuous), got {actions.dtype}"
             )
-        if check_values and bool(torch.isnan(actions).any()):
-            raise ValueError("actions must not contain NaN (continuous actions lie in [0, 1])")
+        if check_values and not bool(torch.isfinite(actions).all()):
+            bad = "NaN" if bool(torch.isnan(actions).any()) else "an infinite value"
+            raise ValueError(
+                f"actions must be finite, got {bad} (continuous actions lie in [0, 1]; finite "
+                "values outside it are clipped)"
+            )
         return actions.clamp(0.0, 1.0)
     shape = (num_envs, cfg.n_agents)
     if tuple(actions.shape) != shape:
