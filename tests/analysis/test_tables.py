@@ -449,6 +449,8 @@ def test_the_methods_table_puts_each_method_beside_the_references_at_each_n():
         case(6, ["preset=many", "algo.imitation_steps=2000000"], 0.648),
     ]}  # fmt: skip
     assert tables.learning_method(data["learning"][4]) == "imitation + PPO"
+    whole = ["preset=many", "algo.imitation_steps=1900000", "train.env_steps=1900000"]
+    assert tables.learning_method({"args": whole}) == "DAgger"  # imitation for the whole budget
     lines = tables.scaling_methods(data)
     assert lines[0].startswith("| world | N | PPO alone | DAgger | imitation + PPO | scripted")
     assert lines[2] == ("| static targets | 6 | 0.372 / 0.900 | 0.559 / 0.900 | 0.648 / 0.900 "
@@ -457,3 +459,6 @@ def test_the_methods_table_puts_each_method_beside_the_references_at_each_n():
     assert "0.200 / 0.800 (6/5)" in lines[3]
     assert lines[4].startswith("| moving targets | 3 | - | - | 0.700 / 0.900 |")
     assert len(lines) == 5
+    # Two cases of one method at one N: the cell is the better one (both are in scaling-targets).
+    data["learning"].append(case(6, ["algo=imitate", "algo.hidden=512"], 0.6))
+    assert "| 0.372 / 0.900 | 0.600 / 0.900 | 0.648 / 0.900 |" in tables.scaling_methods(data)[2]

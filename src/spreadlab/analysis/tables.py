@@ -91,12 +91,15 @@ METHODS = ("PPO alone", "DAgger", "imitation + PPO")
 
 
 def learning_method(row: dict[str, Any]) -> str:
-    """A ``scaling.json`` learning case's method, from its command line: ``algo=imitate`` is
-    DAgger alone, imitation steps (or ``preset=taught``) are imitation then PPO, the rest PPO."""
+    """A ``scaling.json`` learning case's method, from its command line: ``algo=imitate``, or
+    imitation steps that take the whole budget, is DAgger alone; imitation steps (or
+    ``preset=taught``) are imitation then PPO; the rest PPO."""
     args = row.get("args", [])
-    if "algo=imitate" in args:
+    values = dict(a.split("=", 1) for a in args if "=" in a)
+    imitation, budget = values.get("algo.imitation_steps"), values.get("train.env_steps")
+    if "algo=imitate" in args or (imitation is not None and imitation == budget):
         return METHODS[1]
-    if "preset=taught" in args or any(a.startswith("algo.imitation_steps=") for a in args):
+    if "preset=taught" in args or imitation is not None:
         return METHODS[2]
     return METHODS[0]
 
@@ -109,7 +112,8 @@ def learning_world(row: dict[str, Any]) -> str:
 
 def scaling_methods(data: dict[str, Any]) -> list[str]:
     """The learning cases side by side, one row per world and N: each method's success /
-    coverage, the scripted oracle with the full view and with the students' views, random."""
+    coverage (its best case there, where several were measured), the scripted oracle with the
+    full view and with the students' views, random."""
     groups: dict[tuple[str, int, bool], list[dict[str, Any]]] = {}
     for r in data.get("learning", []):
         key = (learning_world(r), r["n_agents"], bool(r.get("scale_world")))
@@ -122,7 +126,11 @@ def scaling_methods(data: dict[str, Any]) -> list[str]:
     order = sorted(groups, key=lambda g: (g[0] != "static targets", g[1]))  # static first, by N
     for world, n, grown in order:
         rows = groups[(world, n, grown)]
-        by_method = {learning_method(r): r for r in rows}
+        by_method: dict[str, dict[str, Any]] = {}  # the best case of each method here
+        for r in rows:
+            best = by_method.get(learning_method(r))
+            if best is None or r["success"] > best["success"]:
+                by_method[learning_method(r)] = r
         cells = [
             _pair(by_method[m]["success"], by_method[m]["coverage"]) if m in by_method else "-"
             for m in METHODS
