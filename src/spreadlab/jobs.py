@@ -290,10 +290,11 @@ class LocalPool(Pool):
             stdout=subprocess.PIPE,
         )
         self._children[future] = child
-        threading.Thread(target=self._settle, args=(future, child, cfg), daemon=True).start()
+        threading.Thread(target=self._await, args=(future, child, cfg), daemon=True).start()
         return future
 
-    def _settle(self, future: Future[int], child: subprocess.Popen[bytes], cfg: RunConfig) -> None:
+    def _await(self, future: Future[int], child: subprocess.Popen[bytes], cfg: RunConfig) -> None:
+        """Send the child its config, wait for it, and settle ``future`` from its outcome."""
         assert child.stdin is not None and child.stdout is not None
         try:
             child.stdin.write(yaml.safe_dump(cfg.to_dict()).encode())
