@@ -28,6 +28,7 @@ import pytest
 
 from spreadlab.cli import main
 from spreadlab.config import ConfigError, resolve
+from spreadlab.training import DivergenceGuard
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 ITERATIONS = 5
@@ -615,3 +616,23 @@ def test_a_reader_that_goes_away_does_not_fail_the_run(tmp_path, closed):
     assert code == 0
     assert status(run)["status"] == "finished"
     assert (run / "eval" / "final_greedy.json").is_file()
+
+
+# ----------------------------------------------------------------------------- 10: runaway
+
+
+def test_the_divergence_guard_reads_a_running_scale():
+    """A watched loss past 100 x the median of its recent values stops the run; noise within
+    that, values that sit near 0 (the policy surrogate, clip statistics) and a guard set to 0
+    do not. Fed the earlier rows (a resume), it judges as the run did."""
+    values = [1.0, 2.0, 1.5, 0.5, 1.2, 50.0, 0.9, 300.0]
+    rows = [{"iteration": i + 1, "loss/value": v, "loss/policy": (-1) ** i * 1e-9 * 10**i,
+             "loss/clip_frac": 0.3 if i == 6 else 1e-4} for i, v in enumerate(values)]  # fmt: skip
+    guard = DivergenceGuard(100.0)
+    verdicts = [guard.check(row) for row in rows]
+    assert verdicts[:7] == [None] * 7  # 50 is within 100 x the median 1.2
+    assert verdicts[7] is not None and "loss/value = 300 at iteration 8" in verdicts[7]
+    assert "median of its last 7 values" in verdicts[7]
+    assert DivergenceGuard(100.0, rows[:7]).check(rows[7]) == verdicts[7]
+    off = DivergenceGuard(0.0)
+    assert all(off.check(row) is None for row in rows)

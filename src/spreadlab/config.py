@@ -244,11 +244,14 @@ class TrainSettings:
     """Budget, evaluation and checkpoint cadence (the same keys for every algorithm)."""
 
     ROLES: ClassVar[dict[str, Role]] = {
-        **dict.fromkeys(("checkpoint_every", "keep_checkpoints"), Role.LOGGING),
+        **dict.fromkeys(
+            ("checkpoint_every", "keep_checkpoints", "divergence_factor"), Role.LOGGING
+        ),
         **dict.fromkeys(("curriculum", "init_from"), Role.FIXED),
     }
-    """How often a run is made safe does not change what it learns; a resumed run keeps its
-    curriculum (the stage it is in is in its checkpoints) and where its policy started."""
+    """How often a run is made safe, and when it is stopped as diverged, do not change what it
+    learns; a resumed run keeps its curriculum (the stage it is in is in its checkpoints) and
+    where its policy started."""
 
     env_steps: int = 10_000_000
     """Total joint env steps over all parallel envs (one joint step: every agent acts once)."""
@@ -276,6 +279,12 @@ class TrainSettings:
     the two runs' network keys (algo.net, hidden, layers, ...) and observation sizes must match.
     Empty: a fresh policy."""
 
+    divergence_factor: float = 100.0
+    """Stop the run as failed (keeping its last checkpoint) when a loss or gradient norm
+    (loss/value, td, critic, q_mean, imitation, grad_norm) exceeds this many times its running
+    scale, the median of its last 20 values (from its 5th value on); 0: only non-finite values
+    stop it."""
+
     def __post_init__(self) -> None:
         names = (
             "env_steps",
@@ -286,6 +295,10 @@ class TrainSettings:
         )
         check.at_least(self, names, 1)
         check.at_least(self, ("eval_every",), 0)
+        if not (self.divergence_factor == 0 or self.divergence_factor > 1):
+            raise ValueError(
+                f"divergence_factor must be 0 (off) or > 1, got {self.divergence_factor}"
+            )
         try:
             curriculum.parse(self.curriculum)
         except ValueError as err:

@@ -22,7 +22,10 @@ import math
 import os
 import shutil
 import signal
+import statistics
 import time
+from collections import deque
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -178,6 +181,48 @@ class _Stop:
 
     def _handle(self, signum: int, _frame: Any) -> None:
         self.signal = signum
+
+
+DIVERGENCE_KEYS = ("value", "td", "critic", "q_mean", "imitation", "grad_norm",
+                   "imitation_grad_norm")  # fmt: skip
+"""The ``loss/`` values the divergence guard watches: losses and gradient norms with a scale
+(not the policy surrogate, the entropy or the clip statistics, which sit near 0)."""
+DIVERGENCE_WINDOW, DIVERGENCE_WARMUP = 20, 5
+
+
+class DivergenceGuard:
+    """Says when a watched loss or gradient norm exceeds ``factor`` times its running scale:
+    the median of its last ``DIVERGENCE_WINDOW`` absolute values, once it has
+    ``DIVERGENCE_WARMUP`` of them (a median, so one earlier spike does not raise the bar).
+    ``factor`` 0: never. Fed the run's earlier rows on resume, it judges as the run did."""
+
+    def __init__(self, factor: float, rows: Iterable[dict[str, Any]] = ()) -> None:
+        self.factor = factor
+        self.seen: dict[str, deque[float]] = {}
+        for row in rows:
+            self.check(row)
+
+    def check(self, row: dict[str, Any]) -> str | None:
+        """Why ``row`` diverges, or None (its values join the running scale)."""
+        if not self.factor:
+            return None
+        for key, value in row.items():
+            if not key.startswith("loss/") or key[5:] not in DIVERGENCE_KEYS:
+                continue
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                continue  # non-finite values are _non_finite_loss's
+            window = self.seen.setdefault(key, deque(maxlen=DIVERGENCE_WINDOW))
+            if len(window) >= DIVERGENCE_WARMUP:
+                scale = statistics.median(window)
+                if scale > 0 and abs(value) > self.factor * scale:
+                    return (
+                        f"{key} = {value:.3g} at iteration {row.get('iteration', '?')}, over "
+                        f"{self.factor:g} x its running scale {scale:.3g} (the median of its "
+                        f"last {len(window)} values): the training diverges (lower the lr, or "
+                        "train.divergence_factor=0 to go on)"
+                    )
+            window.append(abs(float(value)))
+        return None
 
 
 def _non_finite_loss(row: dict[str, float]) -> str | None:
@@ -492,14 +537,18 @@ def _loop(
     start = time.perf_counter()
     start_steps = trainer.env_steps
     last_eval: dict[str, float] = {}
+    guard = DivergenceGuard(cfg.train.divergence_factor, read_rows(paths.metrics).rows)
     with open(paths.metrics, "a") as log:
         while trainer.iteration < trainer.iterations:
             row = trainer.iterate()
             bad = _non_finite_loss(row)
-            if bad is not None or not trainer.parameters_finite():
-                reason = f"non-finite {bad or 'parameters'} at iteration {trainer.iteration}"
+            diverged = guard.check({**row, "iteration": trainer.iteration})
+            if bad is not None or not trainer.parameters_finite() or diverged:
+                reason = diverged or (
+                    f"non-finite {bad or 'parameters'} at iteration {trainer.iteration}"
+                )
                 _set_status(paths, say, "failed", reason=reason, iteration=trainer.iteration)
-                say.notice(f"failed: {reason}")
+                say.notice(f"failed: {reason}; its last checkpoint is kept")
                 return EXIT_FAILED
             i = trainer.iteration
             last = i == trainer.iterations
