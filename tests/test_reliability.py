@@ -636,3 +636,20 @@ def test_the_divergence_guard_reads_a_running_scale():
     assert DivergenceGuard(100.0, rows[:7]).check(rows[7]) == verdicts[7]
     off = DivergenceGuard(0.0)
     assert all(off.check(row) is None for row in rows)
+
+
+def test_a_runaway_lr_fails_the_run_and_keeps_the_checkpoint_before_it(tmp_path, capsys):
+    """algo.lr=1e6: the value loss jumps from tens to about 1e12 in the second update, finite.
+    The run stops as failed, naming the key, and its newest checkpoint is the first iteration's
+    (before the jump); no final evaluation is written as if it had finished."""
+    run = tmp_path / "run"
+    args = [a for a in TINY if not a.startswith(("train.env_steps", "seed"))]
+    code, err = run_main(capsys, "train", "--run-dir", str(run), "algo=ippo", "algo.lr=1e6",
+                         *args, "train.env_steps=6000")  # fmt: skip
+    assert code == 1, err
+    reason = status(run)["reason"]
+    assert status(run)["status"] == "failed" and "diverges" in reason, reason
+    assert "loss/value" in reason or "loss/grad_norm" in reason, reason
+    assert "diverges" in err
+    assert sorted(p.name for p in (run / "checkpoints").glob("*.pt")) == ["ckpt_00000001.pt"]
+    assert not (run / "eval" / "final_greedy.json").exists()

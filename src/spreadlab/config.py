@@ -282,8 +282,8 @@ class TrainSettings:
     divergence_factor: float = 100.0
     """Stop the run as failed (keeping its last checkpoint) when a loss or gradient norm
     (loss/value, td, critic, q_mean, imitation, grad_norm) exceeds this many times its running
-    scale, the median of its last 20 values (from its 5th value on); 0: only non-finite values
-    stop it."""
+    scale, the median of its last 20 values (from its second value on); 0: only non-finite
+    values stop it."""
 
     def __post_init__(self) -> None:
         names = (

@@ -187,13 +187,14 @@ DIVERGENCE_KEYS = ("value", "td", "critic", "q_mean", "imitation", "grad_norm",
                    "imitation_grad_norm")  # fmt: skip
 """The ``loss/`` values the divergence guard watches: losses and gradient norms with a scale
 (not the policy surrogate, the entropy or the clip statistics, which sit near 0)."""
-DIVERGENCE_WINDOW, DIVERGENCE_WARMUP = 20, 5
+DIVERGENCE_WINDOW, DIVERGENCE_WARMUP = 20, 1
 
 
 class DivergenceGuard:
     """Says when a watched loss or gradient norm exceeds ``factor`` times its running scale:
     the median of its last ``DIVERGENCE_WINDOW`` absolute values, once it has
-    ``DIVERGENCE_WARMUP`` of them (a median, so one earlier spike does not raise the bar).
+    ``DIVERGENCE_WARMUP`` of them: from its second value on, since a runaway lr blows up in the
+    first update (a median, so one earlier spike does not raise the bar).
     ``factor`` 0: never. Fed the run's earlier rows on resume, it judges as the run did."""
 
     def __init__(self, factor: float, rows: Iterable[dict[str, Any]] = ()) -> None:
