@@ -538,6 +538,20 @@ def test_a_huge_n_agents_is_refused_in_spreadlabs_words(tmp_path):
     assert not run.exists()
 
 
+def test_a_huge_landmark_count_is_refused_at_once(tmp_path):
+    """env.n_landmarks=10000000 with small envs and evaluations: every tensor of a step fits,
+    but the networks' first layers (two inputs per landmark) do not. Refused in one line, in
+    seconds, before anything is written (it used to allocate for minutes, silently)."""
+    run = tmp_path / "run"
+    done = spreadlab("train", "--run-dir", str(run), "algo=ippo", "algo.num_envs=8",
+                     "train.eval_episodes=2", "train.final_eval_episodes=20",
+                     "env.n_landmarks=10000000", memory=4 * 2**30, timeout=60)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    line = one_error_line(done.stderr)
+    assert "n_landmarks=10000000" in line and "first layers" in line, line
+    assert not run.exists()
+
+
 # ----------------------------------------------------------------------------- 8: notices
 
 

@@ -48,7 +48,7 @@ from spreadlab.common.errors import InputError, UserError, first_line
 from spreadlab.common.files import atomic_write
 from spreadlab.config import RunConfig, curriculum_start
 from spreadlab.envs import make_env
-from spreadlab.envs.spread import MAX_SEED, check_memory, resolve_device
+from spreadlab.envs.spread import MAX_SEED, check_memory, check_network_inputs, resolve_device
 from spreadlab.eval.metrics import Episodes, compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.progress import Progress
@@ -746,6 +746,9 @@ def build_trainer(cfg: RunConfig) -> Trainer:
 
 
 def _build_trainer(cfg: RunConfig) -> Trainer:
+    hidden = getattr(cfg.algo, "hidden", None)
+    if isinstance(hidden, int):
+        check_network_inputs(cfg.env.task(), hidden, resolve_device(cfg.env.device))
     env = build_env(cfg, cfg.seed)
     return ALGOS[cfg.algo_name].make_trainer(env, cfg.algo, cfg.train.env_steps, cfg.seed)
 

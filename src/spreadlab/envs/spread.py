@@ -468,6 +468,29 @@ def check_memory(
         )
 
 
+NETWORK_COPIES = 8
+"""How many times a first layer is held while it trains, at most: the actor's and the critic's
+weights, their gradients and the optimiser's two moments each."""
+
+
+def check_network_inputs(cfg: SpreadConfig, hidden: int, device: torch.device) -> None:
+    """A TooLargeError, before anything is allocated, where the networks' first layers alone
+    could not fit: each is (inputs) x ``hidden`` floats, the inputs an agent's observation or,
+    for a centralised critic, all of them (``state_dim``), held ``NETWORK_COPIES`` times. A huge
+    ``n_landmarks`` is two inputs per landmark; without this, building such a network takes
+    the machine's memory or minutes of initialisation before anything is said."""
+    need = max(cfg.obs_dim, cfg.state_dim) * hidden * 4 * NETWORK_COPIES
+    total, holder = _total_memory(device)
+    if total is not None and need > total:
+        sizes = f"n_agents={cfg.n_agents}, n_landmarks={cfg.num_landmarks}"
+        raise TooLargeError(
+            f"{sizes}: an agent observes {cfg.obs_dim:,} numbers (a centralised critic "
+            f"{cfg.state_dim:,}), so the networks' first layers alone need about "
+            f"{need / 1e9:,.0f} GB ({holder} has {total / 1e9:,.0f} GB); use fewer landmarks "
+            "or agents, or a k-nearest view (env.num_landmark_neighbors)"
+        )
+
+
 def _total_memory(device: torch.device) -> tuple[int | None, str]:
     """Bytes of memory behind ``device`` (None where the system does not say) and its name."""
     if device.type == "cuda":
