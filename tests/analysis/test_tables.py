@@ -462,3 +462,6 @@ def test_the_methods_table_puts_each_method_beside_the_references_at_each_n():
     # Two cases of one method at one N: the cell is the better one (both are in scaling-targets).
     data["learning"].append(case(6, ["algo=imitate", "algo.hidden=512"], 0.6))
     assert "| 0.372 / 0.900 | 0.600 / 0.900 | 0.648 / 0.900 |" in tables.scaling_methods(data)[2]
+    # ... unless it took longer than its limit: a case within its limit comes first.
+    data["learning"][-1].update(train_s=1500.0, limit_s=1200.0)
+    assert "| 0.372 / 0.900 | 0.559 / 0.900 | 0.648 / 0.900 |" in tables.scaling_methods(data)[2]

@@ -112,8 +112,9 @@ def learning_world(row: dict[str, Any]) -> str:
 
 def scaling_methods(data: dict[str, Any]) -> list[str]:
     """The learning cases side by side, one row per world and N: each method's success /
-    coverage (its best case there, where several were measured), the scripted oracle with the
-    full view and with the students' views, random."""
+    coverage (where several cases were measured, the best of those that kept to their
+    wall-clock limit), the scripted oracle with the full view and with the students' views,
+    random."""
     groups: dict[tuple[str, int, bool], list[dict[str, Any]]] = {}
     for r in data.get("learning", []):
         key = (learning_world(r), r["n_agents"], bool(r.get("scale_world")))
@@ -127,9 +128,9 @@ def scaling_methods(data: dict[str, Any]) -> list[str]:
     for world, n, grown in order:
         rows = groups[(world, n, grown)]
         by_method: dict[str, dict[str, Any]] = {}  # the best case of each method here
-        for r in rows:
+        for r in sorted(rows, key=_in_time, reverse=True):  # cases within their limit first
             best = by_method.get(learning_method(r))
-            if best is None or r["success"] > best["success"]:
+            if best is None or (_in_time(r) == _in_time(best) and r["success"] > best["success"]):
                 by_method[learning_method(r)] = r
         cells = [
             _pair(by_method[m]["success"], by_method[m]["coverage"]) if m in by_method else "-"
@@ -144,6 +145,11 @@ def scaling_methods(data: dict[str, Any]) -> list[str]:
             f"{_pair(first['random_success'], first['random_coverage'])} |"
         )
     return lines
+
+
+def _in_time(row: dict[str, Any]) -> bool:
+    """Whether a learning case trained within its wall-clock limit (unknown: yes)."""
+    return row.get("train_s", 0.0) <= row.get("limit_s", float("inf"))
 
 
 def scaling_stages(data: dict[str, Any]) -> list[str]:
