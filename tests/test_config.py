@@ -173,14 +173,15 @@ def test_a_key_given_twice_is_refused_in_one_line_naming_it(tmp_path, capsys):
     from spreadlab.cli import main
     from spreadlab.rundir import RunDirError, RunPaths, read_config
 
+    refused = {
+        "twice": ("env: {n_agents: 3}\nalgo: ippo\nenv: {n_agents: 4}\n", r"key 'env' .*line 3"),
+        "nested": ("env:\n  n_agents: 3\n  n_agents: 4\n", r"key 'n_agents' appears twice"),
+    }
+    for name, (text, message) in refused.items():
+        (tmp_path / f"{name}.yaml").write_text(text)
+        with pytest.raises(ConfigError, match=rf"{name}\.yaml: {message}"):
+            load_yaml(tmp_path / f"{name}.yaml")
     twice = tmp_path / "twice.yaml"
-    twice.write_text("env: {n_agents: 3}\nalgo: ippo\nenv: {n_agents: 4}\n")
-    with pytest.raises(ConfigError, match=r"twice\.yaml: key 'env' appears twice .*line 3"):
-        load_yaml(twice)
-    nested = tmp_path / "nested.yaml"
-    nested.write_text("env:\n  n_agents: 3\n  n_agents: 4\n")
-    with pytest.raises(ConfigError, match=r"key 'n_agents' appears twice"):
-        load_yaml(nested)
     merged = tmp_path / "merged.yaml"  # a merge key may be overridden: that is YAML's own rule
     merged.write_text("base: &b {n_agents: 3}\nenv:\n  <<: *b\n  n_agents: 4\n")
     assert load_yaml(merged)["env"] == {"n_agents": 4}
