@@ -281,7 +281,7 @@ class TrainSettings:
 
     divergence_factor: float = 100.0
     """Stop the run as failed (keeping its last checkpoint) when a loss or gradient norm
-    (loss/value, td, critic, q_mean, imitation, grad_norm) exceeds this many times its running
+    (loss/value, td, critic, imitation, grad_norm) exceeds this many times its running
     scale, the median of its last 20 values (from its second value on); 0: only non-finite
     values stop it."""
 

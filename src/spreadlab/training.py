@@ -183,10 +183,10 @@ class _Stop:
         self.signal = signum
 
 
-DIVERGENCE_KEYS = ("value", "td", "critic", "q_mean", "imitation", "grad_norm",
-                   "imitation_grad_norm")  # fmt: skip
-"""The ``loss/`` values the divergence guard watches: losses and gradient norms with a scale
-(not the policy surrogate, the entropy or the clip statistics, which sit near 0)."""
+DIVERGENCE_KEYS = ("value", "td", "critic", "imitation", "grad_norm", "imitation_grad_norm")
+"""The ``loss/`` values the divergence guard watches: losses and gradient norms, which start at
+their scale. Not the policy surrogate, the entropy or the clip statistics (they sit near 0), nor
+the mean Q value (it grows from about 0 as a Q-learner learns)."""
 DIVERGENCE_WINDOW, DIVERGENCE_WARMUP = 20, 1
 
 
