@@ -9,7 +9,6 @@ import math
 import pytest
 import torch
 
-from spreadlab.algos import ippo
 from spreadlab.algos.ippo import (
     COMPILE_ITERATIONS,
     IPPOAgent,
@@ -417,16 +416,11 @@ def test_the_final_observations_of_the_ended_episodes_are_read_from_their_steps(
     assert torch.equal(final_at(final_l, ends), torch.stack(final_l)[ends])
 
 
-def test_a_new_env_config_makes_the_compiled_passes_check_every_guard(monkeypatch):
-    """``set_env_config`` changes what the compiled passes read outside their arguments (N, an
-    entity layout): it must say so (``forget_signatures``), or their calls would skip the guards
-    that see it."""
-    calls = []
-    monkeypatch.setattr(ippo, "forget_signatures", lambda: calls.append(1))
+def test_a_new_env_config_moves_the_agent_to_its_n():
     cfg = IPPOConfig(num_envs=4, net="attention", agent_ids=False)
     agent = IPPOAgent(SpreadConfig(n_agents=3), cfg)
     agent.set_env_config(SpreadConfig(n_agents=4))
-    assert calls == [1] and agent.n_agents == 4
+    assert agent.n_agents == 4
 
 
 def test_own_position_is_kept_scaled_to_the_world_or_left_out():

@@ -6,13 +6,7 @@ import logging
 
 import torch
 
-from spreadlab.common.compiling import (
-    GuardsOnce,
-    compiled_or_eager,
-    forget_signatures,
-    signature,
-    try_compile,
-)
+from spreadlab.common.compiling import compiled_or_eager, try_compile
 
 log = logging.getLogger(__name__)
 
@@ -61,26 +55,10 @@ class Scaled:
         return x * self.factor + shift
 
 
-def test_signature_keeps_values_and_identities_and_leaves_tensors_to_their_guards():
-    x, y = torch.zeros(2), torch.ones(3, dtype=torch.float64)
-    marker = object()
-    assert signature((x, [1.0, "a"], None)) == signature((y, [1.0, "a"], None))
-    assert signature((x, 1)) != signature((x, 1.0)) != signature((x, True))  # types differ
-    assert signature((x, [1.0])) != signature((x, (1.0,))) != signature((x, [1.0, 1.0]))
-    assert signature(marker) == signature(marker) != signature(object())
-    assert signature({"k": 2.0}) != signature({"k": 3.0}) != signature({1: 3.0})
-    weight = torch.nn.Parameter(torch.zeros(2, 3))  # its guards do not stay: its layout counts
-    assert signature(weight) != signature(torch.nn.Parameter(torch.zeros(3, 2)).t())
-    assert signature(weight) == signature(torch.nn.Parameter(torch.ones(2, 3)))
-
-
-def test_guards_once_runs_the_right_graph_for_new_shapes_arguments_and_instances():
-    """After the first call of a signature only the differentiating guards run: a new shape,
-    a new float argument, and another instance with another attribute (same shapes) each get
-    their own graph, called in any order."""
+def test_compiled_calls_run_the_right_graph_for_new_shapes_arguments_and_instances():
+    """A new shape, a new float argument, and another instance with another attribute (same
+    shapes) each get their own graph, called in any order."""
     two, three = Scaled(2.0), Scaled(3.0)
-    assert isinstance(two.call, GuardsOnce)
-    assert not isinstance(try_compile(two.times, log, "in parts"), GuardsOnce)  # not whole
     x, wide = torch.arange(3.0), torch.arange(5.0)
     for _ in range(3):
         torch.testing.assert_close(two.call(x, 0.0), x * 2)
@@ -90,24 +68,20 @@ def test_guards_once_runs_the_right_graph_for_new_shapes_arguments_and_instances
         torch.testing.assert_close(three.call(wide.double(), 0.5), wide.double() * 3 + 0.5)
 
 
-def test_a_change_outside_the_arguments_needs_forget_signatures():
-    """What ``GuardsOnce`` does not see: an attribute changed after its signature was seen keeps
-    the graph compiled for the old value (the guard on it never failed, so it is not checked)
-    until ``forget_signatures`` (``IPPOAgent.set_env_config`` calls it)."""
-    torch._dynamo.reset()  # no guard on the factor has failed yet in this process
+def test_a_change_outside_the_arguments_shows_at_once():
+    """Every call checks dynamo's guards: an attribute the function reads, changed between
+    calls, is seen at the next call, as in the eager form."""
     scaled = Scaled(2.0)
     x = torch.arange(3.0)
     scaled.call(x, 0.0), scaled.call(x, 0.0)
     scaled.factor = 5.0
-    torch.testing.assert_close(scaled.call(x, 0.0), x * 2)  # stale: what forget_signatures is for
-    forget_signatures()
     torch.testing.assert_close(scaled.call(x, 0.0), x * 5)
     torch.testing.assert_close(scaled.call(x, 0.0), x * 5)
 
 
 def test_a_stance_of_the_callers_own_is_kept():
-    """Under ``force_eager`` every call runs eagerly (no guard skipping that would force the
-    default stance back): an attribute changed in between shows at once."""
+    """Under ``force_eager`` every call runs eagerly: an attribute changed in between shows at
+    once."""
     torch._dynamo.reset()  # no guard on the factor has failed yet in this process
     scaled = Scaled(2.0)
     x = torch.arange(3.0)

@@ -28,7 +28,6 @@ from spreadlab.common import validation as check
 from spreadlab.common.compiling import (
     Fallback,
     compiled_or_eager,
-    forget_signatures,
     try_compile,
 )
 from spreadlab.common.entities import (
@@ -342,9 +341,7 @@ class IPPOAgent(ObservationInput, nn.Module):
     def set_env_config(self, env_cfg: SpreadConfig) -> None:
         """Run on another env config (another N, view or world) with the same weights:
         ``net=attention`` reads any layout; an MLP only one of the same observation size whose
-        networks are N-free (``n_free``). The compiled passes read what changes here: their
-        next calls check every guard again."""
-        forget_signatures()
+        networks are N-free (``n_free``)."""
         if self.entities:
             layout = EntityLayout.of(env_cfg)
             for module in self.modules():
