@@ -332,9 +332,10 @@ def init_policy(trainer: Trainer, cfg: RunConfig) -> Path:
             "or N differs: a k-nearest view, env.num_landmark_neighbors and "
             "env.num_agent_neighbors, fixes the size)"
         )
-    found = latest_valid(paths.checkpoints)
+    refused: list[str] = []
+    found = latest_valid(paths.checkpoints, refused)
     if found is None:
-        raise RunError(f"{where} has no valid checkpoint ({why_none_valid(paths.checkpoints)})")
+        raise RunError(f"{where} has no valid checkpoint ({why_none_valid(refused)})")
     try:
         trainer.load_policy_state(found[1]["trainer"])
     except (KeyError, ValueError, RuntimeError) as err:
@@ -788,10 +789,10 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     saved = load_saved(paths.config)
     cfg = resolve(saved, [])
     target = resolve(saved, overrides) if overrides else cfg
-    found = latest_valid(paths.checkpoints)
+    refused: list[str] = []
+    found = latest_valid(paths.checkpoints, refused)
     if found is None:
-        reasons = why_none_valid(paths.checkpoints)
-        raise RunError(f"{run_dir}: no valid checkpoint to evaluate ({reasons})")
+        raise RunError(f"{run_dir}: no valid checkpoint to evaluate ({why_none_valid(refused)})")
     trainer = build_trainer(_on_torch(target) if overrides else cfg)
     # A checkpoint of an earlier curriculum stage holds another N's env: only its policy fits.
     stage = found[1].get("curriculum", {}).get("stage")

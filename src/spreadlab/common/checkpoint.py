@@ -147,20 +147,23 @@ def checkpoint_iteration(path: Path) -> int:
     return _number(path)
 
 
-def why_none_valid(folder: Path) -> str:
-    """Why no checkpoint of ``folder`` can be used: each file and its reason, newest first."""
-    reasons = [str(err) for _, err in newest_first(folder) if isinstance(err, CheckpointError)]
-    return "; ".join(reasons) if reasons else f"no checkpoint files in {folder.name}/"
-
-
-def latest_valid(folder: Path) -> tuple[Path, dict[str, Any], list[str]] | None:
-    """The newest checkpoint that verifies, its payload, and why newer ones were refused."""
-    refused: list[str] = []
+def latest_valid(
+    folder: Path, refused: list[str] | None = None
+) -> tuple[Path, dict[str, Any], list[str]] | None:
+    """The newest checkpoint that verifies, its payload, and why newer ones were refused; None
+    where none does. ``refused``, where given, receives each refusal as it is found (so a
+    caller that finds none can say why without reading the files again)."""
+    refused = [] if refused is None else refused
     for path, found in newest_first(folder):
         if not isinstance(found, CheckpointError):
             return path, found, refused
         refused.append(str(found))
     return None
+
+
+def why_none_valid(refused: list[str]) -> str:
+    """``latest_valid``'s refusals in one line (each file and its reason, newest first)."""
+    return "; ".join(refused) if refused else "no checkpoint files"
 
 
 def _first_non_finite(tree: Any, prefix: str = "") -> str | None:
