@@ -179,7 +179,8 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
             and not (p[0] is ippo and p[1] in inside)
         ]  # fmt: skip
         patches += [(trainer, "loss_fn", "forward + loss"), (trainer, "compiled_step",
-                                                              "compiled step")]  # fmt: skip
+                                                              "compiled step"),
+                    (trainer, "update_step", "compiled step")]  # fmt: skip
     patches = [p for p in patches if hasattr(p[0], p[1])]  # (an older trainer has fewer parts)
     saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in patches]
     for owner, attr, name in patches:

@@ -420,7 +420,7 @@ def test_resumed_constant_lr_comes_from_the_config():
     second = build_trainer(resolve({}, [*TINY, "algo.anneal_lr=false", "algo.lr=2e-4"]))
     second.load_state_dict(first.state_dict())
     second.iterate()
-    assert second.optimizer.param_groups[0]["lr"] == 2e-4
+    assert float(second.optimizer.param_groups[0]["lr"]) == pytest.approx(2e-4)
 
 
 OFF_POLICY_TINY = [

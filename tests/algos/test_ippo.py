@@ -250,8 +250,7 @@ def test_the_rollout_values_are_the_critic_of_each_state_and_of_each_final_one(c
 
 
 def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
-    """algo.compile: the rollout's passes and each minibatch's whole step compiled (tanh as a
-    rational function, the entities ordered by comparisons, Adam's functional form) give the eager
+    """algo.compile: the rollout's passes and each minibatch's step compiled give the eager
     trainer's weights and Adam state to float rounding, and schedules that move the lr and the
     entropy weight every iteration compile nothing more after the first iteration."""
     import torch._dynamo
@@ -270,7 +269,7 @@ def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
             rows += [eager.iterate(), fast.iterate()]
     assert fast.iteration == 3 and rows[-1]["train/entropy_coef"] != rows[1]["train/entropy_coef"]
     assert rows[-1]["train/lr"] != rows[1]["train/lr"]
-    assert fast.compiled and fast.compiled_step is not None and not eager.compiled
+    assert fast.compiled and fast.update_step.functional and not eager.update_step.functional
     for (name, a), b in zip(
         eager.agent.state_dict().items(), fast.agent.state_dict().values(), strict=True
     ):
@@ -287,6 +286,7 @@ def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once():
                         base, env_steps=16 * 25 * 4, seed=0)  # fmt: skip
     again.load_state_dict(copy.deepcopy(fast.state_dict()))
     fast.load_state_dict(copy.deepcopy(eager.state_dict()))
+    again.iterate(), fast.iterate(), eager.iterate()  # fast's Adam state is new: compiled again
     with torch._dynamo.config.patch(error_on_recompile=True):
         again.iterate(), fast.iterate(), eager.iterate()
     for p, q, r in zip(eager.agent.parameters(), fast.agent.parameters(),
@@ -307,7 +307,7 @@ def test_compile_auto_compiles_long_runs_on_the_cpu_only():
     assert (short.compiled, long.compiled, never.compiled, always.compiled) == (
         False, True, False, True,
     )  # fmt: skip
-    assert short.compiled_step is None and long.compiled_step is not None
+    assert not short.update_step.functional and long.update_step.functional
 
 
 def test_where_torch_cannot_compile_the_trainer_warns_and_runs_eagerly(monkeypatch, caplog):
@@ -351,35 +351,11 @@ def test_the_rollout_samples_from_its_log_probabilities_as_sample_does_from_logi
     assert (drawn == again).float().mean() > 0.9999
 
 
-@pytest.mark.parametrize("compiled", [False, True])
-def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient(compiled):
-    """tanh through the sigmoid (eager float32 on the CPU; compiled, the rational form): tanh's
-    values and gradient to float rounding, finite where the sigmoid saturates; float64 is
-    torch.tanh."""
-    from spreadlab.common.nets import Tanh
-
-    layer = torch.compile(Tanh()) if compiled else Tanh()
-    x = torch.linspace(-60, 60, 2001, requires_grad=True)
-    y = layer(x)
-    if not compiled:  # the sigmoid's way, not torch.tanh's
-        assert type(y.grad_fn).__name__ == "_SigmoidTanhBackward"
-    torch.testing.assert_close(y, torch.tanh(x), atol=4e-7, rtol=0)
-    (grad,) = torch.autograd.grad(y.sum(), x)
-    torch.testing.assert_close(grad, 1 - torch.tanh(x).detach() ** 2, atol=1e-6, rtol=0)
-    assert torch.isfinite(grad).all()  # no overflow at |x| = 60
-    with torch.no_grad():
-        torch.testing.assert_close(layer(x), y.detach(), atol=0, rtol=0)
-    wide = x.detach().double()
-    assert torch.equal(Tanh()(wide), torch.tanh(wide))
-    if not compiled:  # under torch.func.grad too (a compiled step whose graph breaks)
-        by_func = torch.func.grad(lambda v: layer(v).sum())(x.detach())
-        torch.testing.assert_close(by_func, grad, atol=0, rtol=0)
-
-
-def test_the_compiled_steps_function_run_eagerly_is_the_eager_step():
-    """Should dynamo run CompiledStep's function without compiling it (it gives up on a function
-    after too many graphs), Adam takes its plain form there: the same step as eager_step."""
-    from spreadlab.algos.ippo import CompiledStep, collect, eager_step
+def test_the_functional_gradient_is_autograds_gradient():
+    """PPOStep's two ways to the gradient (torch.func.grad, which a compiled step traces, and
+    backward()), run eagerly: the same steps, parameters and Adam moments, in the trainer's
+    column-major weight layout (fused Adam walks a gradient in memory order)."""
+    from spreadlab.algos.ippo import PPOStep, collect
 
     def trainer() -> IPPOTrainer:
         env = SpreadEnv(SpreadConfig(n_agents=3), num_envs=8, seed=0, check_actions=False)
@@ -391,16 +367,15 @@ def test_the_compiled_steps_function_run_eagerly_is_the_eager_step():
         part.flatten(0, 1)[:100]
         for part in (batch.obs, batch.actions, batch.logp, batch.advantages, batch.returns)
     )
-    step = CompiledStep(mine.agent, mine.optimizer, mine.cfg)
-    (group,) = mine.optimizer.param_groups
+    functional = PPOStep(mine.agent, mine.optimizer, mine.cfg, compiled=False)
+    functional.functional = True  # the compiled step's way, without the compiler
     for _ in range(2):
-        stats = step.step([p.detach() for p in step.params], *step.state(), minibatch,
-                          torch.tensor(0.01), torch.tensor(group["lr"]),
-                          (group["betas"], group["eps"]))  # fmt: skip
-        expected = eager_step(theirs.agent, theirs.optimizer, theirs.cfg, minibatch, 0.01)
-        torch.testing.assert_close(stats, expected, atol=1e-5, rtol=1e-4)
+        expected = theirs.update_step(minibatch, 0.01)
+        torch.testing.assert_close(functional(minibatch, 0.01), expected, atol=1e-6, rtol=1e-5)
     for p, q in zip(mine.agent.parameters(), theirs.agent.parameters(), strict=True):
         torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5)
+        for key in ("exp_avg", "exp_avg_sq"):
+            torch.testing.assert_close(mine.optimizer.state[p][key], theirs.optimizer.state[q][key])
 
 
 @pytest.mark.parametrize(

@@ -10,9 +10,6 @@ import torch
 from torch import nn
 
 from spreadlab.common.nets import (
-    TANH_CLAMP,
-    TANH_P,
-    TANH_Q,
     EntityOrder,
     GroupedLinear,
     GroupedMLP,
@@ -24,13 +21,10 @@ from spreadlab.common.nets import (
     entity_order,
     float64_moments,
     nearest_first,
-    rational_tanh,
     state_like_parameters,
     tanh,
 )
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
-
-from ..benchmark_scripts import SCRIPTS, load_benchmark
 
 
 def test_agent_ids_are_a_one_hot_input():
@@ -231,12 +225,8 @@ def test_optimizer_state_is_laid_out_as_its_parameters_after_a_load():
     [(1, 3, (64, 3, 5)), (3, 0, (64, 3, 5)), (3, 0, (64, 5)), (1, 0, (64, 5))],
     ids=["shared with ids", "per agent", "one input, per agent", "one input, shared"],
 )
-def test_a_compiled_layer_adds_its_bias_after_the_product(groups, ids, shape, laid_out):
-    """Compiled, a layer is a product and then its bias (no addmm, which copies the bias into
-    its output first on the CPU), with the eager layer's values and gradients, in either weight
-    layout (IPPO trains column-major ones)."""
-    from torch._inductor.utils import run_and_get_code
-
+def test_a_compiled_layer_has_the_eager_layers_values_and_gradients(groups, ids, shape, laid_out):
+    """In either weight layout (IPPO trains column-major ones)."""
     torch.manual_seed(0)
     layer = GroupedLinear(groups, 5, 4, agent_ids=ids)
     if laid_out:
@@ -249,33 +239,19 @@ def test_a_compiled_layer_adds_its_bias_after_the_product(groups, ids, shape, la
         return (torch.tanh(layer(x)) * head).sum()
 
     compiled = torch.compile(loss, dynamic=False)
-    got, code = run_and_get_code(compiled, x)
-    assert not any("addmm" in source for source in code)
-    torch.testing.assert_close(got, loss(x))
+    torch.testing.assert_close(compiled(x), loss(x))
     for param in layer.parameters():
         (mine,) = torch.autograd.grad(loss(x), param)
         (theirs,) = torch.autograd.grad(compiled(x), param)
         torch.testing.assert_close(theirs, mine)
 
 
-@pytest.mark.parametrize("shape", [(4096, 3, 3), (64, 3, 2), (50, 7), (20, 8)])
-def test_nearest_first_compiled_is_the_stable_argsort_order(shape):
-    """The compiled sorting network gives argsort's order, ties in listed order included."""
-    torch.manual_seed(0)
-    compiled = torch.compile(nearest_first, dynamic=False)
-
-    def by_argsort(xy: torch.Tensor) -> torch.Tensor:  # [B, K, 2]
-        order = (xy * xy).sum(-1).argsort(dim=-1, stable=True)
-        return xy.gather(-2, order.unsqueeze(-1).expand_as(xy))
-
-    xy = torch.rand((*shape, 2)) * 2 - 1
-    xy[..., 0, :] = -xy[..., -1, :]  # a tie in every row: the same distance, another entity
-    grid = torch.randint(-1, 2, (*shape, 2)).float()  # many ties
-    for case in (xy, grid):
-        flat = case.reshape(-1, shape[-1], 2)
-        expected = by_argsort(flat).view_as(case)
-        assert torch.equal(compiled(case), expected)
-        assert torch.equal(nearest_first(case), expected)
+def test_nearest_first_orders_by_distance_and_keeps_ties_in_listed_order():
+    xy = torch.tensor([[[3.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -2.0], [0.5, 0.0]]])
+    # Distances 3, 1, 1, 2, 0.5: the two at 1 stay as listed (slot 1 before slot 2).
+    expected = xy[:, [4, 1, 2, 3, 0]]
+    assert torch.equal(nearest_first(xy), expected)
+    assert torch.equal(torch.compile(nearest_first, dynamic=False)(xy), expected)
 
 
 def test_float32_moments_are_the_float64_statistics_to_float32_rounding():
@@ -302,32 +278,16 @@ def test_compiled_float64_moments_are_the_float64_statistics():
     torch.testing.assert_close(var, exact.var(0, unbiased=False), rtol=1e-12, atol=1e-12)
 
 
-def test_the_rational_tanh_is_tanh_to_float32_rounding_odd_and_within_one():
-    x = torch.cat((torch.linspace(-20, 20, 400_001), torch.logspace(-30, -2, 1000)))
-    y, exact = rational_tanh(x), torch.tanh(x.double())
-    assert float((y.double() - exact).abs().max()) < 4e-7
-    small = x[-1000:]  # near 0, to float32 rounding of the value itself
-    relative = (rational_tanh(small).double() - exact[-1000:]) / exact[-1000:]
-    assert float(relative.abs().max()) < 2e-7
-    assert torch.equal(rational_tanh(-x), -y) and float(y.abs().max()) <= 1.0
-    ends = rational_tanh(torch.tensor([math.inf, -math.inf, math.nan]))
-    assert ends[0] == -ends[1] == rational_tanh(torch.tensor(TANH_CLAMP)) and ends[2].isnan()
-
-
-def test_the_rational_tanh_coefficients_are_what_the_fit_script_fits():
-    fit = load_benchmark("fit_tanh", SCRIPTS).fit
-    p, q, largest = fit(TANH_CLAMP)
-    # The fit's least squares go through the BLAS: another build may round its last digits.
-    assert p == pytest.approx(TANH_P, rel=1e-6) and q == pytest.approx(TANH_Q, rel=1e-6)
-    assert largest < 2e-8
-
-
-def test_compiled_tanh_is_the_rational_form_with_tanhs_gradient():
-    """Compiled, ``tanh`` is ``rational_tanh`` (past its clamp, 1 - 6e-8, where the sigmoid form
-    eager runs gives 1); its gradient is ``1 - y^2`` from its output, as tanh's."""
-    x = torch.tensor([10.0, -0.3, 0.0, 2.5], requires_grad=True)
-    y = torch.compile(tanh, fullgraph=True)(x)
-    y.sum().backward()
-    assert float(tanh(x.detach())[0]) == 1.0 and float(y[0]) < 1.0
-    torch.testing.assert_close(y.detach(), rational_tanh(x.detach()), atol=1e-7, rtol=0)
-    torch.testing.assert_close(x.grad, 1 - y.detach() ** 2, atol=1e-7, rtol=0)
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_networks_tanh_is_tanh_and_so_is_its_gradient(compiled):
+    """Eager, compiled and under torch.func.grad: tanh's values and gradient to float rounding,
+    finite where the sigmoid saturates."""
+    layer = torch.compile(tanh) if compiled else tanh
+    x = torch.linspace(-60, 60, 2001, requires_grad=True)
+    y = layer(x)
+    torch.testing.assert_close(y, torch.tanh(x), atol=4e-7, rtol=0)
+    (grad,) = torch.autograd.grad(y.sum(), x)
+    torch.testing.assert_close(grad, 1 - torch.tanh(x).detach() ** 2, atol=1e-6, rtol=0)
+    assert torch.isfinite(grad).all()  # no overflow at |x| = 60
+    by_func = torch.func.grad(lambda v: layer(v).sum())(x.detach())
+    torch.testing.assert_close(by_func, grad, atol=1e-7, rtol=0)

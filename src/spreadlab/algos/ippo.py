@@ -21,15 +21,10 @@ from typing import Any, ClassVar, Literal
 import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
-from torch.optim.adam import adam
 
 from spreadlab.algos.dagger import Dagger, DaggerConfig
 from spreadlab.common import validation as check
-from spreadlab.common.compiling import (
-    Fallback,
-    compiled_or_eager,
-    try_compile,
-)
+from spreadlab.common.compiling import compiled_or_eager
 from spreadlab.common.entities import (
     EntityActor,
     EntityCritic,
@@ -671,7 +666,7 @@ Minibatch = tuple[Tensor, Tensor, Tensor, Tensor, Tensor]
 
 class LossModule(nn.Module):
     """``ppo_loss`` as a module call, so ``torch.func.functional_call`` can run it on given
-    parameters (``CompiledStep`` differentiates it with ``torch.func.grad``)."""
+    parameters (``PPOStep`` differentiates it with ``torch.func.grad`` when compiled)."""
 
     def __init__(self, agent: IPPOAgent, cfg: IPPOConfig) -> None:
         super().__init__()
@@ -687,28 +682,95 @@ COMPILE_ITERATIONS = 200
 more on compiling than it saves)."""
 
 
-def eager_step(
-    agent: IPPOAgent,
-    optimizer: torch.optim.Optimizer,
-    cfg: IPPOConfig,
-    minibatch: Minibatch,
-    entropy_coef: float,
-) -> Tensor:
-    """Train on one minibatch (loss, backward, gradient clip, optimizer step); its
-    ``STAT_NAMES`` values and the gradient norm, as one tensor (no host sync)."""
-    total, stats = ppo_loss(agent, *minibatch, entropy_coef, cfg)
-    optimizer.zero_grad(set_to_none=True)
-    total.backward()
-    if cfg.clip_per_network:
-        # Actor and critic are separate networks: clipping them apart keeps a large value
-        # gradient (early returns are ~-20 per agent) from shrinking the policy's step.
-        actor_norm = clip_grad_norm(agent.actor.parameters(), cfg.max_grad_norm)
-        critic_norm = clip_grad_norm(agent.critic.parameters(), cfg.max_grad_norm)
-        grad_norm = torch.sqrt(actor_norm**2 + critic_norm**2)
-    else:
-        grad_norm = clip_grad_norm(agent.parameters(), cfg.max_grad_norm)
-    optimizer.step()
-    return torch.cat((stats, grad_norm.reshape(1)))
+class PPOStep:
+    """Train on one minibatch: the PPO loss's gradient, torch's gradient clip, the trainer's
+    ``torch.optim.Adam`` step. One function, run as it is or through ``torch.compile``
+    (``compiled``: ``algo.compile``).
+
+    Compiled, the gradient is taken by ``torch.func.grad``, which the compiler traces into the
+    same graph as the loss (forward and backward fused into fewer passes); ``loss.backward()``
+    would end the graph there. Eagerly it is ``backward()``, the cheaper of the two without a
+    compiler. Both give autograd's gradient; the clip and the optimizer step are the same calls
+    either way. The entropy weight goes in as a tensor, so annealing it does not
+    recompile (the optimizer's lr is a tensor for the same reason: ``own_optimizer``)."""
+
+    def __init__(
+        self, agent: IPPOAgent, optimizer: torch.optim.Optimizer, cfg: IPPOConfig, compiled: bool
+    ) -> None:
+        self.loss = LossModule(agent, cfg)
+        self.names = [name for name, _ in self.loss.named_parameters()]
+        self.params = [p for _, p in self.loss.named_parameters()]
+        self.networks = (agent.actor, agent.critic) if cfg.clip_per_network else (agent,)
+        self.optimizer = optimizer
+        self.max_norm = cfg.max_grad_norm
+        self.functional = compiled
+        """Whether the step is compiled (until the compiler fails): the gradient by
+        ``torch.func.grad`` and Adam in its compiled form."""
+        self.run = (
+            compiled_or_eager(self.step, log, "the PPO update", eager=self.after_failure)
+            if compiled else self.step
+        )  # fmt: skip
+        self.own_optimizer()
+
+    def own_optimizer(self) -> None:
+        """Set the optimizer's implementation for this step (``adam_form``) and a tensor lr: at
+        the start, after a checkpoint's state is loaded (a checkpoint carries its writer's:
+        compiled or not, or an earlier version's float lr), and when the compiler fails."""
+        for group in self.optimizer.param_groups:
+            group.update(adam_form(self.functional), lr=torch.tensor(float(group["lr"])))
+
+    def after_failure(self, minibatch: Minibatch, entropy_coef: Tensor) -> Tensor:
+        """The eager step, from the first call the compiler failed on (its Adam form with it:
+        the compiled form's needs the compiler on the CPU)."""
+        if self.functional:
+            self.functional = False
+            self.own_optimizer()
+        return self.step(minibatch, entropy_coef)
+
+    def __call__(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
+        """Train on one minibatch; its ``STAT_NAMES`` values and the gradient norm (one tensor:
+        no host sync)."""
+        return self.run(minibatch, torch.tensor(entropy_coef, device=minibatch[0].device))
+
+    def step(self, minibatch: Minibatch, entropy_coef: Tensor) -> Tensor:
+        if self.functional:
+
+            def loss_of(values: list[Tensor]) -> tuple[Tensor, Tensor]:
+                named = dict(zip(self.names, values, strict=True))
+                return torch.func.functional_call(self.loss, named, (minibatch, entropy_coef))
+
+            detached = [p.detach() for p in self.params]
+            grads, stats = torch.func.grad(loss_of, has_aux=True)(detached)
+            for p, g in zip(self.params, grads, strict=True):
+                # Laid out as its parameter, as backward() lays .grad out: fused Adam walks a
+                # parameter, its gradient and its state in memory order.
+                p.grad = g if g.stride() == p.stride() else torch.empty_like(p).copy_(g)
+        else:
+            total, stats = self.loss(minibatch, entropy_coef)
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+        # Actor and critic are separate networks (clip_per_network): clipping them apart keeps
+        # a large value gradient (early returns are ~-20 per agent) from shrinking the policy's.
+        norms = [clip_grad_norm(net.parameters(), self.max_norm) for net in self.networks]
+        grad_norm = norms[0] if len(norms) == 1 else torch.sqrt(norms[0] ** 2 + norms[1] ** 2)
+        self.optimizer.step()
+        return torch.cat((stats, grad_norm.reshape(1)))
+
+
+def adam_form(compiled: bool) -> dict[str, Any]:
+    """The PPO trainers' Adam implementation. Eager, ``fused`` (each parameter's whole step in one
+    kernel, on the CPU as on CUDA); in a compiled step, the ``foreach`` form, which the compiler
+    turns into a few loops over every parameter (``capturable``: its step counts stay tensors)."""
+    if compiled:
+        return {"foreach": True, "fused": None, "capturable": True}
+    return {"foreach": None, "fused": True, "capturable": False}
+
+
+def set_lr(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    """Set every parameter group's lr in place: the lr is a tensor (``PPOStep.own_optimizer``),
+    so a compiled step does not recompile as it anneals."""
+    for group in optimizer.param_groups:
+        group["lr"].fill_(lr)
 
 
 def critic_step(
@@ -718,9 +780,9 @@ def critic_step(
     minibatch: Minibatch,
     entropy_coef: float,
 ) -> Tensor:
-    """``eager_step`` with the actor left as it is (``critic_warmup``): the value loss alone,
-    the critics' gradient clip and step (Adam passes over parameters without a gradient); the
-    same values as ``eager_step``'s, the policy's and its ratio's 0."""
+    """A step with the actor left as it is (``critic_warmup``): the value loss alone, the critics'
+    gradient clip and step (Adam passes over parameters without a gradient); ``PPOStep``'s
+    values, the policy's and its ratio's 0."""
     obs, _, _, _, returns = minibatch
     value_loss = critic_loss(agent, obs, returns)
     optimizer.zero_grad(set_to_none=True)
@@ -734,106 +796,6 @@ def critic_step(
     return torch.stack((zero, value_loss.detach(), entropy, zero, zero, grad_norm))
 
 
-class CompiledStep:
-    """``eager_step`` as one compiled graph (``algo.compile``): the forward pass and loss, their
-    gradient (``torch.func.grad``), the gradient clip and Adam (``torch.optim``'s own functional
-    Adam), on the trainer's parameters and its ``torch.optim.Adam``'s state in place.
-
-    The same step to float rounding (tested), fused into fewer passes over memory and without a
-    dispatch per operation, which is most of an eager minibatch's time at the fast preset's
-    sizes. The optimizer's state stays Adam's, so a checkpoint resumes either way. Shapes are
-    fixed (a minibatch's rows): compiled once."""
-
-    def __init__(self, agent: IPPOAgent, optimizer: torch.optim.Optimizer, cfg: IPPOConfig) -> None:
-        self.loss = LossModule(agent, cfg)
-        named = list(self.loss.named_parameters())
-        self.names = [name for name, _ in named]
-        self.params = [p for _, p in named]
-        networks = (agent.actor, agent.critic) if cfg.clip_per_network else (agent,)
-        self.clip_groups = [
-            [i for i, p in enumerate(self.params) if id(p) in {id(q) for q in net.parameters()}]
-            for net in networks
-        ]
-        if sum(map(len, self.clip_groups)) != len(self.params):
-            raise ValueError("CompiledStep: a parameter outside the actor and the critic")
-        if len(optimizer.param_groups) != 1:
-            raise ValueError("CompiledStep: one optimizer parameter group expected")
-        self.optimizer = optimizer
-        self.max_norm = cfg.max_grad_norm
-        # Every shape (hidden size, minibatch rows, N at a curriculum stage) is its own graph of
-        # this one function, shared by every trainer in the process.
-        eager = partial(eager_step, agent, optimizer, cfg)
-        graph = try_compile(self.step, log, "the PPO update", fullgraph=True)
-        self.graph = self.step if graph is None else graph
-        self.run = eager if graph is None else Fallback(self.compiled, eager, log, "the PPO update")
-
-    def __call__(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
-        """Train on one minibatch; its ``STAT_NAMES`` values and the gradient norm."""
-        return self.run(minibatch, entropy_coef)
-
-    def compiled(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
-        device = minibatch[0].device
-        # Tensors, so an annealed lr or entropy weight does not recompile.
-        coef = torch.tensor(entropy_coef, device=device)
-        lr = torch.tensor(self.optimizer.param_groups[0]["lr"], device=device)
-        params = [p.detach() for p in self.params]  # updated in place, outside autograd
-        (group,) = self.optimizer.param_groups
-        hyper = (group["betas"], group["eps"])
-        return self.graph(params, *self.state(), minibatch, coef, lr, hyper)
-
-    def state(self) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
-        """Adam's moments and step counts per parameter, made as Adam makes them before its first
-        step (zeros; the count a tensor on the parameter's device, as fused Adam keeps it)."""
-        for p in self.params:
-            state = self.optimizer.state[p]
-            if not state:
-                state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
-                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-        states = [self.optimizer.state[p] for p in self.params]
-        return (
-            [s["exp_avg"] for s in states],
-            [s["exp_avg_sq"] for s in states],
-            [s["step"] for s in states],
-        )
-
-    def step(
-        self,
-        params: list[Tensor],
-        exp_avgs: list[Tensor],
-        exp_avg_sqs: list[Tensor],
-        steps: list[Tensor],
-        minibatch: Minibatch,
-        entropy_coef: Tensor,
-        lr: Tensor,
-        hyper: tuple[tuple[float, float], float],
-    ) -> Tensor:
-        def loss_of(values: list[Tensor]) -> tuple[Tensor, Tensor]:
-            named = dict(zip(self.names, values, strict=True))
-            return torch.func.functional_call(self.loss, named, (minibatch, entropy_coef))
-
-        grads, stats = torch.func.grad(loss_of, has_aux=True)(params)
-        norms = []
-        for group in self.clip_groups:  # clip_grad_norm_'s formula, on these tensors
-            norm = nn.utils.get_total_norm([grads[i] for i in group])
-            if self.max_norm is not None:
-                scale = (self.max_norm / (norm + 1e-6)).clamp(max=1.0)
-                for i in group:
-                    grads[i] = grads[i] * scale
-            norms.append(norm)
-        grad_norm = norms[0] if len(norms) == 1 else torch.sqrt(norms[0] ** 2 + norms[1] ** 2)
-        (beta1, beta2), eps = hyper
-        # Compiled, Adam's step counts stay tensors (capturable); should dynamo ever run this
-        # eagerly instead (it gives up on a function after too many graphs), the plain form.
-        traced = torch.compiler.is_compiling()
-        adam(
-            params, grads, exp_avgs, exp_avg_sqs, [], steps, foreach=False, capturable=traced,
-            amsgrad=False, beta1=beta1, beta2=beta2, lr=lr if traced else float(lr),
-            weight_decay=0.0, eps=eps, maximize=False,
-        )  # fmt: skip
-        return torch.cat((stats, grad_norm.reshape(1)))
-
-
 def ppo_update(
     agent: IPPOAgent,
     optimizer: torch.optim.Optimizer,
@@ -841,12 +803,11 @@ def ppo_update(
     cfg: IPPOConfig,
     entropy_coef: float,
     generator: torch.Generator,
-    compiled: CompiledStep | None = None,
+    step: PPOStep,
     critic_only: bool = False,
 ) -> dict[str, float]:
     """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks,
-    each trained on by ``eager_step`` or ``compiled`` (the same step as one compiled graph), or
-    by ``critic_step`` (``critic_only``)."""
+    each trained on by ``step``, or by ``critic_step`` (``critic_only``)."""
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
     actions, old_logp = batch.actions.flatten(0, 1), batch.logp.flatten(0, 1)
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
@@ -856,9 +817,8 @@ def ppo_update(
     mb = max(1, size // cfg.minibatches)
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
-    step = compiled if compiled is not None else partial(eager_step, agent, optimizer, cfg)
     if critic_only:
-        step = partial(critic_step, agent, optimizer, cfg)
+        step = partial(critic_step, agent, optimizer, cfg)  # type: ignore[assignment]
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
@@ -937,10 +897,6 @@ class IPPOTrainer(ActorPolicy):
         self.env_cfg = env.config
         torch.manual_seed(seed)  # network initialisation
         self.agent = IPPOAgent(env.config, cfg).to(env.device)
-        # fused: each parameter's whole Adam step in one kernel, on the CPU as on CUDA (the
-        # foreach version ran about a dozen small ops per parameter: docs/performance.md). A run
-        # resumed from an earlier version's checkpoint keeps its saved foreach setting.
-        self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5, fused=True)
         self.generator = torch.Generator().manual_seed(seed)  # minibatch order (CPU)
         self.action_generator = torch.Generator(device=env.device).manual_seed(seed + 1)
         self.steps_per_iteration = env.num_envs * cfg.rollout_steps
@@ -951,11 +907,12 @@ class IPPOTrainer(ActorPolicy):
             and self.iterations >= COMPILE_ITERATIONS
         )
         """Whether this run compiles its passes and update step (``algo.compile``)."""
+        self.optimizer = torch.optim.Adam(
+            self.agent.parameters(), lr=torch.tensor(cfg.lr), eps=1e-5, **adam_form(self.compiled)
+        )
         # Fixed shapes (a rollout's envs, a minibatch's rows): compiled once, never again.
         self.passes = Passes.compiled() if self.compiled else Passes()
-        self.compiled_step = (
-            CompiledStep(self.agent, self.optimizer, cfg) if self.compiled else None
-        )
+        self.update_step = PPOStep(self.agent, self.optimizer, cfg, self.compiled)
         self.iteration = 0
         self.anneal_from: int | None = 0
         """Iteration from which lr and entropy anneal to the end of the budget (None: held at
@@ -1010,22 +967,21 @@ class IPPOTrainer(ActorPolicy):
         progress = self.progress
         # Set every iteration (not only when annealing), so a resumed run uses the config's lr.
         lr = cfg.lr * (1.0 - progress) if cfg.anneal_lr else cfg.lr
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        set_lr(self.optimizer, lr)
         entropy_coef = cfg.entropy_coef + (cfg.entropy_coef_final - cfg.entropy_coef) * progress
         t0 = time.perf_counter()
         batch = collect(self.agent, self.env, cfg, self.action_generator, self.passes)
         t1 = time.perf_counter()
         row = ppo_update(
             self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator,
-            self.compiled_step,
+            self.update_step,
             critic_only=self.iteration < self.imitation_iterations + cfg.critic_warmup,
         )  # fmt: skip
         t2 = time.perf_counter()
         self.iteration += 1
         if batch.episode_returns.numel():
             row.update(episode_rows(batch.episode_returns))
-        row["train/lr"] = self.optimizer.param_groups[0]["lr"]
+        row["train/lr"] = lr
         row["train/entropy_coef"] = entropy_coef
         row["time/rollout_s"] = t1 - t0
         row["time/update_s"] = t2 - t1
@@ -1042,6 +998,7 @@ class IPPOTrainer(ActorPolicy):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_core_state(state)
         self.optimizer.load_state_dict(state["optimizer"])
+        self.update_step.own_optimizer()
         state_like_parameters(self.optimizer)
         if self.dagger is not None and self.imitating:
             self.dagger.load_state_dict(state["dagger"])

@@ -19,9 +19,19 @@ from torch import Tensor, nn
 from spreadlab.envs.spread import SpreadConfig
 
 
-class _TanhFromOutput(torch.autograd.Function):
-    """A tanh whose backward is tanh's own, ``g (1 - y^2)`` from the output (one tensor kept per
-    layer for the backward pass); subclasses give the forward."""
+class _SigmoidTanh(torch.autograd.Function):
+    """``tanh(x) = 2 sigmoid(2x) - 1`` with tanh's own backward, ``g (1 - y^2)`` from the output
+    (one tensor kept per layer for the backward pass). The same function as ``torch.tanh``
+    within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
+
+    On the CPU, ATen's tanh takes about twice as long as ``x * 2``, its sigmoid and the two
+    in-place steps together, and compiled, the compiler's own tanh loop is slower still than
+    the sigmoid's (docs/performance.md has the A/B): one form for eager and compiled runs."""
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        y = x * 2.0  # then in place (in place on sigmoid's own output was slower)
+        return y.sigmoid_().mul_(2.0).sub_(1.0)
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple[Tensor], output: Tensor) -> None:
@@ -33,65 +43,9 @@ class _TanhFromOutput(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
-class _SigmoidTanh(_TanhFromOutput):
-    """``tanh(x) = 2 sigmoid(2x) - 1`` on the CPU, where ATen's tanh takes about twice as long as
-    ``x * 2``, its sigmoid and the two in-place steps together (AVX2, torch 2.13): the same
-    function within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
-    ``torch.func.grad`` takes it too; compiled, ``tanh`` is ``_RationalTanh`` instead."""
-
-    @staticmethod
-    def forward(x: Tensor) -> Tensor:
-        y = x * 2.0  # then in place (in place on sigmoid's own output was slower)
-        return y.sigmoid_().mul_(2.0).sub_(1.0)
-
-
-TANH_CLAMP = 8.0
-"""Where ``rational_tanh`` saturates: its value there, one float32 step under 1, is within its
-error of tanh at 8 and beyond (tanh(8) = 1 - 2.3e-7)."""
-TANH_P = (
-    0.9999999810898859, 0.12979220397819935, 0.002985858688952403, 9.878630155961882e-06,
-    -1.470412834693792e-08, 2.3508362766112236e-11,
-)  # fmt: skip
-TANH_Q = (1.0, 0.4631253644046645, 0.024027911332565748, 0.00023720278424936152)
-"""``rational_tanh``'s numerator and denominator, in powers of ``x^2`` from the lowest
-(``scripts/fit_tanh.py`` fits them: a float64 error of 1.9e-8 on ``[0, TANH_CLAMP]``)."""
-
-
-def rational_tanh(x: Tensor) -> Tensor:
-    """``tanh(x) ~ x P(x^2) / Q(x^2)`` with ``x`` clamped to ``[-TANH_CLAMP, TANH_CLAMP]``: a
-    dozen multiply-adds and one division, no exponential. Within 4e-7 of tanh in float32
-    (tested), odd, and clamped to [-1, 1] (a compiled loop may round its last step otherwise)."""
-    x = x.clamp(-TANH_CLAMP, TANH_CLAMP)
-    z = x * x
-    return (x * _polynomial(TANH_P, z) / _polynomial(TANH_Q, z)).clamp(-1.0, 1.0)
-
-
-def _polynomial(coefficients: tuple[float, ...], z: Tensor) -> Tensor:
-    """``sum_k c_k z^k`` (coefficients lowest first, at least two) by Horner's rule."""
-    out = coefficients[-1] * z + coefficients[-2]
-    for c in reversed(coefficients[:-2]):
-        out = out * z + c
-    return out
-
-
-class _RationalTanh(_TanhFromOutput):
-    """``rational_tanh`` with tanh's backward from the output."""
-
-    @staticmethod
-    def forward(x: Tensor) -> Tensor:
-        return rational_tanh(x)
-
-
 def tanh(x: Tensor) -> Tensor:
-    """tanh, in the form fastest here for float32 on the CPU: compiled, ``rational_tanh`` (fused
-    into one loop with what surrounds it; cheaper than the sigmoid's exponential); eager,
-    ``_SigmoidTanh``, whose backward from the output keeps one tensor per layer for the backward
-    pass where autograd through the sigmoid kept two. Elsewhere ``torch.tanh``."""
-    if x.device.type == "cpu" and x.dtype == torch.float32:
-        if torch.compiler.is_compiling():
-            return _RationalTanh.apply(x)
-        return _SigmoidTanh.apply(x)
-    return torch.tanh(x)
+    """tanh for the networks' hidden layers (``_SigmoidTanh``); ``torch.func.grad`` takes it."""
+    return _SigmoidTanh.apply(x)
 
 
 class Tanh(nn.Module):
@@ -133,31 +87,18 @@ class GroupedLinear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         g, n_in, n_out = self.weight.shape
-        # Eager, the bias goes inside the product (addmm: one pass fewer than a product and an
-        # add). Compiled, it is added in the loop that reads the product next (the activation,
-        # the loss): ATen's addmm on the CPU first copies the broadcast bias into its output, a
-        # whole pass over it. The bias is added after a view of the product, so the compiler's
-        # own pattern (mm + add -> addmm) leaves it there. Same values at these widths: the
-        # product is summed whole before the bias is added either way.
-        bias_after = torch.compiler.is_compiling()
+        # The bias is added to a view of the product, not inside it (addmm): compiled, the add
+        # joins the loop that reads the product next (the activation, the loss), where ATen's
+        # addmm on the CPU would first copy the broadcast bias into its output, a whole pass;
+        # the view keeps the compiler's own mm + add -> addmm rewrite off.
         if x.dim() == 2:  # one input for every agent: [B, in] -> [B, G, out]
             w = self.weight.transpose(0, 1).reshape(n_in, g * n_out)
-            if bias_after:
-                y = torch.mm(x, w).view(x.shape[0], g, n_out) + self.bias.view(1, g, n_out)
-            else:
-                y = torch.addmm(self.bias.reshape(g * n_out), x, w).view(x.shape[0], g, n_out)
+            y = torch.mm(x, w).view(x.shape[0], g, n_out) + self.bias.view(1, g, n_out)
         elif self.groups == 1:
             rows = x.reshape(-1, n_in)
-            if bias_after:
-                y = torch.mm(rows, self.weight[0]).view(*x.shape[:-1], n_out) + self.bias[0, 0]
-            else:
-                y = torch.addmm(self.bias[0, 0], rows, self.weight[0]).view(*x.shape[:-1], n_out)
+            y = torch.mm(rows, self.weight[0]).view(*x.shape[:-1], n_out) + self.bias[0, 0]
         else:  # [B, N, in] -> [N, B, in] @ [N, in, out] -> [N, B, out] -> [B, N, out]
-            xt = x.transpose(0, 1)
-            if bias_after:
-                y = (torch.bmm(xt, self.weight) + self.bias).transpose(0, 1)
-            else:
-                y = torch.baddbmm(self.bias, xt, self.weight).transpose(0, 1)
+            y = (torch.bmm(x.transpose(0, 1), self.weight) + self.bias).transpose(0, 1)
         return y if self.agent_bias is None else y + self.agent_bias
 
 
@@ -306,17 +247,18 @@ class RunningNorm(nn.Module):
 
 
 def nearest_first(xy: Tensor) -> Tensor:
-    """Entities' relative positions ``[..., K, 2]`` reordered nearest first, ties in listed order
-    (a gather by ``argsort(stable=True)`` of their squared distances). Compiled, for a few
-    entities, by a sorting network instead: odd-even transposition, K rounds of swaps of adjacent
-    entities where the first is strictly farther, so equally near ones never cross (stable).
-    Its ``where``s are elementwise, so the compiler fuses the whole sort into one loop with what
-    surrounds it; a sort and a gather run ATen's kernels apart, and their indices the compiler
-    reads back one element at a time. The same entries either way (copies, no arithmetic), for
-    finite distances: NaN has no place in this order."""
+    """Entities' relative positions ``[..., K, 2]`` reordered nearest first, ties in listed order.
+
+    For a few entities (2 to 8) by a sorting network: odd-even transposition, K rounds of swaps
+    of adjacent entities where the first is strictly farther, so equally near ones never cross
+    (stable). Its ``where``s are elementwise, so a compiled pass fuses the whole sort into one
+    loop with what surrounds it (a sort and a gather are separate kernels whose indices the
+    compiler reads back one at a time). More entities: a gather by ``argsort(stable=True)``. The
+    same entries either way (copies, no arithmetic), for finite distances: NaN has no place in
+    this order."""
     dist = (xy * xy).sum(-1)  # [..., K]
     count = dist.shape[-1]
-    if not torch.compiler.is_compiling() or not 2 <= count <= 8:
+    if not 2 <= count <= 8:
         order = dist.argsort(dim=-1, stable=True)
         return xy.gather(-2, order.unsqueeze(-1).expand_as(xy))
     keys, rows = list(dist.unbind(-1)), list(xy.unbind(-2))

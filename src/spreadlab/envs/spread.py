@@ -147,31 +147,10 @@ def contact_force(agent_pos: Tensor) -> Tensor:
     For a pair a < b at distance d the force on a is ``100 * (pos_a - pos_b) / d * k * log(1 +
     exp(-(d - 0.3) / k))`` with margin k = 1e-3, and b gets its opposite, for every pair, touching
     or not (the softplus makes far pairs contribute ~0). Landmarks do not collide in simple_spread.
-    Like mpe2's loop, we visit each unordered pair once: half the work of the full N x N matrix.
+    Summed over the full N x N matrix: twice mpe2's pairs, but no scatter (a compiled step fuses
+    it into one loop, and the sum's order is the same on every run, on CUDA too). The diagonal
+    has zero offset; adding 1 to its distance avoids 0 / 0.
     """
-    if torch.compiler.is_compiling() or agent_pos.device.type != "cpu":
-        # Compiled: the dense form fuses into one loop. On CUDA, index_add_ uses atomic adds,
-        # whose order varies from run to run; the dense sum does not (same seed, same episodes).
-        return _contact_force_dense(agent_pos)
-    first, second = _pair_indices(agent_pos.shape[0])  # P = N(N-1)/2
-    delta = agent_pos[first] - agent_pos[second]  # [P, 2, E]: pos_a - pos_b
-    dist = _norm(delta)  # [P, E]
-    penetration = torch.nn.functional.softplus(-(dist - 2 * AGENT_SIZE) / CONTACT_MARGIN)
-    push = delta * (CONTACT_FORCE * CONTACT_MARGIN * penetration / dist).unsqueeze(1)
-    force = torch.zeros_like(agent_pos)
-    return force.index_add_(0, first, push).index_add_(0, second, push, alpha=-1)
-
-
-@functools.lru_cache(maxsize=64)
-def _pair_indices(n: int) -> Tensor:
-    """The unordered pairs a < b of N agents, ``[2, P]`` (CPU; the pair form runs on CPU only)."""
-    return torch.triu_indices(n, n, offset=1)
-
-
-def _contact_force_dense(agent_pos: Tensor) -> Tensor:
-    """``contact_force`` over the full N x N matrix: twice the arithmetic, but no scatter, which
-    the compiler fuses into one loop (faster compiled than the pair form; eagerly the pair form
-    wins). The diagonal has zero offset; adding 1 to its distance avoids 0 / 0."""
     rel, dist = pairwise(agent_pos)  # rel[i, j] = pos_j - pos_i
     n = agent_pos.shape[0]
     eye = torch.eye(n, dtype=agent_pos.dtype, device=agent_pos.device).unsqueeze(-1)  # [N, N, 1]
@@ -223,12 +202,7 @@ def observe(
         other_rel.reshape(n, -1, e),
         comm,
     )
-    if torch.compiler.is_compiling():  # the compiler fuses the transpose itself
-        return torch.cat(parts, dim=1).permute(2, 0, 1).contiguous()
-    obs = agent_pos.new_empty(e, n, sum(p.shape[1] for p in parts))
-    # Eagerly, writing the concatenation straight into the [E, N, D] result fuses the transpose.
-    torch.cat(parts, dim=1, out=obs.permute(1, 2, 0))
-    return obs
+    return torch.cat(parts, dim=1).permute(2, 0, 1).contiguous()
 
 
 def nearest(rel: Tensor, k: int, carried: Tensor | None = None) -> Tensor:
