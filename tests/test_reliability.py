@@ -260,6 +260,25 @@ def test_eval_names_each_refused_checkpoint_and_why(run, capsys):
     assert "Warning" not in err, err
 
 
+@pytest.mark.parametrize("command", ["eval", "report", "render"])
+def test_an_edited_config_is_refused_naming_config_yaml_and_the_key(run, capsys, command):
+    """config.yaml edited after the run (n_agents 3 -> 5): eval (against the checkpoint it
+    picks), report and render (against the saved final episodes) refuse it in one line naming
+    config.yaml and the key, and nothing of the run is written or lost."""
+    config = run / "config.yaml"
+    assert "n_agents: 3" in config.read_text()
+    config.write_text(config.read_text().replace("n_agents: 3", "n_agents: 5"))
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    args = {"eval": ["eval", str(run), "--episodes", "2"],
+            "report": ["report", str(run), "--output", str(run.parent / "report.html")],
+            "render": ["render", str(run), "--episodes", "1"]}[command]  # fmt: skip
+    code, err = run_main(capsys, *args)
+    assert code == 2, err
+    line = one_error_line(err)
+    assert "config.yaml" in line and "env.n_agents is 5 there, 3 in" in line, line
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
 def test_restart_keeps_the_previous_rows_beside_the_new_ones(run, capsys):
     """``--resume RUN --restart`` (asked for explicitly) trains from iteration 0, keeping the
     old rows in a metrics.jsonl.* file of the run directory."""

@@ -147,6 +147,42 @@ def save_config(paths: RunPaths, config: dict[str, Any]) -> None:
     atomic_write(paths.config, yaml.safe_dump(config, sort_keys=False).encode())
 
 
+def check_written_with(
+    paths: RunPaths, now: dict[str, Any], then: dict[str, Any], what: str
+) -> None:
+    """The run directory's one consistency check: ``config.yaml``'s settings ``now`` against
+    those ``what`` (a checkpoint, saved episodes) was written with, ``then`` (flat dotted keys;
+    only ``then``'s keys are compared). A RunDirError naming config.yaml and each key that
+    differs: config.yaml was edited after the run wrote its files."""
+    differ = [key for key, value in then.items() if now.get(key) != value]
+    if not differ:
+        return
+    shown = "; ".join(f"{key} is {now.get(key)!r} there, {then[key]!r} in {what}"
+                      for key in differ[:3])  # fmt: skip
+    more = f" (and {len(differ) - 3} more)" if len(differ) > 3 else ""
+    raise RunDirError(
+        f"{paths.config} does not match {what}: {shown}{more}; config.yaml was edited after "
+        "the run wrote it: put it back, or train a new run with the new settings"
+    )
+
+
+def episode_settings(config: dict[str, Any]) -> dict[str, Any]:
+    """What a run's saved episodes show of ``config.yaml`` (a plain mapping): the numbers of
+    agents and landmarks, flat (``check_written_with``'s form)."""
+    section = config.get("env")
+    env: dict[str, Any] = section if isinstance(section, dict) else {}
+    n = env.get("n_agents", 3)
+    landmarks = env.get("n_landmarks")
+    return {"env.n_agents": n, "env.n_landmarks": n if landmarks is None else landmarks}
+
+
+def check_episodes(paths: RunPaths, config: dict[str, Any], episodes: Episodes, name: str) -> None:
+    """``config.yaml`` against the episodes the run saved in ``name`` (``check_written_with``)."""
+    then = {"env.n_agents": episodes.agent_pos.shape[2],
+            "env.n_landmarks": episodes.landmark_pos.shape[-2]}  # fmt: skip
+    check_written_with(paths, episode_settings(config), then, name)
+
+
 # ----------------------------------------------------------------------------- metrics rows
 
 
@@ -301,6 +337,8 @@ __all__ = [
     "RunLock",
     "RunPaths",
     "append_row",
+    "check_episodes",
+    "check_written_with",
     "keep_copy",
     "load_episodes",
     "read_config",

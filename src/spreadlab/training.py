@@ -52,11 +52,13 @@ from spreadlab.envs.spread import MAX_SEED, check_memory, check_network_inputs, 
 from spreadlab.eval.metrics import Episodes, compute_metrics
 from spreadlab.eval.rollout import rollout_episodes
 from spreadlab.progress import Progress
+from spreadlab.roles import flatten
 from spreadlab.rundir import (
     RunDirError,
     RunLock,
     RunPaths,
     append_row,
+    check_written_with,
     keep_copy,
     read_rows,
     read_status,
@@ -793,6 +795,11 @@ def _restored(run_dir: Path, env_overrides: list[str] | None = None) -> tuple[Tr
     found = latest_valid(paths.checkpoints, refused)
     if found is None:
         raise RunError(f"{run_dir}: no valid checkpoint to evaluate ({why_none_valid(refused)})")
+    written = found[1].get("config")  # (a checkpoint from before it was kept: not checked)
+    if isinstance(written, dict):
+        fixed = [key for key, role in cfg.key_roles().items() if role.fixed_on_resume]
+        now, then = flatten(cfg.to_dict()), flatten(written)
+        check_written_with(paths, now, {k: then[k] for k in fixed if k in then}, found[0].name)
     trainer = build_trainer(_on_torch(target) if overrides else cfg)
     # A checkpoint of an earlier curriculum stage holds another N's env: only its policy fits.
     stage = found[1].get("curriculum", {}).get("stage")
@@ -859,7 +866,8 @@ def _checkpoint(paths: RunPaths, trainer: Trainer, cfg: RunConfig, stages: Stage
     """Save the trainer, every generator, the iteration and the curriculum stage; a
     CheckpointError if the run cannot be made safe (a non-finite tensor, a full disk,
     permissions)."""
-    payload = {"trainer": trainer.state_dict(), "rng": rng_states(), "iteration": trainer.iteration}
+    payload = {"trainer": trainer.state_dict(), "rng": rng_states(), "iteration": trainer.iteration,
+               "config": cfg.to_dict()}  # fmt: skip
     if stages.active:
         payload["curriculum"] = stages.state_dict()
     try:

@@ -21,6 +21,7 @@ from spreadlab.rundir import (
     STEP_KEY,
     RunDirError,
     RunPaths,
+    check_episodes,
     load_episodes,
     read_config,
     read_json,
@@ -166,7 +167,11 @@ def load_run(path: str | Path) -> Run:
     if not isinstance(config.get("seed", 0), int):
         raise AnalysisError(f"{paths.config}: seed must be an integer")
     status = read_json(paths.status) if paths.status.is_file() else {}
-    return Run(paths.root, config, read_rows(paths.metrics).rows, status)
+    run = Run(paths.root, config, read_rows(paths.metrics).rows, status)
+    episodes = run.episodes()  # the final evaluation's: what the run trained on
+    if episodes is not None:
+        check_episodes(paths, config, episodes, "eval/final_greedy.npz")
+    return run
 
 
 def load_runs(paths: list[str | Path]) -> list[Run]:
