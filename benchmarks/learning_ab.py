@@ -2,7 +2,7 @@
 
     python benchmarks/learning_ab.py (--before COMMIT | --set KEY=VALUE [KEY=VALUE ...])
         [--presets fast wide] [--seeds 0 1] [--budgets 3000000 20000000] [--eval-every 10]
-        [--episodes 1000] [--out runs/bench/learning_ab.json]
+        [--episodes 1000] [--speed SECONDS [--rounds 3]] [--out runs/bench/learning_ab.json]
 
 Two sides, for each preset and seed:
 - ``--before COMMIT``: the library as it was at COMMIT (its ``src/`` exported from this
@@ -19,6 +19,11 @@ throughput go to ``--out`` with the command, commit, date and machine (the docs'
 table). The two sides may compute in another order of float operations, so their runs need not
 be bit-equal: the question is whether they learn alike within the spread between seeds. Run it
 alone on the machine: the training seconds are wall-clock.
+
+``--speed SECONDS`` asks the other question, how fast: each preset's training env steps/s for
+about SECONDS after a warm-up iteration (seed 0, no evaluation), the two sides in turn,
+``--rounds`` times, each in a process of its own (the docs' ``speed-ab`` table: each side's
+best round and the ratio within each round).
 """
 
 from __future__ import annotations
@@ -45,6 +50,12 @@ def worker(spec: dict[str, Any]) -> None:
     from spreadlab.config import ConfigError, resolve
     from train_throughput import train_to_success  # the sibling script (same folder)
 
+    if "seconds" in spec:
+        from train_throughput import throughput
+
+        rate, steps = throughput(spec["overrides"], spec["seconds"])
+        print(json.dumps({"steps_per_s": rate, "env_steps": steps}))
+        return
     if "check" in spec:
         for overrides in spec["check"]:
             try:
@@ -100,7 +111,11 @@ def check_side(side: str, src: Path, runs: list[list[str]]) -> None:
 
 
 def run_side(src: Path, overrides: list[str], eval_every: int, episodes: int) -> dict[str, Any]:
-    spec = {"overrides": overrides, "eval_every": eval_every, "episodes": episodes}
+    return run_spec(src, {"overrides": overrides, "eval_every": eval_every, "episodes": episodes})
+
+
+def run_spec(src: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    overrides = spec["overrides"]
     done = in_process(src, spec)
     if done.returncode:
         sys.exit(f"learning_ab.py: a run failed (exit {done.returncode}): {' '.join(overrides)}")
@@ -124,6 +139,13 @@ def main() -> None:
     )
     parser.add_argument("--eval-every", type=int, default=10, help="iterations between checks")
     parser.add_argument("--episodes", type=int, default=1000, help="evaluation episodes")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        metavar="SECONDS",
+        help="measure env steps/s for this long per run instead of learning",
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="with --speed: rounds (3)")
     parser.add_argument(
         "--out",
         type=Path,
@@ -156,6 +178,18 @@ def main() -> None:
         for variant, src, extra in plan:  # every run of each side can start, before any trains
             check_side(variant, src, [settings(*run, extra) for run in planned])
         runs: list[dict[str, Any]] = []
+        if args.speed:
+            for round_ in range(1, args.rounds + 1):
+                for preset, budget in zip(args.presets, args.budgets, strict=True):
+                    for variant, src, extra in plan:
+                        overrides = settings(preset, 0, budget, extra)
+                        print(f"round {round_}, {preset}, {variant}", flush=True)
+                        spec = {"overrides": overrides, "seconds": args.speed}
+                        run = run_spec(src, spec)
+                        print(f"  {run['steps_per_s']:,.0f} env steps/s", flush=True)
+                        runs.append({"preset": preset, "variant": variant, "round": round_,
+                                     "overrides": overrides, **run})  # fmt: skip
+            planned = []
         for preset, seed, budget in planned:
             for variant, src, extra in plan:
                 overrides = settings(preset, seed, budget, extra)
@@ -165,7 +199,7 @@ def main() -> None:
                              "overrides": overrides, **run,
                              "steps_per_s": run["env_steps"] / run["train_s"]})  # fmt: skip
     figures = {"before": args.before, "set": args.set, "eval_every": args.eval_every,
-               "episodes": args.episodes, "runs": runs}  # fmt: skip
+               "episodes": args.episodes, "speed_s": args.speed, "runs": runs}  # fmt: skip
     print(write_results(args.out, figures))
 
 

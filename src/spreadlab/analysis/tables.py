@@ -534,6 +534,28 @@ def learning_ab(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def speed_ab(data: dict[str, Any]) -> list[str]:
+    """``benchmarks/learning_ab.py --speed``: each preset's training env steps/s on both sides,
+    each side's best round, and the ratio of the second side to the first within each round."""
+    runs = data["runs"]
+    lines = ["| preset | trained | best round, env steps/s | x first side | x first side in "
+             "each round |", "|---|---|---:|---:|---|"]  # fmt: skip
+    for preset in dict.fromkeys(r["preset"] for r in runs):
+        mine = [r for r in runs if r["preset"] == preset]
+        variants = list(dict.fromkeys(r["variant"] for r in mine))
+        rates = {v: {r["round"]: r["steps_per_s"] for r in mine if r["variant"] == v}
+                 for v in variants}  # fmt: skip
+        first = rates[variants[0]]
+        for v in variants:
+            best = max(rates[v].values())
+            within = ", ".join(
+                f"{rates[v][k] / first[k]:.2f}" for k in sorted(first) if k in rates[v]
+            )
+            lines.append(f"| {preset} | {v} | {best:,.0f} | {best / max(first.values()):.2f} "
+                         f"| {within} |")  # fmt: skip
+    return lines
+
+
 PROFILE_EXTRAS = (
     ("page_faults_per_iteration", "page faults / iteration"),
     ("products_ms_per_iteration", "matrix products alone, ms"),
@@ -697,6 +719,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "jaxmarl": ("rows", jaxmarl_side_by_side),
     "profile-iteration": ("cases", profile_iteration),
     "learning-ab": ("runs", learning_ab),
+    "speed-ab": ("runs", speed_ab),
     "reproduce": ("claims", reproduce_claims),
     "scaling-env": ("env", scaling_env),
     "scaling-training": ("training", scaling_training),
