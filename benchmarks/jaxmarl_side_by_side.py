@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -216,7 +217,9 @@ def main() -> None:
         rows.append({"schedule": name, **schedule, "updates": updates, "systems": systems})
     figures = {"rows": rows, "jaxmarl_src_commit": checkout_commit(args.jaxmarl_src),
                "seconds": args.seconds, "rounds": args.rounds}  # fmt: skip
-    print(write_results(args.out, figures))
+    # The checkout is wherever the reader keeps theirs: the command names it as a variable.
+    argv = [a if a != str(args.jaxmarl_src) else "$JAXMARL_SRC" for a in sys.argv]
+    print(write_results(args.out, figures, argv=argv))
 
 
 if __name__ == "__main__":
