@@ -290,11 +290,28 @@ def test_a_compiled_trainer_learns_the_same_steps_and_compiles_once(caplog):
     with torch._dynamo.config.patch(error_on_recompile=True):
         again.iterate(), fast.iterate(), eager.iterate()
     # No compiler notice reaches the user (dynamo's about the optimizer's profiler labels).
-    assert not [r for r in caplog.records if r.name.startswith("torch")], caplog.records
+    notices = [r for r in caplog.records if r.name.startswith("torch") and r.levelno >= 30]
+    assert not notices, notices  # (warnings and above: a user sees them)
     for p, q, r in zip(eager.agent.parameters(), fast.agent.parameters(),
                        again.agent.parameters(), strict=True):  # fmt: skip
         torch.testing.assert_close(q, p, atol=1e-5, rtol=1e-4)
         torch.testing.assert_close(r, p, atol=1e-5, rtol=1e-4)
+
+
+def test_a_compiled_trainer_warms_its_critics_up_with_the_actor_left_as_it_is():
+    """critic_warmup in a compiled run: its critic-only steps run eagerly (Adam in its eager form
+    meanwhile), then the compiled PPO steps go on."""
+    env = SpreadEnv(SpreadConfig(n_agents=3), num_envs=8, seed=0, check_actions=False)
+    cfg = IPPOConfig(num_envs=8, epochs=1, minibatches=2, critic_warmup=1, compile=True)
+    trainer = IPPOTrainer(env, cfg, env_steps=8 * 25 * 3, seed=0)
+    actor = copy.deepcopy(trainer.agent.actor.state_dict())
+    critic = copy.deepcopy(trainer.agent.critic.state_dict())
+    trainer.iterate()  # the critics alone
+    assert all(torch.equal(v, actor[k]) for k, v in trainer.agent.actor.state_dict().items())
+    assert not all(torch.equal(v, critic[k]) for k, v in trainer.agent.critic.state_dict().items())
+    trainer.iterate()  # PPO, compiled
+    assert trainer.update_step.functional
+    assert not all(torch.equal(v, actor[k]) for k, v in trainer.agent.actor.state_dict().items())
 
 
 def test_compile_auto_compiles_long_runs_on_the_cpu_only():

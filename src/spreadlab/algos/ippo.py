@@ -15,7 +15,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from functools import partial
 from typing import Any, ClassVar, Literal
 
 import torch
@@ -229,8 +228,8 @@ class IPPOConfig(NetworkConfig, DaggerConfig):
     PPO (after the imitation steps): critics fitted to a policy that imitation or
     ``train.init_from`` gave before PPO moves it."""
     compile: bool | Literal["auto"] = "auto"
-    """torch.compile each minibatch's whole step (forward, backward, gradient clip and Adam in
-    one graph) and the rollout's policy and value passes: the same function to float rounding,
+    """torch.compile each minibatch's step (``PPOStep``: loss, gradient, clip and Adam) and the
+    rollout's policy and value passes: the same function to float rounding,
     with fewer passes over memory and no dispatch per operation (faster on both presets'
     schedules: docs/performance.md). The first iteration compiles (tens of seconds,
     cached for later runs); where torch cannot compile, a warning and eager. auto: on the CPU,
@@ -717,7 +716,21 @@ class PPOStep:
         the start, after a checkpoint's state is loaded (a checkpoint carries its writer's:
         compiled or not, or an earlier version's float lr), and when the compiler fails."""
         for group in self.optimizer.param_groups:
-            group.update(adam_form(self.functional), lr=torch.tensor(float(group["lr"])))
+            lr = group["lr"]  # the same tensor where it is one: a compiled step reads it
+            group.update(adam_form(self.functional), lr=lr if isinstance(lr, Tensor) else
+                         torch.tensor(float(lr)))  # fmt: skip
+
+    def critic_only(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
+        """``critic_step`` (``critic_warmup``), eager, with Adam in its eager form for it (the
+        compiled form's needs the compiler on the CPU)."""
+        compiled, self.functional = self.functional, False
+        self.own_optimizer()
+        try:
+            return critic_step(self.loss.agent, self.optimizer, self.loss.cfg, minibatch,
+                               entropy_coef)  # fmt: skip
+        finally:
+            self.functional = compiled
+            self.own_optimizer()
 
     def after_failure(self, minibatch: Minibatch, entropy_coef: Tensor) -> Tensor:
         """The eager step, from the first call the compiler failed on (its Adam form with it:
@@ -807,7 +820,7 @@ def ppo_update(
     critic_only: bool = False,
 ) -> dict[str, float]:
     """``epochs`` passes of clipped-surrogate PPO over the rollout, in ``minibatches`` chunks,
-    each trained on by ``step``, or by ``critic_step`` (``critic_only``)."""
+    each trained on by ``step``, or by its ``critic_only`` step (``critic_only``)."""
     obs = batch.obs.flatten(0, 1)  # [B, N, D] with B = T * E (agents of one env-step stay together)
     actions, old_logp = batch.actions.flatten(0, 1), batch.logp.flatten(0, 1)
     adv_all, ret_all = batch.advantages.flatten(0, 1), batch.returns.flatten(0, 1)
@@ -817,8 +830,7 @@ def ppo_update(
     mb = max(1, size // cfg.minibatches)
     sums = obs.new_zeros(len(STAT_NAMES) + 1)
     count = 0
-    if critic_only:
-        step = partial(critic_step, agent, optimizer, cfg)  # type: ignore[assignment]
+    train_on = step.critic_only if critic_only else step
     for _ in range(cfg.epochs):
         order = torch.randperm(size, generator=generator).to(obs.device)
         # Shuffled once per epoch, so each minibatch is a contiguous slice (one gather per tensor
@@ -829,8 +841,8 @@ def ppo_update(
         )
         for start in range(0, size - mb + 1, mb):
             part = slice(start, start + mb)
-            sums += step((e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part]),
-                         entropy_coef)  # fmt: skip
+            sums += train_on((e_obs[part], e_act[part], e_logp[part], e_adv[part], e_ret[part]),
+                             entropy_coef)  # fmt: skip
             count += 1
     means = (sums / max(count, 1)).tolist()
     return {f"loss/{k}": v for k, v in zip((*STAT_NAMES, "grad_norm"), means, strict=True)}
