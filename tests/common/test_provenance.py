@@ -17,6 +17,10 @@ def test_the_command_reads_as_a_user_would_type_it():
     assert command_line(["benchmarks/algos.py", "--out", "a b.json"]) == (
         "python benchmarks/algos.py --out 'a b.json'"  # quoted: it can be pasted back
     )
+    # A variable for the reader to set stays a variable; other dollars are quoted.
+    assert command_line(["b.py", "--src", "$JAXMARL_SRC", "--x", "$(rm)"]) == (
+        "python b.py --src $JAXMARL_SRC --x '$(rm)'"
+    )
 
 
 def test_the_commit_and_the_machine():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+import re
 import shlex
 import subprocess
 import sys
@@ -76,7 +77,13 @@ def command_line(argv: list[str] | None = None) -> str:
         head = ["spreadlab"]
     else:
         head = ["python", args[0]] if program.endswith(".py") else [args[0]]
-    return shlex.join([*head, *args[1:]])
+    words = [*head, *args[1:]]
+    # A variable the reader sets (``$JAXMARL_SRC``: where their checkout is) stays unquoted.
+    return " ".join(w if VARIABLE.fullmatch(w) else shlex.quote(w) for w in words)
+
+
+VARIABLE = re.compile(r"\$[A-Z_][A-Z0-9_]*")
+"""A command-line word that names an environment variable for the reader to set."""
 
 
 COMMIT_AT_START = git_commit()
