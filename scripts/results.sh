@@ -20,10 +20,9 @@
 #   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
 #             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
 #   profile   benchmarks/profile_iteration.py              -> results/profile_iteration.json (minutes)
-#   learning  benchmarks/learning_ab.py: the code before    -> results/learning_update.json  (an hour)
-#             the leaner eager update (commit ca5dc7b) and    results/learning_step.json
-#             now, before the compiled step (aa3e8e5),        results/learning_memory.json
-#             and before the kept memory (a4145d8)
+#   learning  benchmarks/learning_ab.py: the code of the     -> results/learning_simplify.json (an hour)
+#             speed work at its height (commit 5485b83) and     results/learning_simplify_wide.json
+#             now, learning (4 seeds of wide) and speed         results/speed_simplify.json
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
 # results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce and
 # benchmarl keep their runs (or rows) under runs/ and resume after a stop: rerun the same part to
@@ -31,7 +30,7 @@
 # defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,31p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+[ "$#" -gt 0 ] || { sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
 if [ "$1" = all ]; then set -- env parity train wide algos scaling profile learning tune compare reproduce benchmarl jaxmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
@@ -81,9 +80,9 @@ for part in "$@"; do
       "$PY" benchmarks/jaxmarl_side_by_side.py --jaxmarl-src "$JAXMARL_SRC" --rounds 3 --seconds 20 --out results/jaxmarl.json ;;
     profile) "$PY" benchmarks/profile_iteration.py --out results/profile_iteration.json ;;
     learning)
-      "$PY" benchmarks/learning_ab.py --before ca5dc7b --out results/learning_update.json
-      "$PY" benchmarks/learning_ab.py --before aa3e8e5 --budgets 3000000 30000000 --out results/learning_step.json
-      "$PY" benchmarks/learning_ab.py --before a4145d8 --budgets 3000000 30000000 --out results/learning_memory.json ;;
+      "$PY" benchmarks/learning_ab.py --before 5485b83 --budgets 3000000 30000000 --out results/learning_simplify.json
+      "$PY" benchmarks/learning_ab.py --before 5485b83 --presets wide --seeds 2 3 --budgets 30000000 --out results/learning_simplify_wide.json
+      "$PY" benchmarks/learning_ab.py --before 5485b83 --speed 20 --rounds 3 --budgets 1000000000 1000000000 --out results/speed_simplify.json ;;
     benchmarl)
       bash benchmarks/benchmarl/setup.sh
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 1 2 --out runs/results/benchmarl.json

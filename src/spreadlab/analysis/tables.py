@@ -535,11 +535,12 @@ def learning_ab(data: dict[str, Any]) -> list[str]:
 
 
 def speed_ab(data: dict[str, Any]) -> list[str]:
-    """``benchmarks/learning_ab.py --speed``: each preset's training env steps/s on both sides,
-    each side's best round, and the ratio of the second side to the first within each round."""
+    """``benchmarks/learning_ab.py --speed``: each preset's training env steps/s on both sides in
+    every round, and the second side's ratio to the first within each round and its median
+    (this VM drifts between rounds: a ratio within a round compares like with like)."""
     runs = data["runs"]
-    lines = ["| preset | trained | best round, env steps/s | x first side | x first side in "
-             "each round |", "|---|---|---:|---:|---|"]  # fmt: skip
+    lines = ["| preset | trained | env steps/s in each round | x first side in each round "
+             "| x first side, median round |", "|---|---|---|---|---:|"]  # fmt: skip
     for preset in dict.fromkeys(r["preset"] for r in runs):
         mine = [r for r in runs if r["preset"] == preset]
         variants = list(dict.fromkeys(r["variant"] for r in mine))
@@ -547,12 +548,11 @@ def speed_ab(data: dict[str, Any]) -> list[str]:
                  for v in variants}  # fmt: skip
         first = rates[variants[0]]
         for v in variants:
-            best = max(rates[v].values())
-            within = ", ".join(
-                f"{rates[v][k] / first[k]:.2f}" for k in sorted(first) if k in rates[v]
-            )
-            lines.append(f"| {preset} | {v} | {best:,.0f} | {best / max(first.values()):.2f} "
-                         f"| {within} |")  # fmt: skip
+            rounds = sorted(k for k in rates[v] if k in first)
+            ratios = [rates[v][k] / first[k] for k in rounds]
+            median = statistics.median(ratios) if ratios else float("nan")
+            lines.append(f"| {preset} | {v} | {', '.join(f'{rates[v][k]:,.0f}' for k in rounds)} "
+                         f"| {', '.join(f'{x:.2f}' for x in ratios)} | {median:.2f} |")  # fmt: skip
     return lines
 
 

@@ -21,12 +21,9 @@ from spreadlab.envs.spread import SpreadConfig
 
 class _SigmoidTanh(torch.autograd.Function):
     """``tanh(x) = 2 sigmoid(2x) - 1`` with tanh's own backward, ``g (1 - y^2)`` from the output
-    (one tensor kept per layer for the backward pass). The same function as ``torch.tanh``
-    within 2e-7 in float32 (absolute: near 0 the values come in steps of about 1.2e-7).
-
-    On the CPU, ATen's tanh takes about twice as long as ``x * 2``, its sigmoid and the two
-    in-place steps together, and compiled, the compiler's own tanh loop is slower still than
-    the sigmoid's (docs/performance.md has the A/B): one form for eager and compiled runs."""
+    (one tensor kept per layer for the backward pass): tanh to float32 rounding (tested). One
+    form for eager and compiled runs; on the CPU ATen's tanh and the compiler's own were slower
+    (docs/performance.md, "What the speed work kept")."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
