@@ -716,9 +716,12 @@ class PPOStep:
         the start, after a checkpoint's state is loaded (a checkpoint carries its writer's:
         compiled or not, or an earlier version's float lr), and when the compiler fails."""
         for group in self.optimizer.param_groups:
-            lr = group["lr"]  # the same tensor where it is one: a compiled step reads it
-            group.update(adam_form(self.functional), lr=lr if isinstance(lr, Tensor) else
-                         torch.tensor(float(lr)))  # fmt: skip
+            lr, device = group["lr"], group["params"][0].device
+            # The same tensor where it is one (a compiled step reads it), on the parameters'
+            # device (capturable Adam needs it there).
+            if not (isinstance(lr, Tensor) and lr.device == device):
+                lr = torch.tensor(float(lr), device=device)
+            group.update(adam_form(self.functional), lr=lr)
 
     def critic_only(self, minibatch: Minibatch, entropy_coef: float) -> Tensor:
         """``critic_step`` (``critic_warmup``), eager, with Adam in its eager form for it (the
