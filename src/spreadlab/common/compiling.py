@@ -22,24 +22,12 @@ RECOMPILE_LIMIT = 64
 several sizes, or a sweep of several shapes, back to eager without a word)."""
 
 
-class _ProfilerNotice(logging.Filter):
-    """Drops dynamo's notice that it traces past ``torch.optim``'s profiler labels (every
-    optimizer step has one: nothing the user can act on)."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return not str(record.msg).startswith("Profiler record function")
-
-
-QUIET = _ProfilerNotice()
-
-
 def try_compile(
     fn: Callable[..., Any], log: logging.Logger, what: str, fullgraph: bool = False
 ) -> Callable[..., Any] | None:
     """``torch.compile(fn)`` with fixed shapes (``fullgraph``: one graph), or None (and a warning)
     where this torch cannot compile at all. Every call checks dynamo's guards, so a compiled
     function sees whatever it reads change, as its eager form does."""
-    logging.getLogger("torch._dynamo.variables.ctx_manager").addFilter(QUIET)  # (once: a set)
     try:
         torch._dynamo.config.recompile_limit = max(
             torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT
