@@ -134,7 +134,15 @@ class Run:
         return {n: found[n][1] for n in sorted(found)}
 
     def episodes(self, name: str = "final_greedy") -> Episodes | None:
-        """Saved evaluation episodes ``eval/<name>.npz``, or None when there are none."""
+        """Saved evaluation episodes ``eval/<name>.npz``, or None when there are none (the final
+        evaluation's read once: ``load_run`` checks them against the config)."""
+        return self.final_episodes if name == "final_greedy" else self._read_episodes(name)
+
+    @cached_property
+    def final_episodes(self) -> Episodes | None:
+        return self._read_episodes("final_greedy")
+
+    def _read_episodes(self, name: str) -> Episodes | None:
         path = RunPaths(self.root).eval / f"{name}.npz"
         if not path.is_file():
             return None
