@@ -814,7 +814,6 @@ def critic_step(
 
 def ppo_update(
     agent: IPPOAgent,
-    optimizer: torch.optim.Optimizer,
     batch: Rollout,
     cfg: IPPOConfig,
     entropy_coef: float,
@@ -988,7 +987,7 @@ class IPPOTrainer(ActorPolicy):
         batch = collect(self.agent, self.env, cfg, self.action_generator, self.passes)
         t1 = time.perf_counter()
         row = ppo_update(
-            self.agent, self.optimizer, batch, cfg, entropy_coef, self.generator,
+            self.agent, batch, cfg, entropy_coef, self.generator,
             self.update_step,
             critic_only=self.iteration < self.imitation_iterations + cfg.critic_warmup,
         )  # fmt: skip
