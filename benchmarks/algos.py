@@ -19,6 +19,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common.provenance import write_results
 from spreadlab.compare import DEFAULT_ALGOS, EVAL_EVERY_STEPS, REFERENCES, steps_per_iteration
 from spreadlab.config import resolve
@@ -55,7 +56,7 @@ def main() -> None:
         print(f"  {algo:<8} {rate:>9,.0f}", flush=True)
         figures["throughput"].append({"algo": algo, "steps_per_s": rate})
     if args.skip_success:
-        print(write_results(args.out, figures))
+        print(write_results(args.out, {**figures, "tables": result_tables(figures)}))
         return
     print(f"\ntime to greedy success (1,000 episodes), seed 0, budget {args.budget:,} env steps")
     header = "".join(f"  to {level:g}: s / env steps   " for level in LEVELS)
@@ -74,7 +75,26 @@ def main() -> None:
             "reached": [{"level": lv, "seconds": reached[lv][0], "env_steps": reached[lv][1]}
                         for lv in LEVELS if lv in reached],
         })  # fmt: skip
-    print(write_results(args.out, figures))
+    print(write_results(args.out, {**figures, "tables": result_tables(figures)}))
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' tables of a results file: ``algos-throughput`` (each learner's training env
+    steps/s) and ``algos-success`` (training seconds and env steps until the greedy success
+    first reached each level, the final success and training seconds), for the parts measured."""
+    out = {"algos-throughput": table(
+        [("algo", "algo", TEXT), ("training env steps/s", "steps_per_s", "{:,.0f}")],
+        figures["throughput"],
+    )}  # fmt: skip
+    if figures.get("to_success"):
+        levels = [(f"to {lv:g}: s / env steps", f"to {lv:g}", "{seconds:,.0f} / {env_steps:,}")
+                  for lv in LEVELS]  # fmt: skip
+        rows = [{**r, **{f"to {hit['level']:g}": hit for hit in r["reached"]}}
+                for r in figures["to_success"]]  # fmt: skip
+        columns = [("algo", "algo", TEXT), *levels, ("final success", "final_success", "{:.3f}"),
+                   ("training s", "train_s", "{:,.0f}")]  # fmt: skip
+        out["algos-success"] = table(columns, rows)
+    return out
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
@@ -275,9 +276,42 @@ def main(argv: list[str] | None = None) -> int:
             # Written after every run, so a stopped benchmark keeps what it measured.
             figures = {"schedule": schedule, "episodes": args.episodes,
                        "env_steps": args.env_steps, "rows": rows}  # fmt: skip
-            write_results(args.out, figures)
+            write_results(args.out, {**figures, "tables": result_tables(figures)})
     print(f"wrote {args.out}")
     return 0
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' ``benchmarl`` table: per run (system, algorithm, env), the mean over its seeds
+    of training env steps/s and of the greedy success, coverage and agent return (success and
+    coverage with their sample std where there are two seeds or more)."""
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for row in figures["rows"]:
+        runs.setdefault(row["run"], []).append(row)
+    out = []
+    for rows in runs.values():
+
+        def mean(key: str, rows: list[dict[str, Any]] = rows) -> float:
+            return float(np.mean([r[key] for r in rows]))
+
+        def spread(key: str, rows: list[dict[str, Any]] = rows) -> dict[str, float] | str:
+            if len(rows) == 1:  # no spread to give
+                return f"{rows[0][key]:.3f}"
+            return {"mean": mean(key), "std": float(np.std([r[key] for r in rows], ddof=1))}
+
+        out.append({**{k: rows[0][k] for k in ("system", "algo", "env", "env_steps")},
+                    "seeds": len(rows), "train_seconds": mean("train_seconds"),
+                    "env_steps_per_s": mean("env_steps_per_s"), "success": spread("success"),
+                    "coverage": spread("coverage"),
+                    "agent_return": mean("agent_return")})  # fmt: skip
+    spread_format = "{mean:.3f} ± {std:.3f}"
+    columns = [("system", "system", TEXT), ("algo", "algo", TEXT), ("env", "env", TEXT),
+               ("seeds", "seeds", "{:d}"), ("env steps", "env_steps", "{:,}"),
+               ("training s", "train_seconds", "{:,.0f}"),
+               ("env steps/s", "env_steps_per_s", "{:,.0f}"), ("success", "success", spread_format),
+               ("coverage", "coverage", spread_format),
+               ("agent return", "agent_return", "{:.1f}")]  # fmt: skip
+    return {"benchmarl": table(columns, out)}
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import ConfigError, resolve
@@ -219,7 +220,35 @@ def main() -> None:
                "seconds": args.seconds, "rounds": args.rounds}  # fmt: skip
     # The checkout is wherever the reader keeps theirs: the command names it as a variable.
     argv = [a if a != str(args.jaxmarl_src) else "$JAXMARL_SRC" for a in sys.argv]
+    figures["tables"] = result_tables(figures)
     print(write_results(args.out, figures, argv=argv))
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' ``jaxmarl`` table: per schedule, JaxMARL's IPPO-FF and spreadlab's training env
+    steps/s over the same env steps, and each row's ratio to JaxMARL's: each system's median
+    round, and (measured in several rounds) the ratio in every round."""
+    rounds = int(figures.get("rounds", 1))
+    rows = []
+    for row in figures["rows"]:
+        shape = (f"{row['num_envs']:,} x {row['rollout_steps']}, {row['epochs']} x "
+                 f"{row['minibatches']}, {row['lr']:g}")  # fmt: skip
+        peer = row["systems"][0]
+        for system in row["systems"]:
+            pairs = zip(system["rounds_steps_per_s"], peer["rounds_steps_per_s"], strict=True)
+            ratios = ", ".join(f"{mine / theirs:.2f}" for mine, theirs in pairs)
+            rows.append({"schedule": row["schedule"], "shape": shape, "system": system["system"],
+                         "env_steps": system["env_steps"], "steps_per_s": system["steps_per_s"],
+                         "ratio": system["steps_per_s"] / peer["steps_per_s"],
+                         "rounds": ratios})  # fmt: skip
+    columns = [("schedule", "schedule", TEXT),
+               ("envs x steps, epochs x minibatches, lr", "shape", TEXT),
+               ("system", "system", TEXT), ("env steps timed", "env_steps", "{:,}"),
+               ("training env steps/s", "steps_per_s", "{:,.0f}"),
+               ("x JaxMARL", "ratio", "{:.2f}")]  # fmt: skip
+    if rounds > 1:
+        columns.append(("x JaxMARL in each round", "rounds", TEXT))
+    return {"jaxmarl": table(columns, rows)}
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ import argparse
 import contextlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -200,7 +201,70 @@ def main() -> None:
                              "steps_per_s": run["env_steps"] / run["train_s"]})  # fmt: skip
     figures = {"before": args.before, "set": args.set, "eval_every": args.eval_every,
                "episodes": args.episodes, "speed_s": args.speed, "runs": runs}  # fmt: skip
+    figures["tables"] = result_tables(figures)
     print(write_results(args.out, figures))
+
+
+FRACTIONS = (0.25, 0.5, 1.0)
+"""Where the ``learning-ab`` table reads each curve: the last check at or before these shares of
+the budget."""
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' table of a results file: ``speed-ab`` for a ``--speed`` run, else
+    ``learning-ab``."""
+    if figures.get("speed_s"):
+        return {"speed-ab": speed_table(figures["runs"])}
+    return {"learning-ab": learning_table(figures["runs"])}
+
+
+def learning_table(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each preset and seed trained both ways: the greedy success at shares of the budget, the
+    first check at 0.8, training seconds and env steps/s."""
+    from spreadlab.analysis.tables import TEXT, table
+
+    rows = []
+    for r in runs:
+        row = {k: r[k] for k in ("preset", "seed", "variant", "env_steps", "train_s")}
+        for share in FRACTIONS:
+            seen = [c for c in r["curve"] if c["env_steps"] <= share * r["env_steps"]]
+            row[f"at {share:.0%}"] = seen[-1]["success"] if seen else None
+        first = next((c for c in r["curve"] if (c["success"] or 0.0) >= 0.8), None)
+        row["first"] = "not reached" if first is None else first["env_steps"]
+        rows.append({**row, "steps_per_s": r["steps_per_s"]})
+    columns = [("preset", "preset", TEXT), ("seed", "seed", "{:d}"), ("trained", "variant", TEXT),
+               ("env steps", "env_steps", "{:,}"),
+               *((f"success at {f:.0%}", f"at {f:.0%}", "{:.3f}") for f in FRACTIONS),
+               ("first >= 0.8 (env steps)", "first", "{:,}"), ("training s", "train_s", "{:,.0f}"),
+               ("env steps/s", "steps_per_s", "{:,.0f}")]  # fmt: skip
+    return table(columns, rows)
+
+
+def speed_table(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each preset's training env steps/s on both sides in every round, and the second side's
+    ratio to the first within each round and its median (the machine drifts between rounds: a
+    ratio within a round compares like with like)."""
+    from spreadlab.analysis.tables import TEXT, table
+
+    rows = []
+    for preset in dict.fromkeys(r["preset"] for r in runs):
+        mine = [r for r in runs if r["preset"] == preset]
+        variants = list(dict.fromkeys(r["variant"] for r in mine))
+        rates = {v: {r["round"]: r["steps_per_s"] for r in mine if r["variant"] == v}
+                 for v in variants}  # fmt: skip
+        first = rates[variants[0]]
+        for v in variants:
+            rounds = sorted(k for k in rates[v] if k in first)
+            ratios = [rates[v][k] / first[k] for k in rounds]
+            rows.append({"preset": preset, "variant": v,
+                         "rates": ", ".join(f"{rates[v][k]:,.0f}" for k in rounds),
+                         "ratios": ", ".join(f"{x:.2f}" for x in ratios),
+                         "median": statistics.median(ratios) if ratios else None})  # fmt: skip
+    columns = [("preset", "preset", TEXT), ("trained", "variant", TEXT),
+               ("env steps/s in each round", "rates", TEXT),
+               ("x first side in each round", "ratios", TEXT),
+               ("x first side, median round", "median", "{:.2f}")]  # fmt: skip
+    return table(columns, rows)
 
 
 if __name__ == "__main__":

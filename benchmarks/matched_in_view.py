@@ -20,12 +20,14 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
 from spreadlab.algos.references import RandomConfig, ReferenceTrainer, ScriptedConfig
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common.provenance import provenance
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv
 
@@ -62,6 +64,19 @@ def measure(n: int, policy: str, envs: int, k: int, seed: int) -> dict:
             "mean_rank": float(np.mean(mean_rank))}  # fmt: skip
 
 
+def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' ``matched-in-view`` table: per N and policy, the share of agent-steps whose
+    matched landmark is outside the agent's k nearest (first, middle and last step, and the
+    episode mean) and the mean rank of the matched landmark."""
+    columns = [("N (scale_world)", "n_agents", "{:d}"), ("played by", "played_by", TEXT),
+               ("outside the k nearest: first step", "outside_first", "{:.3f}"),
+               ("middle", "outside_middle", "{:.3f}"), ("last", "outside_last", "{:.3f}"),
+               ("episode mean", "outside_mean", "{:.3f}"),
+               ("mean rank of the matched landmark", "mean_rank", "{:.2f}")]  # fmt: skip
+    rows = [{**r, "played_by": f"{r['policy']} (k = {r['k']})"} for r in data["matched"]]
+    return {"matched-in-view": table(columns, rows)}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ints = lambda text: [int(x) for x in text.split(",")]  # noqa: E731
@@ -84,7 +99,9 @@ def main() -> int:
                   f"{r['mean_rank']:.2f} ({time.perf_counter() - start:.0f} s)",
                   file=sys.stderr, flush=True)  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({**provenance(), "matched": rows}, indent=2) + "\n")
+    data = {**provenance(), "matched": rows}
+    data["tables"] = result_tables(data)
+    args.out.write_text(json.dumps(data, indent=2) + "\n")
     print(args.out)
     return 0
 

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common.provenance import write_results
 from spreadlab.envs.parity import compare_episode
 from spreadlab.envs.spread import SpreadConfig
@@ -41,7 +43,17 @@ def main() -> None:
                 print(f"| {dtype} | {n} | {steps} | {gap:.1e} | {step_gap:.1e} |", flush=True)
                 rows.append({"dtype": dtype, "n_agents": n, "steps": steps, "episode_gap": gap,
                              "transition_gap": step_gap})  # fmt: skip
-    print(write_results(args.out, {"seeds": args.seeds, "drift": rows}))
+    figures = {"seeds": args.seeds, "drift": rows}
+    print(write_results(args.out, {**figures, "tables": result_tables(figures)}))
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' ``parity-drift`` table: the largest observation/reward gap to mpe2 over whole
+    free-running episodes, and over single re-synced transitions."""
+    columns = [("dtype", "dtype", TEXT), ("N", "n_agents", "{:d}"), ("steps", "steps", "{:d}"),
+               ("whole episode, max gap", "episode_gap", "{:.1e}"),
+               ("one transition, max gap", "transition_gap", "{:.1e}")]  # fmt: skip
+    return {"parity-drift": table(columns, figures["drift"])}
 
 
 if __name__ == "__main__":

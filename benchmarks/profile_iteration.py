@@ -43,6 +43,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from spreadlab.algos import ippo
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common import memory
 from spreadlab.common.provenance import write_results
 from spreadlab.config import resolve
@@ -283,7 +284,37 @@ def main() -> None:
         row = json.loads(lines[-1])
         print_case(name, row)
         rows.append({"case": name, "env": CASE_ENV.get(name, {}), **row})
-    print(write_results(args.out, {"cases": rows}))
+    print(write_results(args.out, {"cases": rows, "tables": result_tables({"cases": rows})}))
+
+
+EXTRAS = (
+    ("page_faults_per_iteration", "page faults / iteration"),
+    ("products_ms_per_iteration", "matrix products alone, ms"),
+)
+"""Columns of the profile table that results files of earlier versions of this script lack."""
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' ``profile-iteration`` table: per case, ms per iteration, env steps/s, page
+    faults per iteration and the ms of the iteration's matrix products replayed alone (where
+    every case has them), and the ms of each part (exclusive; the update's rest is mostly the
+    backward pass)."""
+    cases = figures["cases"]
+    parts = [p["part"] for p in cases[0]["parts"]]
+    extras = [(title, key, "{:,.0f}") for key, title in EXTRAS
+              if all(key in case for case in cases)]  # fmt: skip
+    rows = []
+    for case in cases:
+        shape = (f"{case['num_envs']:,} x {case['rollout_steps']}, {case['epochs']} x "
+                 f"{case['minibatches']}")  # fmt: skip
+        ms = {f"part {p['part']}": p["ms_per_iteration"] for p in case["parts"]}
+        rows.append({**case, **ms, "shape": shape})
+    columns = [("case", "case", TEXT), ("N", "n_agents", "{:d}"),
+               ("envs x steps, epochs x minibatches", "shape", TEXT),
+               ("ms / iteration", "ms_per_iteration", "{:,.0f}"),
+               ("env steps/s", "steps_per_s", "{:,.0f}"), *extras,
+               *((part, f"part {part}", "{:,.0f}") for part in parts)]  # fmt: skip
+    return {"profile-iteration": table(columns, rows)}
 
 
 if __name__ == "__main__":

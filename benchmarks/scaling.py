@@ -7,7 +7,7 @@
                  n12-imitate-long,n12-imitate-512,n12-taught,n24-imitate,m3,m3-imitate,m3-taught-64,
                  m3-taught,m6-imitate,m6-taught,n24,n100]
         [--steps-scale 1.0] [--zero-shot n24] [--zero-shot-agents 3,6,12,24,48,96]
-    python benchmarks/scaling.py --out runs/scaling --table   # the learning tables, Markdown
+    python benchmarks/scaling.py --out runs/scaling --table   # its tables, Markdown
     spreadlab report runs/scaling        # the figures below, and the transfer figure
 
 Measures here, one part after the other (so no part slows another):
@@ -57,8 +57,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from spreadlab.analysis.plots import METHODS, learning_method, learning_world
 from spreadlab.analysis.runs import load_runs
-from spreadlab.analysis.tables import scaling_targets, scaling_zero_shot, source_line
+from spreadlab.analysis.tables import TEXT, cell, markdown, short, source_line, table
 from spreadlab.bench import bench_spread_env
 from spreadlab.common.provenance import git_commit, provenance
 from spreadlab.envs.spread import SpreadConfig
@@ -455,16 +456,253 @@ def workers(out: Path) -> list[dict]:
     return rows
 
 
+PAIR = "{success:.3f} / {coverage:.3f}"
+"""A success / coverage cell, from ``{"success": ..., "coverage": ...}``."""
+SEEN = PAIR + " ({view})"
+"""The scripted oracle planning from a policy's view, with that view (``"6/5"``)."""
+FIG = "{us:{spec}}"
+"""A time per step in µs by its own spec (``fig``): whole µs from 100 up, else 3 digits."""
+
+
+def pair(row: dict[str, Any], prefix: str = "") -> dict[str, float]:
+    """A row's ``PREFIXsuccess`` and ``PREFIXcoverage``, as a ``PAIR`` cell."""
+    return {"success": row[f"{prefix}success"], "coverage": row[f"{prefix}coverage"]}
+
+
+def seen(row: dict[str, Any]) -> dict[str, Any] | None:
+    """The scripted oracle from the row's view, as a ``SEEN`` cell; None for a full view, or a
+    row measured before that reference was."""
+    if "scripted_view_success" not in row:
+        return None
+    return {**pair(row, "scripted_view_"), "view": row["view"]}
+
+
+def scores(row: dict[str, Any]) -> dict[str, Any]:
+    """The learned policy's cell beside the references': scripted, scripted with the same
+    view, random."""
+    return {"learned": pair(row), "scripted": pair(row, "scripted_"), "scripted_view": seen(row),
+            "random": pair(row, "random_")}  # fmt: skip
+
+
+SCORE_COLUMNS = (
+    ("success / coverage", "learned", PAIR),
+    ("scripted", "scripted", PAIR),
+    ("scripted, same view", "scripted_view", SEEN),
+    ("random", "random", PAIR),
+)
+"""The columns of ``scores``."""
+
+
+def in_time(row: dict[str, Any]) -> bool:
+    """Whether a learning case trained within its wall-clock limit (unknown: yes)."""
+    return row.get("train_s", 0.0) <= row.get("limit_s", float("inf"))
+
+
+def fig(us: float) -> dict[str, Any]:
+    """A ``FIG`` cell: whole µs (thousands separated) from 100 up, else 3 significant digits."""
+    return {"us": us, "spec": ",.0f" if us >= 100 else ".3g"}
+
+
+def targets_table(learning: list[dict]) -> dict[str, Any]:
+    """One row per learning case, with the commit it was trained at (a case trained by an
+    earlier invocation keeps its own), its wall-clock against its limit, env steps/s, peak
+    resident memory, and its scores beside the references'."""
+    columns = [("case", "label", TEXT), ("trained at", "commit", TEXT),
+               ("env steps", "env_steps", "{:,}"), ("training", "train_min", "{:.1f} min"),
+               ("limit", "limit_min", "{:.0f} min"), ("env steps/s", "steps_per_s", "{:,.0f}"),
+               ("peak RSS", "peak_rss_mb", "{:,.0f} MB"), *SCORE_COLUMNS]  # fmt: skip
+    rows = [{"label": r["label"], "commit": short(r.get("commit")) or None,
+             "env_steps": r["env_steps"], "train_min": r["train_s"] / 60,
+             "limit_min": r["limit_s"] / 60, "steps_per_s": r["steps_per_s"],
+             "peak_rss_mb": r.get("peak_rss_mb"), **scores(r)} for r in learning]  # fmt: skip
+    return table(columns, rows)
+
+
+def methods_table(learning: list[dict]) -> dict[str, Any]:
+    """The learning cases side by side, one row per world and N (static targets first, by N):
+    each method's score (where several cases were measured, the best of those that kept to
+    their wall-clock limit), the scripted oracle with the full view and with the students'
+    views (each view measured there), random."""
+    groups: dict[tuple[str, int, bool], list[dict]] = {}
+    for r in learning:
+        key = (learning_world(r), r["n_agents"], bool(r.get("scale_world")))
+        groups.setdefault(key, []).append(r)
+    rows = []
+    for world, n, grown in sorted(groups, key=lambda g: (g[0] != "static targets", g[1])):
+        members = groups[(world, n, grown)]
+        best: dict[str, dict] = {}  # the best case of each method here
+        for r in sorted(members, key=in_time, reverse=True):  # cases within their limit first
+            method = learning_method(r)
+            if method not in best or (
+                in_time(r) == in_time(best[method]) and r["success"] > best[method]["success"]
+            ):
+                best[method] = r
+        views = dict.fromkeys(cell(v, SEEN) for r in members if (v := seen(r)) is not None)
+        first = members[0]
+        rows.append({"world": world + (", scale_world" if grown else ""), "n_agents": n,
+                     **{method: pair(r) for method, r in best.items()},
+                     "scripted": pair(first, "scripted_"),
+                     "scripted_view": "; ".join(views) or None,
+                     "random": pair(first, "random_")})  # fmt: skip
+    columns = [("world", "world", TEXT), ("N", "n_agents", "{:d}"),
+               *((method, method, PAIR) for method in METHODS),
+               ("scripted, full view", "scripted", PAIR),
+               ("scripted, same view", "scripted_view", SEEN),
+               ("random", "random", PAIR)]  # fmt: skip
+    return table(columns, rows)
+
+
+def stages_table(learning: list[dict]) -> dict[str, Any]:
+    """Each learning case's training evaluations, stage by stage (greedy coverage on the
+    training checks' episodes): at the stage's first and last evaluation, and its best."""
+    columns = [("case", "label", TEXT), ("N", "n_agents", "{:d}"),
+               ("evaluated from - to (env steps)", "steps", "{first:,} - {last:,}"),
+               ("coverage: first", "first", "{:.3f}"), ("best", "best", "{:.3f}"),
+               ("last", "last", "{:.3f}")]  # fmt: skip
+    rows = [{"label": r["label"], "n_agents": st["n_agents"],
+             "steps": {"first": st["first_steps"], "last": st["last_steps"]},
+             "first": st["first"], "best": st["best"], "last": st["last"]}
+            for r in learning for st in r.get("stages", [])]  # fmt: skip
+    return table(columns, rows)
+
+
+FAILURES = ("far", "contention", "indecision")
+"""The failure classes of docs/metrics.md, in the failure table's order."""
+
+
+def failures_table(learning: list[dict]) -> dict[str, Any]:
+    """How each learning case's failed final evaluation episodes failed (shares of the failed
+    episodes in each class), for the cases that recorded them."""
+    columns = [("case", "label", TEXT), ("success", "success", "{:.3f}"),
+               *((name, name, "{:.2f}") for name in FAILURES)]  # fmt: skip
+    rows = [{"label": r["label"], "success": r["success"],
+             **{name: r["failures"].get(name, 0.0) for name in FAILURES}}
+            for r in learning if r.get("failures")]  # fmt: skip
+    return table(columns, rows)
+
+
+def zero_shot_table(rows: list[dict]) -> dict[str, Any]:
+    """One curriculum policy scored at every N of ``--zero-shot-agents`` (grown worlds)."""
+    columns = [("N (scale_world)", "n_agents", "{:d}"), ("policy", "policy", TEXT), *SCORE_COLUMNS]
+    return table(columns, [{"n_agents": r["n_agents"], "policy": r["policy"], **scores(r)}
+                           for r in rows])  # fmt: skip
+
+
+def networks_table(rows: list[dict]) -> dict[str, Any]:
+    """ms per PPO minibatch and the activation MB autograd keeps, one row per N and a column
+    per network and view."""
+    label = {"mlp": "MLP", "attention": "attention"}
+    pairs = list(dict.fromkeys((r["net"], r["view"]) for r in rows))
+    columns = [("N", "n_agents", "{:d}"),
+               *((f"{label.get(net, net)}, {view}", f"{net}, {view}", "{ms:,.0f} ms, {mb:,.0f} MB")
+                 for net, view in pairs)]  # fmt: skip
+    by_n: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        cells = by_n.setdefault(r["n_agents"], {"n_agents": r["n_agents"]})
+        cells[f"{r['net']}, {r['view']}"] = {"ms": r["step_s"] * 1000, "mb": r["saved_mb"]}
+    return table(columns, [by_n[n] for n in sorted(by_n)])
+
+
+def env_table(rows: list[dict], growth: dict[str, float]) -> dict[str, Any]:
+    """µs per joint step by N: the compiled full view at each E, then every other variant (eager,
+    k-nearest, all scenarios) at the middle E; the fitted growth over N >= 10 as a note."""
+    full = sorted({r["num_envs"] for r in rows if r["variant"] == "full view"})
+    others = list(dict.fromkeys(r["variant"] for r in rows if r["variant"] != "full view"))
+    middle = full[len(full) // 2]
+    columns = [("N", "n_agents", "{:d}"),
+               *((f"E = {e:,}", f"full view, E={e}", FIG) for e in full),
+               *((f"{v}, E = {middle:,}", f"{v}, E={middle}", FIG) for v in others)]  # fmt: skip
+    keys = {key for _, key, _ in columns[1:]}
+    by_n: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        cells = by_n.setdefault(r["n_agents"], {"n_agents": r["n_agents"]})
+        key = f"{r['variant']}, E={r['num_envs']}"
+        if key in keys:
+            cells[key] = fig(r["us_per_step"])
+    fitted = "; ".join(f"{name} N^{slope:.2f}" for name, slope in growth.items())
+    notes = [f"Time per joint step grows over N >= 10 as: {fitted}."] if growth else []
+    return table(columns, [by_n[n] for n in sorted(by_n)], notes)
+
+
+def training_table(rows: list[dict]) -> dict[str, Any]:
+    """Env steps/s, success and coverage of each learner, one row per N."""
+    what = (("env steps/s", "steps_per_s", "{:,.0f}"), ("success", "success", "{:.3f}"),
+            ("coverage", "coverage", "{:.3f}"))  # fmt: skip
+    algos = list(dict.fromkeys(r["algo"] for r in rows))
+    columns = [("N", "n_agents", "{:d}"),
+               *((f"{a.upper()} {title}", f"{a} {key}", fmt) for a in algos
+                 for title, key, fmt in what)]  # fmt: skip
+    by_n: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        cells = by_n.setdefault(r["n_agents"], {"n_agents": r["n_agents"]})
+        cells.update({f"{r['algo']} {key}": r[key] for _, key, _ in what})
+    return table(columns, [by_n[n] for n in sorted(by_n)])
+
+
+def transfer_table(rows: list[dict]) -> dict[str, Any]:
+    """Each training run's greedy success / coverage at every N of the training table, its own
+    N in bold (text columns, as the table always had)."""
+    ns = sorted({r["n_agents"] for r in rows})
+    columns = [("trained at", "run", TEXT), *((f"at N = {n}", str(n), TEXT) for n in ns)]
+    out = []
+    for r in rows:
+        cells = {"run": f"{r['algo'].upper()} N = {r['n_agents']}"}
+        for n in ns:
+            if n == r["n_agents"]:
+                cells[str(n)] = f"**{PAIR.format(**pair(r))}**"
+            elif str(n) in r.get("at", {}):
+                cells[str(n)] = PAIR.format(**pair(r["at"][str(n)]))
+        out.append(cells)
+    return table(columns, out)
+
+
+def workers_table(rows: list[dict]) -> dict[str, Any]:
+    """The same sweep's wall-clock on 1 and 2 workers, and its speed-up over the first row."""
+    columns = [("workers", "workers", "{:d}"), ("runs", "runs", "{:d}"),
+               ("env steps each", "env_steps", "{:,}"), ("wall-clock s", "wall_s", "{:.1f}"),
+               ("speed-up", "speed_up", "{:.2f}x")]  # fmt: skip
+    base = rows[0]["wall_s"]
+    return table(columns, [{**r, "speed_up": base / r["wall_s"]} for r in rows])
+
+
+def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' tables of a ``scaling.json``, for the parts it holds: from the learning cases
+    ``scaling-targets``, ``scaling-methods``, and ``scaling-stages`` and ``scaling-failures``
+    where cases recorded those; ``scaling-zero-shot``, ``scaling-networks``, ``scaling-env``,
+    ``scaling-training`` with ``scaling-transfer``, and ``scaling-workers``."""
+    out = {}
+    learning = data.get("learning") or []
+    if learning:
+        out["scaling-targets"] = targets_table(learning)
+        out["scaling-methods"] = methods_table(learning)
+        if any(r.get("stages") for r in learning):
+            out["scaling-stages"] = stages_table(learning)
+        if any(r.get("failures") for r in learning):
+            out["scaling-failures"] = failures_table(learning)
+    if data.get("zero_shot"):
+        out["scaling-zero-shot"] = zero_shot_table(data["zero_shot"])
+    if data.get("networks"):
+        out["scaling-networks"] = networks_table(data["networks"])
+    if data.get("env"):
+        out["scaling-env"] = env_table(data["env"], data.get("env_growth") or {})
+    if data.get("training"):
+        out["scaling-training"] = training_table(data["training"])
+        out["scaling-transfer"] = transfer_table(data["training"])
+    if data.get("workers"):
+        out["scaling-workers"] = workers_table(data["workers"])
+    return out
+
+
 def print_tables(path: Path) -> int:
-    """The learning targets and the zero-shot rows of a ``scaling.json`` as Markdown tables (the
-    renderers ``python scripts/tables.py`` writes into docs/scaling.md)."""
+    """Each table of a ``scaling.json`` as Markdown, under its name (what ``python
+    scripts/tables.py`` writes into docs/scaling.md); a file saved before the benchmark wrote
+    its tables has them drawn from its figures."""
     if not path.is_file():
         raise SystemExit(f"{path}: no such file (run the benchmark with --cases first)")
     data = json.loads(path.read_text())
-    print(source_line(data, str(path)) + "\n")
-    print("\n".join(scaling_targets(data)))
-    if data.get("zero_shot"):
-        print("\n" + "\n".join(scaling_zero_shot(data)))
+    print(source_line(data, str(path)))
+    for name, spec in (data.get("tables") or result_tables(data)).items():
+        print(f"\n{name}:\n\n" + "\n".join(markdown(spec)))
     return 0
 
 
@@ -500,7 +738,7 @@ def main() -> int:
     )
     parser.add_argument("--zero-shot-agents", type=ints, default=[3, 6, 12, 24, 48, 96])
     parser.add_argument(
-        "--table", action="store_true", help="print OUT/scaling.json's learning tables and stop"
+        "--table", action="store_true", help="print OUT/scaling.json's tables and stop"
     )
     args = parser.parse_args()
     if args.table:
@@ -515,6 +753,7 @@ def main() -> int:
     data.update(provenance())
 
     def save() -> None:
+        data["tables"] = result_tables(data)
         path.write_text(json.dumps(data, indent=2) + "\n")
 
     if not args.skip_env:

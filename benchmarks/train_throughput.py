@@ -170,7 +170,39 @@ def main() -> None:
         figures["to_success"] = time_to_success(
             [f"preset={args.preset}", *extra], args.eval_every, args.episodes
         )
+    figures["tables"] = result_tables(figures)
     print(write_results(args.out, figures))
+
+
+def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs' tables of a results file: ``train-throughput`` (env steps/s per configuration)
+    and ``train-to-success`` (the first greedy check that reached each success level, the best
+    check and the last), for the parts measured."""
+    # Imported here: benchmarks/learning_ab.py runs this script's training with older libraries.
+    from spreadlab.analysis.tables import TEXT, table
+
+    out = {}
+    if figures.get("throughput"):
+        columns = [("configuration", "configuration", TEXT),
+                   ("training env steps/s", "steps_per_s", "{:,.0f}"),
+                   ("env steps timed", "steps_timed", "{:,}")]  # fmt: skip
+        out["train-throughput"] = table(columns, figures["throughput"])
+    run = figures.get("to_success")
+    if run:
+        curve = run["curve"]
+        rows = []
+        for hit in sorted(run["reached"], key=lambda r: r["level"]):
+            check = next(c for c in curve if c["env_steps"] == hit["env_steps"])
+            rows.append({**check, "check": f"first >= {hit['level']:g}"})
+        scored = [c for c in curve if c["success"] is not None]
+        if scored:
+            rows.append({**max(scored, key=lambda c: c["success"]), "check": "best"})
+        rows.append({**curve[-1], "check": "last"})
+        columns = [(f"{run['preset']} preset, greedy check", "check", TEXT),
+                   ("env steps", "env_steps", "{:,}"), ("training s", "seconds", "{:,.0f}"),
+                   ("success", "success", "{:.3f}")]  # fmt: skip
+        out["train-to-success"] = table(columns, rows)
+    return out
 
 
 if __name__ == "__main__":

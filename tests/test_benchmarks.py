@@ -21,9 +21,9 @@ def table(out: Path) -> subprocess.CompletedProcess[str]:
 
 def test_the_learning_tables_come_from_scaling_json(tmp_path):
     learned = {
-        "case": "n6", "label": "N = 6, preset=many", "env_steps": 4_000_000, "train_s": 1_190.0,
-        "limit_s": 1_200.0, "steps_per_s": 3_361.3, "peak_rss_mb": 812.4, "success": 0.31,
-        "coverage": 0.7661, "scripted_success": 0.622, "scripted_coverage": 0.866,
+        "case": "n6", "label": "N = 6, preset=many", "n_agents": 6, "env_steps": 4_000_000,
+        "train_s": 1_190.0, "limit_s": 1_200.0, "steps_per_s": 3_361.3, "peak_rss_mb": 812.4,
+        "success": 0.31, "coverage": 0.7661, "scripted_success": 0.622, "scripted_coverage": 0.866,
         "random_success": 0.0, "random_coverage": 0.05,
     }  # fmt: skip
     zero = {"policy": "n24", "n_agents": 48, "success": 0.0, "coverage": 0.4,

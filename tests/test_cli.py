@@ -9,8 +9,8 @@ from dataclasses import asdict
 
 import pytest
 
-from spreadlab.analysis.tables import env_throughput
-from spreadlab.bench import Measurement, check_targets
+from spreadlab.analysis.tables import markdown
+from spreadlab.bench import Measurement, check_targets, result_tables
 from spreadlab.cli import main
 
 
@@ -88,6 +88,10 @@ def test_bench_env_measures_every_system(capsys, tmp_path):
     assert written["rows"] == rows and written["settings"]["envs"] == [1, 4]
     assert written["command"].startswith("spreadlab bench env --agents 2 --envs 1,4")
     assert {"commit", "date", "machine"} <= set(written) and written["machine"]["cpus"] >= 1
+    assert written["tables"] == result_tables(written)  # its docs table, drawn from its rows
+    assert markdown(written["tables"]["env-throughput"])[2].startswith(
+        "| mpe2 parallel_env | 2 | 1 |"
+    )
     assert f"results: {out_file}" in out.err
 
 
@@ -109,9 +113,26 @@ def test_targets_are_judged_from_the_rows():
         "MISSED N=3, E=16,384: 2.5x VMAS (target 3x)",
         "MISSED N=10, E=4,096: 400,000 steps/s (target 500k)",
     ]
-    table = env_throughput({"rows": [asdict(r) for r in rows], "targets": verdicts})
-    assert "| VMAS simple_spread | 3 | 16,384 | 2,000,000 |  | 0.0 |" in table
+    data = {"rows": [asdict(r) for r in rows], "targets": verdicts}
+    table = markdown(result_tables(data)["env-throughput"])
+    assert "| VMAS simple_spread | 3 | 16,384 | 2,000,000 |  | 0.0 |" in table  # no ratio: blank
     assert table[-1] == "- MISSED N=10, E=4,096: 400,000 steps/s (target 500k)"
+
+
+def test_the_env_throughput_table_and_its_targets():
+    rows = [{"system": "mpe2 parallel_env", "n_agents": 3, "num_envs": 1, "steps_per_s": 3981.2,
+             "warmup_s": 0.0, "ratio_to_mpe2": 1.0},
+            {"system": "spreadlab SpreadEnv, compiled", "n_agents": 3, "num_envs": 16384,
+             "steps_per_s": 8970817.4, "warmup_s": 0.24, "ratio_to_mpe2": 2253.3}]  # fmt: skip
+    data = {"rows": rows, "targets": ["met    N=3: x"]}
+    assert markdown(result_tables(data)["env-throughput"]) == [
+        "| system | N | E | joint steps/s | x mpe2 | warm-up s |",
+        "|---|---:|---:|---:|---:|---:|",
+        "| mpe2 parallel_env | 3 | 1 | 3,981 | 1.0 | 0.0 |",
+        "| spreadlab SpreadEnv, compiled | 3 | 16,384 | 8,970,817 | 2,253.3 | 0.2 |",
+        "",
+        "- met    N=3: x",
+    ]
 
 
 def test_an_internal_error_keeps_its_traceback_and_exits_1(monkeypatch, capsys):

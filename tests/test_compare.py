@@ -12,7 +12,11 @@ from pathlib import Path
 import pytest
 
 from spreadlab.analysis.runs import Run
+from spreadlab.analysis.tables import markdown
 from spreadlab.compare import (
+    COLUMNS,
+    DOCS_COLUMNS,
+    DOCS_DETAIL_COLUMNS,
     FINAL_METRICS,
     MPE2_METRICS,
     TRAINING_METRICS,
@@ -20,6 +24,7 @@ from spreadlab.compare import (
     parse_algos,
     plan,
     reached,
+    result_tables,
     table,
 )
 from spreadlab.config import ConfigError
@@ -79,6 +84,64 @@ def test_table_aggregates_the_final_evaluations_over_seeds():
     assert stats["train_minutes"].mean == pytest.approx(2.0 / 60)  # the budget in wall-clock
 
 
+def test_the_docs_tables_from_a_compare_results_file():
+    def stats(mean, std, n=2, iqm=None):
+        return {"mean": mean, "std": std, "iqm": mean if iqm is None else iqm,
+                "ci_low": mean - 0.1, "ci_high": mean + 0.1, "n": n}  # fmt: skip
+
+    none = {"mean": None, "std": None, "iqm": None, "ci_low": None, "ci_high": None, "n": 0}
+    ippo = {"success": stats(0.8554, 0.011), "success_mpe2": stats(0.85, 0.01),
+            "coverage": stats(0.937, 0.005), "agent_return": stats(-7.861, 0.16),
+            "env_steps_to_0.8": stats(614400, 102400, n=1.0), "seconds_to_0.8": stats(55, 8, n=1),
+            "env_steps_per_s": stats(11516.4, 502), "train_minutes": stats(4.34, 0.2)}  # fmt: skip
+    rand = {**{k: stats(0.0, 0.0) for k in ippo}, "env_steps_to_0.8": none}
+    p = {"p": 1.0, "ci_low": 0.75, "ci_high": 1.0}
+    data = {"seeds": 2, "table": {"ippo": ippo, "random": rand},
+            "improvement": {"reference": "ippo", "rows": {"random": {"success": p}}}}  # fmt: skip
+    main = markdown(result_tables(data)["compare"])
+    assert main[0] == (
+        "| algo | success | success on mpe2 | coverage | agent return | env steps to 0.8 | "
+        "s to 0.8 | train env steps/s | train min | success IQM [95% CI] |"
+    )
+    assert main[1] == "|---|" + "---:|" * 9
+    # Fewer seeds than run (k/n) are said; a metric no seed has is n/a.
+    assert main[2] == (
+        "| ippo | 0.855 ± 0.011 | 0.850 ± 0.010 | 0.937 ± 0.005 | -7.86 ± 0.16 | "
+        "614,400 ± 102,400 (1/2) | 55 ± 8 (1/2) | 11,516 ± 502 | 4.3 ± 0.2 | "
+        "0.855 [0.755, 0.955] |"
+    )
+    assert main[3].startswith("| random | 0.000 ± 0.000 |") and "| n/a |" in main[3]
+    data["table"]["ippo"]["success_any"] = stats(0.884, 0.001)
+    data["table"]["ippo"]["failure/far"] = stats(0.04, 0.012)
+    detail = markdown(result_tables(data)["compare-detail"])
+    assert detail[2] == "| ippo | 0.884 ± 0.001 | n/a | n/a | 0.04 ± 0.01 | n/a | n/a | n/a |"
+    assert markdown(result_tables(data)["compare-improvement"]) == [
+        "| algorithm | P(ippo > it): success |",
+        "|---|---:|",
+        "| random | 1.00 [0.75, 1.00] |",
+    ]
+    # Before the file is written: NaN is unmeasured; one seed on a side has no interval.
+    p.update(p=0.5, ci_low=math.nan, ci_high=math.nan)
+    assert markdown(result_tables(data)["compare-improvement"])[2] == "| random | 0.50 |"
+    p["p"] = math.nan
+    assert markdown(result_tables(data)["compare-improvement"])[2] == "| random | n/a |"
+    # One algorithm: nothing to compare it with, so no improvement table.
+    data["improvement"]["rows"] = {}
+    assert set(result_tables(data)) == {"compare", "compare-detail"}
+
+
+def test_the_docs_compare_columns_are_compare_s_own():
+    digits = {key: d for key, _, d in COLUMNS}
+    assert {key for key, _ in (*DOCS_COLUMNS, *DOCS_DETAIL_COLUMNS)} <= set(digits)
+    data = {"seeds": 1, "table": {}, "improvement": {"reference": "ippo", "rows": {}}}
+    drawn = result_tables(data)
+    for name, columns in (("compare", DOCS_COLUMNS), ("compare-detail", DOCS_DETAIL_COLUMNS)):
+        formats = {key: fmt for _, key, fmt in drawn[name]["columns"]}
+        for key, _ in columns:
+            d = digits[key]
+            assert formats[key] == f"{{mean:,.{d}f}} ± {{std:,.{d}f}}{{over}}", key
+
+
 def test_algorithm_names_and_settings_are_checked():
     assert parse_algos("ippo, qmix,ippo-ns") == ["ippo", "qmix", "ippo-ns"]
     with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
@@ -124,6 +187,9 @@ def test_compare_end_to_end_json_report_and_rerun(tmp_path):
     assert better["reference"] == "ippo" and list(better["rows"]) == ["random"]
     assert set(better["rows"]["random"]) == {"success", "coverage", "agent_return"}
     assert 0.0 <= better["rows"]["random"]["success"]["p"] <= 1.0
+    assert set(results["tables"]) == {"compare", "compare-detail", "compare-improvement"}
+    assert results["tables"] == result_tables(results)  # the docs tables, drawn from its figures
+    assert markdown(results["tables"]["compare"])[3].startswith("| random | 0.000 ± 0.000 | ")
     page = (out / "report.html").read_text()
     assert "Comparison" in page and "6,400 env steps" in page and "learning run" in page
     for algo in ("ippo", "random"):

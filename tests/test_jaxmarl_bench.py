@@ -127,7 +127,7 @@ def test_rounds_measure_every_row_in_turn_and_report_each_systems_median(tmp_pat
     """Three rounds: every system measured three times, JaxMARL right after spreadlab's first
     row each time, all on the first row's number of updates; the table shows the median round
     and the ratio of every round."""
-    from spreadlab.analysis.tables import jaxmarl_side_by_side
+    from spreadlab.analysis.tables import markdown
 
     module = bench()
     order: list[str] = []
@@ -171,6 +171,6 @@ def test_rounds_measure_every_row_in_turn_and_report_each_systems_median(tmp_pat
     assert by_system["JaxMARL IPPO-FF"]["rounds_steps_per_s"] == [90.0, 300.0, 85.0]
     assert by_system["JaxMARL IPPO-FF"]["steps_per_s"] == 90.0  # the median round
     assert by_system["spreadlab preset=fast"]["steps_per_s"] == 95.0  # of 100, 50, 95
-    lines = jaxmarl_side_by_side(json.loads(out.read_text()))
+    lines = markdown(json.loads(out.read_text())["tables"]["jaxmarl"])
     assert lines[0].endswith("| x JaxMARL | x JaxMARL in each round |")
     assert lines[3].endswith(f"| {95 / 90:.2f} | {100 / 90:.2f}, {50 / 300:.2f}, {95 / 85:.2f} |")

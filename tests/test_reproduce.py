@@ -10,8 +10,9 @@ import pytest
 
 from spreadlab.analysis.aggregate import summarize
 from spreadlab.analysis.runs import load_run
+from spreadlab.analysis.tables import markdown
 from spreadlab.cli import main
-from spreadlab.reproduce import CLAIMS, _half_improvement_episodes, reproduce
+from spreadlab.reproduce import CLAIMS, _half_improvement_episodes, reproduce, result_tables
 
 
 @pytest.fixture(scope="module")
@@ -90,9 +91,23 @@ def test_claims_are_computed_from_the_runs(tiny):
     results = json.loads((out / "results.json").read_text())
     assert results["claims"] == claims and {"command", "commit", "date"} <= set(results)
     assert "150 env steps" in results["columns"]["paper_preset_long"]
+    lines = markdown(results["tables"]["reproduce"])  # its docs table: a row per claim
+    columns = " | ".join(results["columns"].values())
+    assert lines[0] == f"| claim | paper says | {columns} | random policy |"
+    assert len(lines) == 2 + len(CLAIMS) and lines[2].startswith("| success rate | 91% ± 3.5% ")
     page = (out / "report.html").read_text()
     assert page.index("claims beside what we measured") < page.index("Final evaluation, aggregated")
     assert "<th>claim</th><th>paper says</th>" in page and "<td>success rate</td>" in page
+
+
+def test_the_reproduce_table_has_each_claim_beside_each_column():
+    claims = {"success rate": {"paper": "91%", "fast": "85.5%", "random": ""}}
+    data = {"claims": claims, "columns": {"fast": "fast (5)"}}
+    assert markdown(result_tables(data)["reproduce"]) == [
+        "| claim | paper says | fast (5) | random policy |",
+        "|---|---|---|---|",
+        "| success rate | 91% | 85.5% |  |",
+    ]
 
 
 def test_the_paper_long_column_can_have_fewer_seeds():

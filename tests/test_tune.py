@@ -13,6 +13,7 @@ import pytest
 
 from spreadlab import compare, tune
 from spreadlab.algos import ALGOS
+from spreadlab.analysis.tables import markdown
 from spreadlab.config import ConfigError
 
 TINY = ["env.compile=false", "train.eval_episodes=10"]
@@ -72,6 +73,10 @@ def test_tune_chooses_by_success_and_a_failing_point_scores_nothing(tmp_path, mo
     for key in ("command", "commit", "date", "machine"):
         assert key in saved  # a results file says where its figures come from
     assert math.isfinite(c0["success"]) and c0["per_seed"]["100"]["coverage"] >= 0
+    # Its docs table: the chosen start in bold, the diverged point failed.
+    lines = markdown(saved["tables"]["tune"])
+    assert lines[2].startswith("| **c0** | the starting point | ")
+    assert lines[3:] == ["| c1 | `lr=1e+30` | failed | - | - |"]
 
 
 def test_tune_end_to_end_writes_its_results_and_a_rerun_trains_nothing(tmp_path):
@@ -90,6 +95,26 @@ def test_tune_end_to_end_writes_its_results_and_a_rerun_trains_nothing(tmp_path)
     again = spreadlab(*args)
     assert again.returncode == 0 and again.stderr.count("finished earlier, kept") == 4
     assert json.loads(again.stdout)["points"] == result["points"]
+
+
+def test_the_tune_table_marks_the_chosen_point_and_a_failed_one():
+    points = [
+        {"point": "c0", "settings": {"lr": 0.001, "n_step": 3}, "success": 0.5, "coverage": 0.71,
+         "env_steps_per_s": 9e3},
+        {"point": "c1", "settings": {"lr": 0.002, "n_step": 5}, "success": 0.6234,
+         "coverage": 0.8, "env_steps_per_s": 12345.6},
+        {"point": "c2", "settings": {"lr": 1e30}, "success": None, "coverage": None,
+         "env_steps_per_s": None},
+    ]  # fmt: skip
+    data = {"seeds": [100, 101], "points": points, "chosen": "c1",
+            "base": {"lr": 0.001, "n_step": 3}}  # fmt: skip
+    assert markdown(tune.result_tables(data)["tune"]) == [
+        "| point | settings | success (seeds 100, 101) | coverage | env steps/s |",
+        "|---|---|---:|---:|---:|",
+        "| c0 | the starting point | 0.500 | 0.710 | 9,000 |",
+        "| **c1** | `lr=0.002`, `n_step=5` | 0.623 | 0.800 | 12,346 |",
+        "| c2 | `lr=1e+30` | failed | - | - |",
+    ]
 
 
 @pytest.mark.parametrize(

@@ -16,10 +16,12 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.envs.pettingzoo import PettingZooSpreadEnv
 from spreadlab.envs.spread import SpreadConfig, SpreadEnv, resolve_device
 
@@ -230,6 +232,23 @@ def check_targets(rows: Sequence[Measurement]) -> list[str]:
         rate = ours10.steps_per_s
         out.append(_verdict(rate >= 500_000, f"N=10, E=4,096: {rate:,.0f} steps/s (target 500k)"))
     return out
+
+
+def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs table of a ``spreadlab bench env`` results file (``spreadlab.analysis.tables``),
+    ``env-throughput``: joint steps/s of each system, N and batch size E, with its ratio to mpe2
+    measured in the same run (blank where there is none); the targets, met or missed, under it."""
+    columns = [
+        ("system", "system", TEXT),
+        ("N", "n_agents", "{:d}"),
+        ("E", "num_envs", "{:,d}"),
+        ("joint steps/s", "steps_per_s", "{:,.0f}"),
+        ("x mpe2", "ratio_to_mpe2", "{:,.1f}"),
+        ("warm-up s", "warmup_s", "{:.1f}"),
+    ]
+    rows = [{**r, "ratio_to_mpe2": "" if r["ratio_to_mpe2"] is None else r["ratio_to_mpe2"]}
+            for r in data["rows"]]  # fmt: skip
+    return {"env-throughput": table(columns, rows, [f"- {t}" for t in data.get("targets") or []])}
 
 
 def _verdict(ok: bool, text: str) -> str:

@@ -23,7 +23,7 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from spreadlab import __version__
 from spreadlab.common.errors import UserError, first_line
@@ -680,8 +680,8 @@ def _sweep(args: argparse.Namespace) -> int:
 def _bench_env(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from spreadlab.analysis.tables import env_throughput
-    from spreadlab.bench import check_targets, run_env_throughput
+    from spreadlab.analysis.tables import markdown
+    from spreadlab.bench import check_targets, result_tables, run_env_throughput
     from spreadlab.common.provenance import write_results
 
     modes = {"both": (False, True), "on": (True,), "off": (False,)}[args.compile]
@@ -708,12 +708,13 @@ def _bench_env(args: argparse.Namespace) -> int:
     settings = {"agents": args.agents, "envs": args.envs, "seconds": args.seconds,
                 "compile": args.compile,
                 "vmas": any(r.system.startswith("VMAS") for r in rows)}  # fmt: skip
-    figures = {"rows": found, "targets": verdicts, "settings": settings}
+    figures: dict[str, Any] = {"rows": found, "targets": verdicts, "settings": settings}
+    figures["tables"] = result_tables(figures)
     written = write_results(out, figures, args.argv, args.device)
     if args.json:
         print(json.dumps(found, indent=2))
     else:
-        print("\n".join(env_throughput(figures)))
+        print("\n".join(markdown(figures["tables"]["env-throughput"])))
     print(f"results: {written}", file=sys.stderr)
     return 0
 

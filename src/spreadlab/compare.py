@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from spreadlab.algos import ALGOS, VARIANTS
+from spreadlab.analysis import tables
 from spreadlab.analysis.aggregate import Stats, probability_of_improvement, summarize
 from spreadlab.analysis.report import build_report, html_table
 from spreadlab.analysis.runs import Run, load_run
@@ -105,6 +106,27 @@ COLUMNS = (
     ("train_minutes", "training minutes", 1),
     ("critic_loss", "critic/TD loss, last 10%", 2),
 )
+DOCS_COLUMNS = (
+    ("success", "success"),
+    ("success_mpe2", "success on mpe2"),
+    ("coverage", "coverage"),
+    ("agent_return", "agent return"),
+    ("env_steps_to_0.8", "env steps to 0.8"),
+    ("seconds_to_0.8", "s to 0.8"),
+    ("env_steps_per_s", "train env steps/s"),
+    ("train_minutes", "train min"),
+)
+"""The ``compare`` docs table: a subset of ``COLUMNS`` (their digits), with shorter headers."""
+DOCS_DETAIL_COLUMNS = (
+    ("success_any", "success (any step)"),
+    ("coverage_mpe2", "coverage on mpe2"),
+    ("collisions", "collisions"),
+    ("failure/far", "failed: far"),
+    ("failure/contention", "failed: contention"),
+    ("failure/indecision", "failed: indecision"),
+    ("critic_loss", "critic/TD loss, last 10%"),
+)
+"""The ``compare-detail`` docs table: other readings of success, and why episodes fail."""
 
 
 def parse_algos(text: str) -> list[str]:
@@ -373,8 +395,9 @@ def compare(
     argv: list[str] | None = None,
 ) -> tuple[dict[str, Any], Path]:
     """Train what is missing, then write ``OUT/compare.json`` (the table), ``OUT/results.json``
-    (the table, the probabilities of improvement and where they come from: command, commit,
-    date, machine; what docs tables are generated from) and ``OUT/report.html``."""
+    (the table, the probabilities of improvement, the docs tables drawn from them,
+    ``result_tables``, and where they come from: command, commit, date, machine) and
+    ``OUT/report.html``."""
     if seeds < 1 or budget < 1 or workers < 1:
         raise ConfigError(f"seeds, budget and jobs must be >= 1, got {seeds}, {budget}, {workers}")
     jobs = plan(out, algos, seeds, budget, overrides or [])
@@ -393,12 +416,14 @@ def compare(
     counts = {name: len(runs) for name, runs in groups.items()}
     text = caption(jobs, budget, seeds, workers)
     better = improvement(per_run)
-    write_json(out / "results.json", {
+    results = {
         "algos": algos, "seeds": seeds, "budget": budget, "overrides": list(overrides or []),
         "jobs": workers, "caption": text, "table": result, "improvement": better,
         "invocation_s": time.perf_counter() - started,
         **provenance(argv, jobs[0].cfg.env.device),
-    })  # fmt: skip
+    }  # fmt: skip
+    results["tables"] = result_tables(results)
+    write_json(out / "results.json", results)
     intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats)) + improvement_html(better)
     page = build_report(
         [],
@@ -410,6 +435,78 @@ def compare(
     )
     say(f"compare finished in {(time.perf_counter() - started) / 60:.1f} min")
     return result, page
+
+
+def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs tables of a ``results.json`` (``spreadlab.analysis.tables``): ``compare``, mean
+    ± std over seeds of ``DOCS_COLUMNS`` and the success IQM with its bootstrap 95% CI;
+    ``compare-detail``, ``DOCS_DETAIL_COLUMNS``; and, where more than one algorithm was
+    compared, ``compare-improvement``, P(reference > algorithm) per metric with its CI."""
+    digits = {key: d for key, _, d in COLUMNS}
+    seeds = int(data["seeds"])
+    algos = data["table"]
+
+    def spread(columns: tuple[tuple[str, str], ...]) -> tuple[list[Any], list[dict[str, Any]]]:
+        """``columns`` of mean ± std cells, and each algorithm's row of them."""
+        heads = [(label, key, _spread_format(digits[key])) for key, label in columns]
+        rows = [{"algo": algo, **{key: _spread(metrics.get(key), seeds) for key, _ in columns}}
+                for algo, metrics in algos.items()]  # fmt: skip
+        return [("algo", "algo", tables.TEXT), *heads], rows
+
+    heads, rows = spread(DOCS_COLUMNS)
+    for row, metrics in zip(rows, algos.values(), strict=True):
+        row["iqm"] = _interval(metrics["success"], "iqm", "ci_low", "ci_high", 3)
+    iqm = ("success IQM [95% CI]", "iqm", _interval_format("iqm", "ci_low", "ci_high", 3))
+    out = {
+        "compare": tables.table([*heads, iqm], rows),
+        "compare-detail": tables.table(*spread(DOCS_DETAIL_COLUMNS)),
+    }
+    better = data["improvement"]
+    if better["rows"]:
+        ref = better["reference"]
+        names = list(next(iter(better["rows"].values())))
+        p = _interval_format("p", "ci_low", "ci_high", 2)
+        out["compare-improvement"] = tables.table(
+            [("algorithm", "algo", tables.TEXT), *((f"P({ref} > it): {m}", m, p) for m in names)],
+            [{"algo": algo, **{m: _interval(ps[m], "p", "ci_low", "ci_high", 2) for m in names}}
+             for algo, ps in better["rows"].items()],
+        )  # fmt: skip
+    return out
+
+
+def _spread_format(digits: int) -> str:
+    return f"{{mean:,.{digits}f}} ± {{std:,.{digits}f}}{{over}}"
+
+
+def _spread(stats: dict[str, Any] | None, seeds: int) -> dict[str, Any] | str:
+    """A mean ± std cell: the mean and std, and ``over`` " (k/n)" where only k of the n seeds
+    have the value; "n/a" where none has it."""
+    if not stats or not stats.get("n"):
+        return "n/a"
+    n = int(stats["n"])
+    return {"mean": stats["mean"], "std": stats["std"],
+            "over": f" ({n}/{seeds})" if n < seeds else ""}  # fmt: skip
+
+
+def _interval_format(center: str, low: str, high: str, digits: int) -> str:
+    return f"{{{center}:.{digits}f}} [{{{low}:.{digits}f}}, {{{high}:.{digits}f}}]"
+
+
+def _interval(
+    value: dict[str, Any], center: str, low: str, high: str, digits: int
+) -> dict[str, Any] | str:
+    """An interval cell, ``center [low, high]``: ``value`` itself where it has all three, the
+    center alone where it has no interval (one seed on a side), "n/a" without a center."""
+    if not _known(value.get(center)):
+        return "n/a"
+    if not (_known(value.get(low)) and _known(value.get(high))):
+        return f"{value[center]:.{digits}f}"
+    return {key: value[key] for key in (center, low, high)}
+
+
+def _known(value: float | None) -> bool:
+    """Whether a figure was measured: null in a results file, NaN before it is written."""
+    return value is not None and math.isfinite(value)
 
 
 def summary_lines(result: dict[str, Any]) -> list[str]:

@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,7 @@ from spreadlab.algos.references import RandomConfig, ReferenceTrainer
 from spreadlab.analysis.aggregate import moving_average, summarize
 from spreadlab.analysis.report import build_report, html_table
 from spreadlab.analysis.runs import Run, load_run
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common.provenance import provenance
 from spreadlab.compare import mpe2_scores, score_on_mpe2
 from spreadlab.config import ConfigError, RunConfig, resolve
@@ -280,12 +282,14 @@ def reproduce(
     claims = {row[0]: {"paper": row[1], **dict(zip(keys, row[2:-1], strict=True)),
                        "random": row[-1]} for row in rows}  # fmt: skip
     write_json(out / "claims.json", claims)
-    write_json(out / "results.json", {
+    results = {
         "claims": claims, "columns": dict(zip(keys, columns, strict=True)), "seeds": seeds,
         "episodes": episodes, "jobs": workers, "long_paper_seeds": long_paper_seeds or seeds,
         "invocation_s": time.perf_counter() - started,
         **provenance(argv, first.env.device),
-    })  # fmt: skip
+    }  # fmt: skip
+    results["tables"] = result_tables(results)
+    write_json(out / "results.json", results)
     page = build_report(
         [run_dir(out, arm, c) for arm, c in planned],
         out / "report.html",
@@ -297,6 +301,20 @@ def reproduce(
     for row in rows:
         say(" | ".join(row))
     return page
+
+
+def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs table of a ``results.json`` (``spreadlab.analysis.tables``), ``reproduce``:
+    each claim, the paper's figure, each arm's measurement and the random policy's, the cells
+    as ``_measured`` wrote them."""
+    columns = [
+        ("claim", "claim", TEXT),
+        ("paper says", "paper", TEXT),
+        *((label, key, TEXT) for key, label in data["columns"].items()),
+        ("random policy", "random", TEXT),
+    ]
+    rows = [{"claim": claim, **cells} for claim, cells in data["claims"].items()]
+    return {"reproduce": table(columns, rows)}
 
 
 def _budget(cfg: RunConfig) -> str:

@@ -12,8 +12,8 @@ chosen point is the one of highest mean final greedy success over the seeds, cov
 ties (a diverged run scores nothing). Each point's runs are ordinary run directories
 ``OUT/c<k>/s<seed>``, kept when finished and resumed when stopped, and ``OUT/tune.json`` is a
 results file (every point's settings and scores, the chosen one, the command, commit, date and
-machine) that docs tables are generated from (``<!-- table: tune FILE -->``,
-``spreadlab.analysis.tables``).
+machine) that holds its docs table too (``result_tables``; drawn into ``<!-- table: tune FILE -->``
+by ``spreadlab.analysis.tables``).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import numpy as np
 
 from spreadlab.algos import ALGOS
 from spreadlab.analysis.runs import load_run
+from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common.provenance import provenance
 from spreadlab.compare import DEFAULT_BUDGET as COMPARE_BUDGET
 from spreadlab.compare import check_overrides, eval_cadence, run_metrics
@@ -219,6 +220,7 @@ def tune(
         "failures": failures,
         **provenance(argv, jobs[0].cfg.env.device),
     }  # fmt: skip
+    result["tables"] = result_tables(result)
     write_json(out / "tune.json", result)
     if best is not None:
         gain = best["success"] - rows[0]["success"]
@@ -226,3 +228,29 @@ def tune(
             f"{best['coverage']:.3f}; c0 {rows[0]['success']:.3f}, {gain:+.3f}) in "
             f"{(time.perf_counter() - started) / 60:.1f} min")  # fmt: skip
     return result
+
+
+def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The docs table of a ``tune.json`` (``spreadlab.analysis.tables``), ``tune``: every
+    point's settings (what differs from the search's starting point ``c0``), its mean final
+    greedy success and coverage over the selection seeds and its training env steps/s; the
+    chosen point in bold, a failed one "failed"."""
+    seeds = ", ".join(str(s) for s in data["seeds"])
+    base = data.get("base") or {}
+    rows = []
+    for r in data["points"]:
+        changed = {k: v for k, v in r["settings"].items() if base.get(k, object()) != v}
+        failed = r["success"] is None or not math.isfinite(r["success"])  # NaN, saved as null
+        rows.append({
+            "point": f"**{r['point']}**" if r["point"] == data.get("chosen") else r["point"],
+            "settings": ", ".join(f"`{k}={v}`" for k, v in changed.items()) or "the starting point",
+            **({"success": "failed"} if failed else {key: r[key] for key in SCORES}),
+        })  # fmt: skip
+    columns = [
+        ("point", "point", TEXT),
+        ("settings", "settings", TEXT),
+        (f"success (seeds {seeds})", "success", "{:.3f}"),
+        ("coverage", "coverage", "{:.3f}"),
+        ("env steps/s", "env_steps_per_s", "{:,.0f}"),
+    ]
+    return {"tune": table(columns, rows)}

@@ -18,7 +18,6 @@ import numpy as np
 from spreadlab.analysis.aggregate import band, moving_average
 from spreadlab.analysis.figure import FigureSpec, Panel, Trace, color
 from spreadlab.analysis.runs import Run
-from spreadlab.analysis.tables import METHODS, learning_method, learning_world
 from spreadlab.envs.config import VIEW_MARGIN
 from spreadlab.eval.metrics import (
     FAILURE_CLASSES,
@@ -29,6 +28,30 @@ from spreadlab.eval.metrics import (
 )
 
 STEPS = "env steps (millions, over all parallel envs)"
+
+
+METHODS = ("PPO alone", "DAgger", "imitation + PPO")
+"""How a learning case trains (``learning_method``), in the order tables and figures list them."""
+
+
+def learning_method(row: dict[str, Any]) -> str:
+    """A ``scaling.json`` learning case's method, from its command line: ``algo=imitate``, or
+    imitation steps that take the whole budget, is DAgger alone; imitation steps (or
+    ``preset=taught``) are imitation then PPO; the rest PPO."""
+    args = row.get("args", [])
+    values = dict(a.split("=", 1) for a in args if "=" in a)
+    imitation, budget = values.get("algo.imitation_steps"), values.get("train.env_steps")
+    if "algo=imitate" in args or (imitation is not None and imitation == budget):
+        return METHODS[1]
+    if "preset=taught" in args or imitation is not None:
+        return METHODS[2]
+    return METHODS[0]
+
+
+def learning_world(row: dict[str, Any]) -> str:
+    """A learning case's world: "moving targets" (``env.landmark_speed``) or "static targets"."""
+    moving = any(a.startswith("env.landmark_speed=") for a in row.get("args", []))
+    return "moving targets" if moving else "static targets"
 
 
 def by_group(runs: list[Run]) -> dict[str, list[Run]]:
