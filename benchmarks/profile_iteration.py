@@ -173,11 +173,11 @@ def profile(overrides: list[str], iterations: int) -> dict[str, Any]:
     ]  # fmt: skip
     compiled = getattr(trainer, "compiled", getattr(cfg.algo, "compile", False) is True)
     if compiled:  # compiled code calls these: clock the compiled calls instead
-        inside = ("ppo_loss", "clip_grad_norm")  # the compiled step's own parts
+        inside = ("ppo_loss", "clip_grad_norm")  # the compiled step's own parts, with Adam's
         patches = [
             p for p in patches
             if (p[0] is not agent or p[1] == "update_obs_norm")
-            and not (p[0] is ippo and p[1] in inside)
+            and not (p[0] is ippo and p[1] in inside) and p[0] is not optimizer
         ]  # fmt: skip
         patches += [(trainer, "loss_fn", "forward + loss"), (trainer, "compiled_step",
                                                               "compiled step"),

@@ -140,18 +140,24 @@ def main() -> None:
         ("paper preset, pettingzoo backend", ["preset=paper"]),
         ("paper preset, torch backend", ["preset=paper", "env.backend=torch", "env.compile=false"]),
         ("fast preset (torch, compiled)", ["preset=fast"]),
-        ("fast preset, entities in index order", ["algo.sort_entities=false"]),
+        ("fast preset, entities in index order", ["preset=fast", "algo.sort_entities=false"]),
         (
             "wide preset (4,096 envs, 1 epoch x 4 minibatches, critic heads, lr 2e-3)",
             ["preset=wide"],
         ),
         (
             "fast preset with 2,048 envs, 4 epochs, critic heads, lr 2e-3",
-            ["algo.num_envs=2048", "algo.epochs=4", "algo.critic_heads=true", "algo.lr=2e-3"],
+            [
+                "preset=fast",
+                "algo.num_envs=2048",
+                "algo.epochs=4",
+                "algo.critic_heads=true",
+                "algo.lr=2e-3",
+            ],
         ),
         (
             "2,048 envs, 4 epochs x 4 minibatches, critic on own obs (JaxMARL's update shape)",
-            ["algo.num_envs=2048", "algo.epochs=4", "algo.centralized_critic=false"],
+            ["preset=fast", "algo.num_envs=2048", "algo.epochs=4", "algo.centralized_critic=false"],
         ),
     ]
     figures: dict[str, Any] = {"seconds": args.seconds}
