@@ -2,7 +2,8 @@
 
     bash benchmarks/benchmarl/setup.sh     # once: .venv-benchmarl (BenchMARL needs its own env)
     .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py [--env-steps 2000000]
-        [--seeds 0 1] [--episodes 500] [--runs NAME ...] [--out runs/bench/benchmarl.json]
+        [--seeds 0 1] [--episodes 500] [--runs NAME ...] [--jobs 1]
+        [--out runs/bench/benchmarl.json]
 
 Trains, one after the other on this machine (nothing else should run beside it), for the same
 env steps and seeds:
@@ -12,27 +13,38 @@ env steps and seeds:
 * the same two on BenchMARL's own VMAS simple_spread (3 agents, 25-step episodes here, where
   BenchMARL's task file says 100, so that episodes and success mean what they mean on mpe2);
 * spreadlab's own IPPO and MAPPO, and its IPPO with the entities in index order (as BenchMARL's
-  networks see them).
+  networks see them);
 
-Every run has the schedule of spreadlab's fast preset (MAPPO's own defaults, chosen by its search,
-differ: its runs here are given the fast preset's), read from its config (envs x rollout steps
-per batch, epochs, minibatches, lr, gamma, GAE lambda, clip, entropy, a 2 x 64 tanh MLP), and
-discrete actions. BenchMARL keeps its own losses, networks and the rest of its defaults.
-Frames/s is joint env steps per second of training (collection and updates; no evaluation runs
-during training). Every policy is then scored greedily on ``--episodes`` fresh episodes: on
-spreadlab's env with spreadlab's evaluation (``rollout_episodes``: the same episodes for every
-policy of a seed), on VMAS from the final positions with the same success and coverage
-definitions (docs/metrics.md). Prints each run as it ends and writes the results file ``--out``,
-which the docs' ``benchmarl`` table renders. Rerun the same command after a stop: the runs
-already in ``--out`` (same schedule, env steps and episodes) are kept, the others trained.
+and, named with ``--runs`` (``OFF_POLICY_RUNS``), BenchMARL's QMIX, VDN, IQL and MADDPG on
+spreadlab's env with BenchMARL's own defaults (experiment, algorithm and model files: replay,
+optimizer steps per batch, exploration, lr, a 2 x 256 tanh MLP), beside spreadlab's four with
+their own tuned defaults, as ``spreadlab compare`` trains them. BenchMARL's MADDPG acts with
+continuous forces (it has no discrete form), the others in the 5 discrete moves.
+
+Every on-policy run has the schedule of spreadlab's fast preset (MAPPO's own defaults, chosen by
+its search, differ: its runs here are given the fast preset's), read from its config (envs x
+rollout steps per batch, epochs, minibatches, lr, gamma, GAE lambda, clip, entropy, a 2 x 64
+tanh MLP), and discrete actions. BenchMARL keeps its own losses, networks and the rest of its
+defaults. Frames/s is joint env steps per second of training (collection and updates; no
+evaluation runs during training). Every policy is then scored greedily on ``--episodes`` fresh
+episodes: on spreadlab's env with spreadlab's evaluation (``rollout_episodes``: the same
+episodes for every policy of a seed), on VMAS from the final positions with the same success and
+coverage definitions (docs/metrics.md). Prints each run as it ends and writes the results file
+``--out``, which the docs' ``benchmarl`` table renders. ``--jobs N`` trains N runs at a time,
+each in a process of its own on its share of the cores (the speeds are then a share's). Rerun
+the same command after a stop: the runs already in ``--out`` (same schedule, env steps, episodes
+and jobs) are kept, the others trained.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +69,15 @@ RUNS = {
     "spreadlab-mappo": ("spreadlab", "mappo", "spreadlab"),
     "spreadlab-ippo-index-order": ("spreadlab", "ippo", "spreadlab"),
 }
+OFF_POLICY = ("qmix", "vdn", "iql", "maddpg")
+"""The off-policy learners: each system's own defaults, not the fast preset's schedule."""
+OFF_POLICY_RUNS = {
+    **{f"benchmarl-{a}-spreadlab": ("benchmarl", a, "spreadlab") for a in OFF_POLICY},
+    **{f"spreadlab-{a}": ("spreadlab", a, "spreadlab") for a in OFF_POLICY},
+}
+"""BenchMARL's QMIX, VDN, IQL and MADDPG on spreadlab's env with BenchMARL's own off-policy
+defaults (its experiment, algorithm and model files), beside spreadlab's with its own (the
+tuned defaults that ``spreadlab compare`` trains)."""
 SETTINGS = {"spreadlab-ippo-index-order": ["algo.sort_entities=false"]}
 """spreadlab's runs with more than the schedule: IPPO seeing the entities in index order, as
 BenchMARL's networks do (spreadlab's sort them nearest first by default)."""
@@ -91,11 +112,12 @@ def benchmarl_experiment(
 
     from spreadlab.envs.benchmarl import spread_task
 
+    if algo in OFF_POLICY:
+        return off_policy_experiment(algo, seed, env_steps, folder)
     if schedule["activation"] != "tanh":
         raise ValueError(f"no BenchMARL twin for activation {schedule['activation']!r}")
     batch = schedule["num_envs"] * schedule["rollout_steps"]
     cfg = ExperimentConfig.get_from_yaml()
-    cfg.max_n_frames = env_steps
     cfg.on_policy_collected_frames_per_batch = batch
     cfg.on_policy_n_envs_per_worker = schedule["num_envs"]
     cfg.on_policy_n_minibatch_iters = schedule["epochs"]
@@ -103,15 +125,7 @@ def benchmarl_experiment(
     cfg.lr = schedule["lr"]
     cfg.gamma = schedule["gamma"]
     cfg.prefer_continuous_actions = False
-    cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
-    cfg.evaluation = False
-    cfg.render = False
-    cfg.loggers = []
-    cfg.create_json = False
-    cfg.checkpoint_at_end = False
-    cfg.checkpoint_interval = 0
-    folder.mkdir(parents=True, exist_ok=True)
-    cfg.save_folder = str(folder)
+    quiet(cfg, env_steps, folder)
     algo_cfg = (MappoConfig if algo == "mappo" else IppoConfig).get_from_yaml()
     algo_cfg.clip_epsilon = schedule["clip"]
     algo_cfg.entropy_coef = schedule["entropy_coef"]
@@ -125,6 +139,40 @@ def benchmarl_experiment(
         task.config.update(max_steps=SpreadConfig().max_cycles, n_agents=SpreadConfig().n_agents)
     return Experiment(task=task, algorithm_config=algo_cfg, model_config=model,
                       critic_model_config=model, seed=seed, config=cfg)  # fmt: skip
+
+
+def quiet(cfg: Any, env_steps: int, folder: Path) -> None:
+    """An experiment config that trains ``env_steps`` on the CPU and writes nothing but its
+    folder: no evaluation, rendering, loggers or checkpoints (spreadlab scores the policy)."""
+    cfg.max_n_frames = env_steps
+    cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
+    cfg.evaluation = False
+    cfg.render = False
+    cfg.loggers = []
+    cfg.create_json = False
+    cfg.checkpoint_at_end = False
+    cfg.checkpoint_interval = 0
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg.save_folder = str(folder)
+
+
+def off_policy_experiment(algo: str, seed: int, env_steps: int, folder: Path) -> Any:
+    """BenchMARL's ``algo`` on spreadlab's env with BenchMARL's own defaults (experiment,
+    algorithm, an MLP actor and critic), discrete actions where the algorithm has them."""
+    from benchmarl.algorithms import IqlConfig, MaddpgConfig, QmixConfig, VdnConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import MlpConfig
+
+    from spreadlab.envs.benchmarl import spread_task
+
+    configs = {"qmix": QmixConfig, "vdn": VdnConfig, "iql": IqlConfig, "maddpg": MaddpgConfig}
+    cfg = ExperimentConfig.get_from_yaml()
+    quiet(cfg, env_steps, folder)
+    cfg.prefer_continuous_actions = False  # as spreadlab's learners: the 5 discrete moves
+    model = MlpConfig.get_from_yaml()
+    return Experiment(task=spread_task(), algorithm_config=configs[algo].get_from_yaml(),
+                      model_config=model, critic_model_config=model, seed=seed,
+                      config=cfg)  # fmt: skip
 
 
 def greedy(policy: Any) -> Any:
@@ -143,8 +191,13 @@ def greedy(policy: Any) -> Any:
     return act
 
 
-def score_on_spreadlab(act: Any, seed: int, episodes: int) -> dict[str, float]:
-    summary = compute_metrics(rollout_episodes(act, SpreadConfig(), episodes, seed=seed)).summary()
+def score_on_spreadlab(
+    act: Any, seed: int, episodes: int, continuous: bool = False
+) -> dict[str, float]:
+    """spreadlab's greedy evaluation: ``episodes`` fresh episodes of ``seed``, the same for every
+    policy of that seed (in the 5 discrete moves, or as forces with ``continuous``)."""
+    cfg = SpreadConfig(continuous_actions=continuous)
+    summary = compute_metrics(rollout_episodes(act, cfg, episodes, seed=seed)).summary()
     return {k: summary[k] for k in ("success", "coverage", "agent_return")}
 
 
@@ -184,9 +237,12 @@ def run_benchmarl(
     experiment.run()
     seconds = time.perf_counter() - start
     act = greedy(experiment.policy)
-    score = score_on_spreadlab if env == "spreadlab" else score_on_vmas
-    return {"env_steps": int(experiment.total_frames), "train_seconds": seconds,
-            **score(act, seed, episodes)}  # fmt: skip
+    if env == "spreadlab":
+        continuous = experiment.continuous_actions  # BenchMARL's MADDPG has no discrete form
+        scores = score_on_spreadlab(act, seed, episodes, continuous)
+    else:
+        scores = score_on_vmas(act, seed, episodes)
+    return {"env_steps": int(experiment.total_frames), "train_seconds": seconds, **scores}
 
 
 def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
@@ -199,11 +255,21 @@ def schedule_overrides(schedule: dict[str, Any]) -> list[str]:
             f"algo.layers={len(hidden)}"]  # fmt: skip
 
 
+def spreadlab_settings(
+    algo: str, schedule: dict[str, Any], extra: list[str] | None = None
+) -> list[str]:
+    """spreadlab's settings for a run of ``algo``: an on-policy learner on ``schedule`` (BenchMARL's
+    runs get the same), an off-policy one with its own tuned defaults (as ``spreadlab compare``
+    trains it: BenchMARL's off-policy runs keep BenchMARL's own), then ``extra``."""
+    own = algo in OFF_POLICY
+    return [f"algo.name={algo}", *([] if own else schedule_overrides(schedule)), *(extra or [])]
+
+
 def run_spreadlab(
     algo: str, seed: int, env_steps: int, episodes: int, schedule: dict[str, Any],
     extra: list[str] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    settings = [f"algo.name={algo}", *schedule_overrides(schedule), *(extra or [])]
+    settings = spreadlab_settings(algo, schedule, extra)
     cfg = resolve({}, [*settings, f"train.env_steps={env_steps}", f"seed={seed}"])
     trainer = build_trainer(cfg)
     seconds = 0.0
@@ -217,16 +283,38 @@ def run_spreadlab(
 
 
 def finished_rows(
-    out: Path, schedule: dict[str, Any], env_steps: int, episodes: int
+    out: Path, schedule: dict[str, Any], env_steps: int, episodes: int, jobs: int = 1
 ) -> list[dict[str, Any]]:
     """The rows of an earlier run of the same measurement in ``out`` (so a stopped benchmark goes
-    on where it stopped), or none where ``out`` is missing or measured something else."""
+    on where it stopped), or none where ``out`` is missing or measured something else (another
+    schedule, budget, evaluation or number of runs at a time, which changes each run's speed)."""
     try:
         old = json.loads(out.read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return []
-    same = (old.get("schedule"), old.get("env_steps"), old.get("episodes"))
-    return list(old.get("rows", [])) if same == (schedule, env_steps, episodes) else []
+    same = (old.get("schedule"), old.get("env_steps"), old.get("episodes"), old.get("jobs", 1))
+    return list(old.get("rows", [])) if same == (schedule, env_steps, episodes, jobs) else []
+
+
+def measure(
+    name: str, seed: int, env_steps: int, episodes: int, schedule: dict[str, Any], runs_dir: Path
+) -> dict[str, Any]:
+    """Train and score run ``name`` on ``seed``: its row of the results file."""
+    system, algo, env = {**RUNS, **OFF_POLICY_RUNS}[name]
+    if system == "benchmarl":
+        folder = runs_dir / f"{name}_s{seed}"
+        row = run_benchmarl(algo, env, seed, env_steps, episodes, schedule, folder)
+    else:
+        row = run_spreadlab(algo, seed, env_steps, episodes, schedule, SETTINGS.get(name))
+    rate = row["env_steps"] / row["train_seconds"]
+    return {"run": name, "system": system, "algo": LABELS.get(name, algo), "env": env,
+            "seed": seed, **row, "env_steps_per_s": rate}  # fmt: skip
+
+
+def share_cores(jobs: int) -> None:
+    """A worker's share of the machine when ``jobs`` runs train at a time."""
+    memory.keep_freed_memory()
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // jobs))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,11 +323,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env-steps", type=int, default=2_000_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--episodes", type=int, default=500)
-    parser.add_argument("--runs", nargs="+", choices=list(RUNS), default=list(RUNS))
+    parser.add_argument("--runs", nargs="+", choices=[*RUNS, *OFF_POLICY_RUNS],
+                        default=list(RUNS))  # fmt: skip
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="runs at a time, each on its share of the cores (1)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path("runs/bench/benchmarl.json"))
     args = parser.parse_args(argv)
-    if args.env_steps < 1 or args.episodes < 1:
-        parser.error("--env-steps and --episodes must be at least 1")
+    if args.env_steps < 1 or args.episodes < 1 or args.jobs < 1:
+        parser.error("--env-steps, --episodes and --jobs must be at least 1")
     try:
         import benchmarl  # noqa: F401
     except ImportError:
@@ -249,34 +340,37 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     schedule = fast_schedule()
     print(f"schedule (spreadlab's fast preset): {schedule}", flush=True)
-    rows = finished_rows(args.out, schedule, args.env_steps, args.episodes)
+    rows = finished_rows(args.out, schedule, args.env_steps, args.episodes, args.jobs)
     done = {(r["run"], r["seed"]) for r in rows}
-    for seed in args.seeds:
-        for name in args.runs:
-            system, algo, env = RUNS[name]
-            if (name, seed) in done:
-                print(f"[{name} seed {seed}] measured already in {args.out}: kept", flush=True)
-                continue
+    todo = [(name, seed) for seed in args.seeds for name in args.runs if (name, seed) not in done]
+    for name, seed in sorted(done & {(n, s) for s in args.seeds for n in args.runs}):
+        print(f"[{name} seed {seed}] measured already in {args.out}: kept", flush=True)
+
+    def record(row: dict[str, Any]) -> None:
+        rows.append(row)
+        print(f"[{row['run']} seed {row['seed']}] {row['env_steps']:,} steps in "
+              f"{row['train_seconds']:.0f} s ({row['env_steps_per_s']:,.0f} steps/s); "
+              f"greedy success {row['success']:.3f}, coverage {row['coverage']:.3f}",
+              flush=True)  # fmt: skip
+        # Written after every run, so a stopped benchmark keeps what it measured.
+        figures = {"schedule": schedule, "episodes": args.episodes, "env_steps": args.env_steps,
+                   "jobs": args.jobs, "rows": rows}  # fmt: skip
+        write_results(args.out, {**figures, "tables": result_tables(figures)})
+
+    runs_dir = args.out.parent / "benchmarl_runs"
+    spec = (args.env_steps, args.episodes, schedule, runs_dir)
+    if args.jobs == 1:
+        for name, seed in todo:
             print(f"[{name} seed {seed}] training {args.env_steps:,} env steps", flush=True)
-            if system == "benchmarl":
-                folder = args.out.parent / "benchmarl_runs" / f"{name}_s{seed}"
-                row = run_benchmarl(algo, env, seed, args.env_steps, args.episodes, schedule,
-                                    folder)  # fmt: skip
-            else:
-                row = run_spreadlab(algo, seed, args.env_steps, args.episodes, schedule,
-                                    SETTINGS.get(name))  # fmt: skip
-            label = LABELS.get(name, algo)
-            row = {"run": name, "system": system, "algo": label, "env": env, "seed": seed, **row,
-                   "env_steps_per_s": row["env_steps"] / row["train_seconds"]}  # fmt: skip
-            rows.append(row)
-            print(f"[{name} seed {seed}] {row['env_steps']:,} steps in "
-                  f"{row['train_seconds']:.0f} s ({row['env_steps_per_s']:,.0f} steps/s); "
-                  f"greedy success {row['success']:.3f}, coverage {row['coverage']:.3f}",
-                  flush=True)  # fmt: skip
-            # Written after every run, so a stopped benchmark keeps what it measured.
-            figures = {"schedule": schedule, "episodes": args.episodes,
-                       "env_steps": args.env_steps, "rows": rows}  # fmt: skip
-            write_results(args.out, {**figures, "tables": result_tables(figures)})
+            record(measure(name, seed, *spec))
+    else:
+        context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker
+        with ProcessPoolExecutor(args.jobs, context, share_cores, (args.jobs,)) as pool:
+            pending = {pool.submit(measure, name, seed, *spec): (name, seed) for name, seed in todo}
+            print(f"training {len(todo)} runs of {args.env_steps:,} env steps, {args.jobs} at a "
+                  "time", flush=True)  # fmt: skip
+            for future in as_completed(pending):
+                record(future.result())
     print(f"wrote {args.out}")
     return 0
 

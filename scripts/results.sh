@@ -17,6 +17,8 @@
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (an hour)
 #             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
+#   offpolicy the same, BenchMARL's and spreadlab's QMIX,  -> results/benchmarl_offpolicy.json
+#             VDN, IQL, MADDPG at 2M env steps, 3 seeds, 2 at a time           (about ten hours)
 #   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
 #             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
 #   profile   benchmarks/profile_iteration.py              -> results/profile_iteration.json (minutes)
@@ -24,20 +26,20 @@
 #             speed work at its height (commit 5485b83) and     results/learning_simplify_wide.json
 #             now, learning (4 seeds of wide) and speed         results/speed_simplify.json
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
-# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce and
-# benchmarl keep their runs (or rows) under runs/ and resume after a stop: rerun the same part to
-# go on. A search whose chosen point is not the learner's defaults fails the test that the
+# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce,
+# benchmarl and offpolicy keep their runs (or rows) under runs/ and resume after a stop: rerun the
+# same part to go on. A search whose chosen point is not the learner's defaults fails the test that the
 # defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
-if [ "$1" = all ]; then set -- env parity train wide algos scaling profile learning tune compare reproduce benchmarl jaxmarl; fi
+[ "$#" -gt 0 ] || { sed -n '2,32p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+if [ "$1" = all ]; then set -- env parity train wide algos scaling profile learning tune compare reproduce benchmarl offpolicy jaxmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
 [ -x "$SL" ] || { echo "results.sh: no .venv here: run bash scripts/test.sh (or scripts/run.sh) first" >&2; exit 2; }
 for part in "$@"; do  # every part known before anything runs
   case "$part" in
-    env|parity|train|wide|algos|scaling|profile|learning|tune|compare|reproduce|benchmarl|jaxmarl) ;;
+    env|parity|train|wide|algos|scaling|profile|learning|tune|compare|reproduce|benchmarl|offpolicy|jaxmarl) ;;
     *) echo "results.sh: unknown part '$part' (see: bash scripts/results.sh)" >&2; exit 2 ;;
   esac
 done
@@ -87,6 +89,12 @@ for part in "$@"; do
       bash benchmarks/benchmarl/setup.sh
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --seeds 0 1 2 --out runs/results/benchmarl.json
       cp runs/results/benchmarl.json results/benchmarl.json ;;
+    offpolicy)
+      bash benchmarks/benchmarl/setup.sh
+      runs=""; for algo in qmix vdn iql maddpg; do runs="$runs benchmarl-$algo-spreadlab spreadlab-$algo"; done
+      # shellcheck disable=SC2086
+      .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --runs $runs --env-steps 2000000 --seeds 0 1 2 --episodes 1000 --jobs 2 --out runs/results/benchmarl_offpolicy.json
+      cp runs/results/benchmarl_offpolicy.json results/benchmarl_offpolicy.json ;;
   esac
 done
 "$PY" scripts/tables.py

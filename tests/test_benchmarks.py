@@ -88,3 +88,36 @@ def test_benchmarl_s_spreadlab_runs_train_on_the_schedule_benchmarl_s_runs_get()
         k: schedule[k] for k in ("num_envs", "epochs", "minibatches", "clip", "lr")
     }
     assert [mappo.hidden] * mappo.layers == schedule["hidden"]
+
+
+def test_off_policy_learners_train_with_their_own_defaults_as_compare_trains_them():
+    from spreadlab.config import resolve
+
+    bench = load_benchmarl_bench()
+    schedule = bench.fast_schedule()
+    for algo in bench.OFF_POLICY:
+        settings = bench.spreadlab_settings(algo, schedule)
+        assert settings == [f"algo.name={algo}"]  # none of the on-policy schedule
+        assert resolve({}, settings).algo == resolve({}, [f"algo={algo}"]).algo  # compare's
+    assert bench.spreadlab_settings("ippo", schedule, ["x=1"]) == [
+        "algo.name=ippo",
+        *bench.schedule_overrides(schedule),
+        "x=1",
+    ]
+    names = {run: bench.OFF_POLICY_RUNS[run][:2] for run in bench.OFF_POLICY_RUNS}
+    assert sorted(names.values()) == sorted(
+        (system, algo) for system in ("benchmarl", "spreadlab") for algo in bench.OFF_POLICY
+    )
+
+
+def test_rows_measured_with_another_number_of_runs_at_a_time_are_not_kept(tmp_path):
+    bench = load_benchmarl_bench()
+    out = tmp_path / "b.json"
+    rows = [{"run": "spreadlab-qmix", "seed": 0}]
+    figures = {"schedule": {"lr": 1.0}, "env_steps": 100, "episodes": 10, "rows": rows}
+    out.write_text(json.dumps({**figures, "jobs": 2}))
+    assert bench.finished_rows(out, {"lr": 1.0}, 100, 10, jobs=2) == rows
+    assert bench.finished_rows(out, {"lr": 1.0}, 100, 10, jobs=1) == []  # speeds differ
+    assert bench.finished_rows(out, {"lr": 1.0}, 200, 10, jobs=2) == []
+    out.write_text(json.dumps(figures))  # written before --jobs: one run at a time
+    assert bench.finished_rows(out, {"lr": 1.0}, 100, 10) == rows

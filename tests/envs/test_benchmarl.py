@@ -65,3 +65,26 @@ def test_a_task_config_names_spreadconfig_fields_only():
     with pytest.raises(ValueError, match=r"unknown SpreadConfig field\(s\).*'agents'"):
         spread_task(agents=3)
     assert spread_task(n_agents=5).spread_config(True).continuous_actions
+
+
+def test_the_off_policy_side_by_side_keeps_benchmarl_s_own_defaults(tmp_path):
+    """benchmarks/benchmarl_side_by_side.py's off-policy runs: BenchMARL's experiment defaults
+    (its replay, optimizer steps, exploration), spreadlab's env, discrete moves where the
+    algorithm has them (BenchMARL's MADDPG has only continuous actions), and a greedy policy
+    that spreadlab's evaluation can play."""
+    from tests.benchmark_scripts import load_benchmark
+
+    bench = load_benchmark("benchmarl_side_by_side")
+    defaults = ExperimentConfig.get_from_yaml()
+    for algo in bench.OFF_POLICY:
+        experiment = bench.off_policy_experiment(algo, 0, 600, tmp_path / algo)
+        keys = ("off_policy_n_optimizer_steps", "off_policy_train_batch_size", "lr", "gamma",
+                "off_policy_memory_size", "exploration_eps_init")  # fmt: skip
+        assert {k: getattr(experiment.config, k) for k in keys} == {
+            k: getattr(defaults, k) for k in keys
+        }
+        assert experiment.config.max_n_frames == 600 and not experiment.config.evaluation
+        assert experiment.continuous_actions == (algo == "maddpg")
+        assert experiment.model_config.num_cells == MlpConfig.get_from_yaml().num_cells
+    scores = bench.score_on_spreadlab(bench.greedy(experiment.policy), 0, 4, continuous=True)
+    assert set(scores) == {"success", "coverage", "agent_return"}
