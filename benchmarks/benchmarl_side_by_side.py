@@ -5,8 +5,8 @@
         [--seeds 0 1] [--episodes 500] [--runs NAME ...] [--jobs 1]
         [--out runs/bench/benchmarl.json]
 
-Trains, one after the other on this machine (nothing else should run beside it), for the same
-env steps and seeds:
+Trains, one after the other on this machine (or ``--jobs`` at a time; nothing else should run
+beside it), for the same env steps and seeds:
 
 * BenchMARL 1.5.2's MAPPO and IPPO on spreadlab's env (``spreadlab.envs.benchmarl``, the batched
   ``SpreadEnv`` through TorchRL);
@@ -41,9 +41,9 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import os
 import sys
 import time
+import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -53,7 +53,7 @@ import torch
 
 from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common import memory
-from spreadlab.common.provenance import write_results
+from spreadlab.common.provenance import cpu_count, write_results
 from spreadlab.config import resolve
 from spreadlab.envs.config import SpreadConfig
 from spreadlab.eval.metrics import DELTA, compute_metrics, coverage_at, is_success
@@ -81,7 +81,10 @@ tuned defaults that ``spreadlab compare`` trains)."""
 SETTINGS = {"spreadlab-ippo-index-order": ["algo.sort_entities=false"]}
 """spreadlab's runs with more than the schedule: IPPO seeing the entities in index order, as
 BenchMARL's networks do (spreadlab's sort them nearest first by default)."""
-LABELS = {"spreadlab-ippo-index-order": "ippo, entities in index order"}
+LABELS = {
+    "spreadlab-ippo-index-order": "ippo, entities in index order",
+    "benchmarl-maddpg-spreadlab": "maddpg, continuous forces",
+}
 
 
 def fast_schedule() -> dict[str, Any]:
@@ -311,10 +314,10 @@ def measure(
             "seed": seed, **row, "env_steps_per_s": rate}  # fmt: skip
 
 
-def share_cores(jobs: int) -> None:
-    """A worker's share of the machine when ``jobs`` runs train at a time."""
+def share_cores(threads: int) -> None:
+    """A worker's share of the machine: ``threads`` torch threads."""
     memory.keep_freed_memory()
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // jobs))
+    torch.set_num_threads(threads)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -341,6 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     schedule = fast_schedule()
     print(f"schedule (spreadlab's fast preset): {schedule}", flush=True)
     rows = finished_rows(args.out, schedule, args.env_steps, args.episodes, args.jobs)
+    if not rows and args.out.is_file():
+        print(f"{args.out}: measured with other settings (schedule, env steps, episodes or jobs): "
+              "its rows are not kept; the file is rewritten", flush=True)  # fmt: skip
     done = {(r["run"], r["seed"]) for r in rows}
     todo = [(name, seed) for seed in args.seeds for name in args.runs if (name, seed) not in done]
     for name, seed in sorted(done & {(n, s) for s in args.seeds for n in args.runs}):
@@ -354,33 +360,53 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)  # fmt: skip
         # Written after every run, so a stopped benchmark keeps what it measured.
         figures = {"schedule": schedule, "episodes": args.episodes, "env_steps": args.env_steps,
-                   "jobs": args.jobs, "rows": rows}  # fmt: skip
+                   "jobs": args.jobs, "threads_per_run": threads, "rows": rows}  # fmt: skip
         write_results(args.out, {**figures, "tables": result_tables(figures)})
 
     runs_dir = args.out.parent / "benchmarl_runs"
     spec = (args.env_steps, args.episodes, schedule, runs_dir)
+    threads = torch.get_num_threads() if args.jobs == 1 else max(1, cpu_count() // args.jobs)
+    failed = []
     if args.jobs == 1:
         for name, seed in todo:
             print(f"[{name} seed {seed}] training {args.env_steps:,} env steps", flush=True)
-            record(measure(name, seed, *spec))
+            try:
+                record(measure(name, seed, *spec))
+            except Exception as err:  # the other runs go on; this one is named at the end
+                traceback.print_exception(err, file=sys.stderr)
+                failed.append(f"{name} seed {seed}: {type(err).__name__}: {err}")
     else:
-        context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker
-        with ProcessPoolExecutor(args.jobs, context, share_cores, (args.jobs,)) as pool:
+        # A fresh interpreter for every run (max_tasks_per_child=1), so no run's speed depends on
+        # what ran before it in the same process.
+        pool = ProcessPoolExecutor(args.jobs, multiprocessing.get_context("spawn"), share_cores,
+                                   (threads,), max_tasks_per_child=1)  # fmt: skip
+        try:
             pending = {pool.submit(measure, name, seed, *spec): (name, seed) for name, seed in todo}
             print(f"training {len(todo)} runs of {args.env_steps:,} env steps, {args.jobs} at a "
-                  "time", flush=True)  # fmt: skip
+                  f"time ({threads} torch threads each)", flush=True)  # fmt: skip
             for future in as_completed(pending):
-                record(future.result())
-    print(f"wrote {args.out}")
-    return 0
+                name, seed = pending[future]
+                try:
+                    record(future.result())
+                except Exception as err:  # with the worker's traceback
+                    traceback.print_exception(err, file=sys.stderr)
+                    failed.append(f"{name} seed {seed}: {type(err).__name__}: {err}")
+        finally:  # a stop (Ctrl-C) or an error here: no queued run starts
+            pool.shutdown(cancel_futures=True)
+    for line in failed:
+        print(f"failed: {line}", file=sys.stderr)
+    print(f"wrote {args.out}" if rows else "nothing measured", flush=True)
+    return 1 if failed else 0
 
 
 def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The docs' ``benchmarl`` table: per run (system, algorithm, env), the mean over its seeds
     of training env steps/s and of the greedy success, coverage and agent return (success and
     coverage with their sample std where there are two seeds or more)."""
+    order = list({**RUNS, **OFF_POLICY_RUNS})  # the table's order, whatever order runs ended in
     runs: dict[str, list[dict[str, Any]]] = {}
-    for row in figures["rows"]:
+    rank = {name: i for i, name in enumerate(order)}
+    for row in sorted(figures["rows"], key=lambda r: (rank.get(r["run"], len(order)), r["seed"])):
         runs.setdefault(row["run"], []).append(row)
     out = []
     for rows in runs.values():

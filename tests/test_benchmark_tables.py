@@ -1,5 +1,5 @@
 """Each benchmark's tables, written into its results file as data, drawn from hand-made
-figures (the scaling benchmark's: tests/test_benchmarks.py)."""
+figures (the scaling benchmark's: tests/test_scaling_tables.py)."""
 
 from __future__ import annotations
 
@@ -71,6 +71,21 @@ def test_the_benchmarl_table_averages_each_run_over_its_seeds():
         "| -20.0 |",
         "| spreadlab | mappo | spreadlab | 1 | 6,400 | 1 | 6,400 | 0.500 | 0.600 | -20.0 |",
     ]
+
+
+def test_the_benchmarl_table_lists_runs_in_their_order_whatever_order_they_ended_in():
+    bench = load_benchmark("benchmarl_side_by_side")
+
+    def row(run, seed):
+        return {"run": run, "system": "s", "algo": run, "env": "e", "seed": seed,
+                "env_steps": 10, "train_seconds": 1.0, "env_steps_per_s": 10.0, "success": 0.5,
+                "coverage": 0.5, "agent_return": -1.0}  # fmt: skip
+
+    ended = [row("spreadlab-qmix", 1), row("benchmarl-qmix-spreadlab", 0),
+             row("spreadlab-qmix", 0)]  # fmt: skip
+    rows = bench.result_tables({"rows": ended})["benchmarl"]["rows"]
+    assert [r["algo"] for r in rows] == ["benchmarl-qmix-spreadlab", "spreadlab-qmix"]
+    assert rows[1]["seeds"] == 2
 
 
 def test_the_parity_table():

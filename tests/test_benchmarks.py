@@ -1,4 +1,5 @@
-"""The scaling benchmark's tables are printed from its results file, never typed."""
+"""The benchmark scripts' parts: the scaling benchmark's printed tables come from its results
+file, and the BenchMARL side-by-side trains each system on the settings it says."""
 
 from __future__ import annotations
 

@@ -49,9 +49,27 @@ def repo(tmp_path: Path, doc: str) -> Path:
 
 def test_the_repository_docs_match_their_results_files():
     assert stale(ROOT) == []
-    # Every region names a table this module knows and a results file in the repository.
+    # The docs hold generated tables at all (the check above passes on none).
     regions = [p for p in (ROOT / "docs").glob("*.md") if "<!-- table: " in p.read_text()]
     assert regions, "no generated table in docs/"
+
+
+def test_every_results_file_holds_the_tables_its_command_draws_from_its_figures():
+    # A figure edited by hand, or a result_tables changed without its files measured again, is
+    # caught here; the docs-match test then holds the docs to the stored tables.
+    from tests.benchmark_scripts import SCRIPTS, load_benchmark
+
+    script = load_benchmark("tables", SCRIPTS)
+    differ = []
+    for path in sorted((ROOT / "results").glob("*.json")):
+        data = json.loads(path.read_text())
+        figures = {k: v for k, v in data.items() if k != "tables"}
+        drawn = json.loads(json.dumps(script.result_tables_of(data["command"])(figures)))
+        if drawn != data.get("tables"):
+            differ.append(path.name)
+    assert differ == []  # python scripts/tables.py --redraw draws them again
+    with pytest.raises(TableError, match="not a command whose tables can be drawn again"):
+        script.result_tables_of("python /elsewhere/x.py")
 
 
 def test_every_results_file_names_a_command_a_reader_can_rerun_from_the_repository():

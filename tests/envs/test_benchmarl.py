@@ -9,6 +9,8 @@ torch 2.13.0), so the default suite skips these; run them there:
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 
@@ -85,6 +87,30 @@ def test_the_off_policy_side_by_side_keeps_benchmarl_s_own_defaults(tmp_path):
         }
         assert experiment.config.max_n_frames == 600 and not experiment.config.evaluation
         assert experiment.continuous_actions == (algo == "maddpg")
-        assert experiment.model_config.num_cells == MlpConfig.get_from_yaml().num_cells
-    scores = bench.score_on_spreadlab(bench.greedy(experiment.policy), 0, 4, continuous=True)
-    assert set(scores) == {"success", "coverage", "agent_return"}
+        assert experiment.model_config.num_cells == [256, 256]  # BenchMARL's own MLP
+        # Its greedy policy plays spreadlab's evaluation in its own action space.
+        act = bench.greedy(experiment.policy)
+        scores = bench.score_on_spreadlab(act, 0, 4, continuous=experiment.continuous_actions)
+        assert set(scores) == {"success", "coverage", "agent_return"}
+
+
+def test_a_failed_run_is_named_and_the_others_are_kept(tmp_path, monkeypatch, capsys):
+    from tests.benchmark_scripts import load_benchmark
+
+    bench = load_benchmark("benchmarl_side_by_side")
+
+    def measure(name, seed, *spec):
+        if name == "spreadlab-vdn":
+            raise RuntimeError("diverged")
+        return {"run": name, "system": "spreadlab", "algo": name, "env": "spreadlab",
+                "seed": seed, "env_steps": 100, "train_seconds": 1.0, "success": 0.5,
+                "coverage": 0.5, "agent_return": -1.0, "env_steps_per_s": 100.0}  # fmt: skip
+
+    monkeypatch.setattr(bench, "measure", measure)
+    out = tmp_path / "b.json"
+    argv = ["--runs", "spreadlab-qmix", "spreadlab-vdn", "spreadlab-iql", "--env-steps", "100",
+            "--out", str(out)]  # fmt: skip
+    assert bench.main(argv) == 1
+    assert "failed: spreadlab-vdn seed 0: RuntimeError: diverged" in capsys.readouterr().err
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["run"] for r in rows] == ["spreadlab-qmix", "spreadlab-iql"]  # kept, written

@@ -98,14 +98,20 @@ def cell(value: Any, fmt: str) -> str:
     """A row's value drawn by its column's format: a number by ``fmt.format(value)``
     (``"{:,.0f}"``), an object by its fields (``"{success:.3f} / {coverage:.3f}"``); a string
     as it is (a label, or a cell its command wrote whole: ``"n/a"``, ``"**c3**"``); a null or
-    missing value, or NaN (which a results file saves as null), as "-"."""
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+    missing value, or NaN (which a results file saves as null), as "-", and an object with one
+    so as well (the same in memory and once saved)."""
+    if _missing(value):
         return "-"
     if isinstance(value, str):
         return value
     if isinstance(value, dict):
-        return fmt.format(**value)
+        return "-" if any(_missing(v) for v in value.values()) else fmt.format(**value)
     return fmt.format(value)
+
+
+def _missing(value: Any) -> bool:
+    """A figure not measured: null, or NaN (which a results file saves as null)."""
+    return value is None or (isinstance(value, float) and math.isnan(value))
 
 
 def markdown(spec: dict[str, Any]) -> list[str]:
