@@ -39,8 +39,10 @@ and jobs) are kept, the others trained.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import multiprocessing
+import signal
 import sys
 import time
 import traceback
@@ -314,10 +316,18 @@ def measure(
             "seed": seed, **row, "env_steps_per_s": rate}  # fmt: skip
 
 
+PR_SET_PDEATHSIG = 1
+"""prctl(2)'s option: the signal this process gets when the thread that started it ends."""
+
+
 def share_cores(threads: int) -> None:
-    """A worker's share of the machine: ``threads`` torch threads."""
+    """A worker's share of the machine (``threads`` torch threads), and, on Linux, its end with
+    the process that started it (``PR_SET_PDEATHSIG``): a stopped benchmark leaves no run
+    training that nothing would record."""
     memory.keep_freed_memory()
     torch.set_num_threads(threads)
+    if sys.platform == "linux":
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def main(argv: list[str] | None = None) -> int:
