@@ -22,8 +22,8 @@ alone on the machine: the training seconds are wall-clock.
 
 ``--speed SECONDS`` asks the other question, how fast: each preset's training env steps/s for
 about SECONDS after a warm-up iteration (seed 0, no evaluation), the two sides in turn,
-``--rounds`` times, each in a process of its own (the docs' ``speed-ab`` table: each side's
-best round and the ratio within each round).
+``--rounds`` times, each in a process of its own (the docs' ``speed-ab`` table: each side's rate
+in every round, the ratio within each round and its median).
 """
 
 from __future__ import annotations

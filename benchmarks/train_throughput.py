@@ -18,7 +18,6 @@ Beside a peer on the same schedule: benchmarks/jaxmarl_side_by_side.py.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -186,7 +185,7 @@ def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
     and ``train-to-success`` (the first greedy check that reached each success level, the best
     check and the last), for the parts measured."""
     # Imported here: benchmarks/learning_ab.py runs this script's training with older libraries.
-    from spreadlab.analysis.tables import TEXT, table
+    from spreadlab.analysis.tables import TEXT, missing, table
 
     out = {}
     if figures.get("throughput"):
@@ -201,7 +200,7 @@ def result_tables(figures: dict[str, Any]) -> dict[str, dict[str, Any]]:
         for hit in sorted(run["reached"], key=lambda r: r["level"]):
             check = next(c for c in curve if c["env_steps"] == hit["env_steps"])
             rows.append({**check, "check": f"first >= {hit['level']:g}"})
-        scored = [c for c in curve if c["success"] is not None and math.isfinite(c["success"])]
+        scored = [c for c in curve if not missing(c["success"])]
         if scored:
             rows.append({**max(scored, key=lambda c: c["success"]), "check": "best"})
         rows.append({**curve[-1], "check": "last"})

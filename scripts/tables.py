@@ -43,6 +43,16 @@ def result_tables_of(command: str, root: Path = ROOT) -> Callable[[dict[str, Any
     return module.result_tables
 
 
+def drawn(data: dict[str, Any], root: Path = ROOT) -> dict[str, Any]:
+    """The tables a results file's command draws from its figures, as the file would hold them
+    (through JSON: NaN as null)."""
+    from spreadlab.rundir import to_json
+
+    figures = {k: v for k, v in data.items() if k != "tables"}
+    found = result_tables_of(str(data.get("command", "")), root)(figures)
+    return json.loads(to_json(found))
+
+
 def redraw(root: Path) -> list[str]:
     """Each ``results/*.json`` with its ``tables`` drawn again from its figures; the files that
     changed."""
@@ -51,12 +61,9 @@ def redraw(root: Path) -> list[str]:
     changed = []
     for path in sorted((root / "results").glob("*.json")):
         data = json.loads(path.read_text())
-        figures = {k: v for k, v in data.items() if k != "tables"}
-        tables = json.loads(
-            json.dumps(result_tables_of(str(data.get("command", "")), root)(figures))
-        )
+        tables = drawn(data, root)
         if tables != data.get("tables"):
-            write_json(path, {**figures, "tables": tables})
+            write_json(path, {**{k: v for k, v in data.items() if k != "tables"}, "tables": tables})
             changed.append(str(path.relative_to(root)))
     return changed
 

@@ -3,15 +3,19 @@ figures (the scaling benchmark's: tests/test_scaling_tables.py)."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from spreadlab.analysis.tables import markdown
+from spreadlab.rundir import to_json
 from tests.benchmark_scripts import BENCHMARKS, load_benchmark
 
 
 def drawn(benchmark: str, figures: dict[str, Any], name: str) -> list[str]:
-    """Table ``name`` of ``benchmarks/<benchmark>.py``'s results file with ``figures``, drawn."""
-    return markdown(load_benchmark(benchmark).result_tables(figures)[name])
+    """Table ``name`` of ``benchmarks/<benchmark>.py``'s results file with ``figures``, drawn as
+    the file holds it (through JSON)."""
+    specs = json.loads(to_json(load_benchmark(benchmark).result_tables(figures)))
+    return markdown(specs[name])
 
 
 def test_the_training_benchmark_tables():

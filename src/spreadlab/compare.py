@@ -455,8 +455,8 @@ def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
     heads, rows = spread(DOCS_COLUMNS)
     for row, metrics in zip(rows, algos.values(), strict=True):
-        row["iqm"] = _interval(metrics["success"], "iqm", "ci_low", "ci_high", 3)
-    iqm = ("success IQM [95% CI]", "iqm", _interval_format("iqm", "ci_low", "ci_high", 3))
+        row["iqm"] = _interval(metrics["success"], "iqm", 3)
+    iqm = ("success IQM [95% CI]", "iqm", "{iqm:.3f} [{ci_low:.3f}, {ci_high:.3f}]")
     out = {
         "compare": tables.table([*heads, iqm], rows),
         "compare-detail": tables.table(*spread(DOCS_DETAIL_COLUMNS)),
@@ -465,10 +465,10 @@ def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
     if better["rows"]:
         ref = better["reference"]
         names = list(next(iter(better["rows"].values())))
-        p = _interval_format("p", "ci_low", "ci_high", 2)
+        p = "{p:.2f} [{ci_low:.2f}, {ci_high:.2f}]"
         out["compare-improvement"] = tables.table(
             [("algorithm", "algo", tables.TEXT), *((f"P({ref} > it): {m}", m, p) for m in names)],
-            [{"algo": algo, **{m: _interval(ps[m], "p", "ci_low", "ci_high", 2) for m in names}}
+            [{"algo": algo, **{m: _interval(ps[m], "p", 2) for m in names}}
              for algo, ps in better["rows"].items()],
         )  # fmt: skip
     return out
@@ -488,25 +488,14 @@ def _spread(stats: dict[str, Any] | None, seeds: int) -> dict[str, Any] | str:
             "over": f" ({n}/{seeds})" if n < seeds else ""}  # fmt: skip
 
 
-def _interval_format(center: str, low: str, high: str, digits: int) -> str:
-    return f"{{{center}:.{digits}f}} [{{{low}:.{digits}f}}, {{{high}:.{digits}f}}]"
-
-
-def _interval(
-    value: dict[str, Any], center: str, low: str, high: str, digits: int
-) -> dict[str, Any] | str:
-    """An interval cell, ``center [low, high]``: ``value`` itself where it has all three, the
-    center alone where it has no interval (one seed on a side), "n/a" without a center."""
-    if not _known(value.get(center)):
+def _interval(value: dict[str, Any], center: str, digits: int) -> dict[str, Any] | str:
+    """An interval cell, ``center [ci_low, ci_high]``: ``value`` itself where it has all three,
+    the center alone where it has no interval (one seed on a side), "n/a" without a center."""
+    if tables.missing(value.get(center)):
         return "n/a"
-    if not (_known(value.get(low)) and _known(value.get(high))):
+    if tables.missing(value.get("ci_low")) or tables.missing(value.get("ci_high")):
         return f"{value[center]:.{digits}f}"
-    return {key: value[key] for key in (center, low, high)}
-
-
-def _known(value: float | None) -> bool:
-    """Whether a figure was measured: null in a results file, NaN before it is written."""
-    return value is not None and math.isfinite(value)
+    return {key: value[key] for key in (center, "ci_low", "ci_high")}
 
 
 def summary_lines(result: dict[str, Any]) -> list[str]:

@@ -29,7 +29,7 @@ import numpy as np
 
 from spreadlab.algos import ALGOS
 from spreadlab.analysis.runs import load_run
-from spreadlab.analysis.tables import TEXT, table
+from spreadlab.analysis.tables import TEXT, missing, table
 from spreadlab.common.provenance import provenance
 from spreadlab.compare import DEFAULT_BUDGET as COMPARE_BUDGET
 from spreadlab.compare import check_overrides, eval_cadence, run_metrics
@@ -240,7 +240,7 @@ def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
     rows = []
     for r in data["points"]:
         changed = {k: v for k, v in r["settings"].items() if base.get(k, object()) != v}
-        failed = r["success"] is None or not math.isfinite(r["success"])  # NaN, saved as null
+        failed = missing(r["success"])  # diverged: NaN, saved as null
         rows.append({
             "point": f"**{r['point']}**" if r["point"] == data.get("chosen") else r["point"],
             "settings": ", ".join(f"`{k}={v}`" for k, v in changed.items()) or "the starting point",

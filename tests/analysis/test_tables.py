@@ -63,9 +63,7 @@ def test_every_results_file_holds_the_tables_its_command_draws_from_its_figures(
     differ = []
     for path in sorted((ROOT / "results").glob("*.json")):
         data = json.loads(path.read_text())
-        figures = {k: v for k, v in data.items() if k != "tables"}
-        drawn = json.loads(json.dumps(script.result_tables_of(data["command"])(figures)))
-        if drawn != data.get("tables"):
+        if script.drawn(data) != data.get("tables"):
             differ.append(path.name)
     assert differ == []  # python scripts/tables.py --redraw draws them again
     with pytest.raises(TableError, match="not a command whose tables can be drawn again"):

@@ -100,18 +100,19 @@ def cell(value: Any, fmt: str) -> str:
     as it is (a label, or a cell its command wrote whole: ``"n/a"``, ``"**c3**"``); a null or
     missing value, or NaN (which a results file saves as null), as "-", and an object with one
     so as well (the same in memory and once saved)."""
-    if _missing(value):
+    if missing(value):
         return "-"
     if isinstance(value, str):
         return value
     if isinstance(value, dict):
-        return "-" if any(_missing(v) for v in value.values()) else fmt.format(**value)
+        return "-" if any(missing(v) for v in value.values()) else fmt.format(**value)
     return fmt.format(value)
 
 
-def _missing(value: Any) -> bool:
-    """A figure not measured: null, or NaN (which a results file saves as null)."""
-    return value is None or (isinstance(value, float) and math.isnan(value))
+def missing(value: Any) -> bool:
+    """A figure not measured: null, or a non-finite float (which a results file saves as
+    null), so a table reads the same before its file is written and after."""
+    return value is None or (isinstance(value, float) and not math.isfinite(value))
 
 
 def markdown(spec: dict[str, Any]) -> list[str]:
