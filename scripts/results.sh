@@ -94,7 +94,7 @@ for part in "$@"; do
       bash benchmarks/benchmarl/setup.sh
       runs=""; for algo in qmix vdn iql maddpg; do runs="$runs benchmarl-$algo-spreadlab"; done
       for algo in qmix vdn iql maddpg; do runs="$runs spreadlab-$algo"; done
-      # Ten hours outlast a session: a fresh checkout goes on from the rows committed so far.
+      # Five hours outlast a session: a fresh checkout goes on from the rows committed so far.
       [ -f runs/results/benchmarl_offpolicy.json ] || { mkdir -p runs/results; cp results/benchmarl_offpolicy.json runs/results/ 2>/dev/null || true; }
       # shellcheck disable=SC2086
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --runs $runs --env-steps 500000 --seeds 0 1 2 --episodes 1000 --jobs 2 --out runs/results/benchmarl_offpolicy.json

@@ -114,3 +114,5 @@ def test_a_failed_run_is_named_and_the_others_are_kept(tmp_path, monkeypatch, ca
     assert "failed: spreadlab-vdn seed 0: RuntimeError: diverged" in capsys.readouterr().err
     rows = json.loads(out.read_text())["rows"]
     assert [r["run"] for r in rows] == ["spreadlab-qmix", "spreadlab-iql"]  # kept, written
+    # Each row names where it was measured: a later checkout resumes the file with its own rows.
+    assert {r["commit"] for r in rows} == {bench.COMMIT_AT_START} and all(r["date"] for r in rows)
