@@ -18,8 +18,8 @@
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (an hour)
 #             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
 #   offpolicy the same, BenchMARL's and spreadlab's QMIX,  -> results/benchmarl_offpolicy.json
-#             VDN, IQL, MADDPG at 500k env steps, 3 seeds, 2 at a time (about five hours;
-#             BenchMARL's defaults take 1,000 gradient steps per 6,000 env steps)
+#             VDN, IQL, MADDPG at 500k env steps, 3 seeds, 2 at a time (hours: BenchMARL's
+#             defaults take 1,000 gradient steps per 6,000 env steps)
 #   jaxmarl   benchmarks/jaxmarl_side_by_side.py           -> results/jaxmarl.json          (minutes)
 #             (builds .venv-jaxmarl first; needs JAXMARL_SRC=a JaxMARL checkout)
 #   profile   benchmarks/profile_iteration.py              -> results/profile_iteration.json (minutes)
@@ -94,7 +94,8 @@ for part in "$@"; do
       bash benchmarks/benchmarl/setup.sh
       runs=""; for algo in qmix vdn iql maddpg; do runs="$runs benchmarl-$algo-spreadlab"; done
       for algo in qmix vdn iql maddpg; do runs="$runs spreadlab-$algo"; done
-      # Five hours outlast a session: a fresh checkout goes on from the rows committed so far.
+      # Hours may outlast a session: a fresh checkout goes on from the rows committed so far
+      # (to measure every run again, remove benchmarl_offpolicy.json from results/ and runs/results/).
       [ -f runs/results/benchmarl_offpolicy.json ] || { mkdir -p runs/results; cp results/benchmarl_offpolicy.json runs/results/ 2>/dev/null || true; }
       # shellcheck disable=SC2086
       .venv-benchmarl/bin/python benchmarks/benchmarl_side_by_side.py --runs $runs --env-steps 500000 --seeds 0 1 2 --episodes 1000 --jobs 2 --out runs/results/benchmarl_offpolicy.json
