@@ -55,7 +55,7 @@ import torch
 
 from spreadlab.analysis.tables import TEXT, table
 from spreadlab.common import memory
-from spreadlab.common.provenance import COMMIT_AT_START, cpu_count, write_results
+from spreadlab.common.provenance import COMMIT_AT_START, cpu_count, timestamp, write_results
 from spreadlab.config import resolve
 from spreadlab.envs.config import SpreadConfig
 from spreadlab.eval.metrics import DELTA, compute_metrics, coverage_at, is_success
@@ -365,8 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     def record(row: dict[str, Any]) -> None:
         # Each row names its own commit and date: a measurement resumed in a later checkout keeps
         # rows measured by an earlier one (the file's provenance is its last writer's).
-        when = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        rows.append({**row, "commit": COMMIT_AT_START, "date": when})
+        rows.append({**row, "commit": COMMIT_AT_START, "date": timestamp()})
         print(f"[{row['run']} seed {row['seed']}] {row['env_steps']:,} steps in "
               f"{row['train_seconds']:.0f} s ({row['env_steps_per_s']:,.0f} steps/s); "
               f"greedy success {row['success']:.3f}, coverage {row['coverage']:.3f}",

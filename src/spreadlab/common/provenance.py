@@ -90,12 +90,17 @@ COMMIT_AT_START = git_commit()
 """The commit this process started from (a long measurement may outlive a checkout's HEAD)."""
 
 
+def timestamp() -> str:
+    """Now, as results files date their figures (local time with its UTC offset)."""
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+
 def provenance(argv: list[str] | None = None, device: str = "cpu") -> dict[str, Any]:
     """``command``, ``commit`` (the one the measuring process started from, plus
     ``commit_at_write`` when the checkout has moved since), ``date`` and ``machine`` of a results
     file; ``argv``: the command as typed (default: this process's, program first)."""
     out = {"command": command_line(argv), "commit": COMMIT_AT_START,
-           "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(device)}  # fmt: skip
+           "date": timestamp(), "machine": machine(device)}  # fmt: skip
     now = git_commit()
     if now != COMMIT_AT_START:
         out["commit_at_write"] = now
