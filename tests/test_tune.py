@@ -17,8 +17,11 @@ from spreadlab.analysis.tables import markdown
 from spreadlab.config import ConfigError
 
 TINY = ["env.compile=false", "train.eval_episodes=10"]
-TUNED = sorted((Path(__file__).resolve().parents[1] / "results").glob("tune_*.json"))
-"""The published searches (results/tune_ALGO.json, what docs/algorithms.md's tables show)."""
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+TUNED = sorted(RESULTS.glob("tune_*.json"))
+"""The published searches that chose each learner's defaults (results/tune_ALGO.json)."""
+SEARCHES = sorted([*TUNED, *RESULTS.glob("search_*.json")])
+"""Every published search, those whose choice was not kept too (docs/algorithms.md's tables)."""
 
 
 def spreadlab(*args: str) -> subprocess.CompletedProcess:
@@ -45,6 +48,34 @@ def test_every_space_holds_its_start_and_defaults_and_every_point_is_a_valid_run
         "c0/s100", "c0/s101", "c1/s100"]  # fmt: skip
     assert {j.cfg.seed for j in jobs} == {100, 101}
     assert {j.cfg.train.final_eval_episodes for j in jobs} == {20}
+
+
+@pytest.mark.parametrize("algo", list(tune.DRAWN_AS))
+def test_a_family_tries_the_same_changes_from_each_learner_s_own_start(algo):
+    # QMIX's search once drew its own points (its start and space differed from VDN's and
+    # IQL's) and never tried the schedule that moved both of them from 0.0 to 0.3-0.5.
+    lead = tune.DRAWN_AS[algo]
+    assert tune.SPACES[algo] == tune.SPACES[lead]
+    own, start = tune.BASE[algo], tune.BASE[lead]
+    theirs = tune.sample_points(lead, 8)
+    expected = [{**own, **{k: v for k, v in p.items() if v != start[k]}} for p in theirs]
+    assert tune.sample_points(algo, 8) == expected
+
+
+def test_qmix_tries_vdn_s_chosen_changes_at_its_own_target_step():
+    vdn = json.loads((RESULTS / "tune_vdn.json").read_text())
+    changes = {k: v for k, v in vdn["chosen_settings"].items() if v != tune.BASE["vdn"][k]}
+    assert changes and "target_tau" not in changes
+    assert {**tune.BASE["qmix"], **changes} in tune.sample_points("qmix", 8)
+
+
+@pytest.mark.parametrize("path", SEARCHES, ids=[p.stem for p in SEARCHES])
+def test_each_published_search_is_the_one_the_same_command_draws_now(path):
+    data = json.loads(path.read_text())
+    assert [p["settings"] for p in data["points"]] == tune.sample_points(
+        data["algo"], data["configs"]
+    )
+    assert data["base"] == tune.BASE[data["algo"]]
 
 
 def test_a_space_smaller_than_the_count_gives_every_point_once(monkeypatch):

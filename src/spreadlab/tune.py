@@ -3,7 +3,8 @@ algorithms is not a comparison of how much each was tuned.
 
 Every algorithm gets the same budget: ``configs`` points of its own search space (``SPACES``:
 each key's candidate values), the first being ``BASE`` (its defaults before any search chose
-them) and the others taken in one fixed random order of the rest, each trained on the same
+them) and the others taken in one fixed random order of the rest (learners of one family the
+same changes from their starts, ``DRAWN_AS``), each trained on the same
 ``seeds`` for the same env steps. Every point names all its keys, so the same command searches
 the same points whatever the defaults are now (a search that changed them can be rerun and
 resumed as it was). The seeds are not the comparison's (``spreadlab compare`` uses 0..4;
@@ -63,7 +64,7 @@ SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
     "mappo": _PPO,
     "iql": _Q,
     "vdn": _Q,
-    "qmix": {**_Q, "mixing_embed": (32, 64)},
+    "qmix": _Q,
     "maddpg": {
         "actor_lr": (1e-4, 5e-4, 1e-3),
         "critic_lr": (5e-4, 1e-3, 3e-3),
@@ -80,9 +81,11 @@ SPACES: dict[str, dict[str, tuple[Any, ...]]] = {
 batch and replay sizes, update-to-data ratio, target step, exploration, n-step, network width,
 PPO's epochs, minibatches, clip and entropy bonus; the off-policy learners' discount too, since
 their greedy actions near a landmark differ by little against their TD error, and a shorter
-horizon changes that), each holding the algorithm's default and its ``BASE`` value. The draw
-of points is one fixed order of a space's whole grid: changing a space (a key or a value) draws
-other points, so a search begun before cannot be resumed (its runs are refused, not mixed)."""
+horizon changes that), each holding the algorithm's default and its ``BASE`` value. QMIX's
+mixer width stays at its default: a key only QMIX searched would draw it other points than
+VDN's and IQL's (``DRAWN_AS``). The draw of points is one fixed order of a space's whole grid:
+changing a space (a key or a value) draws other points, so a search begun before cannot be
+resumed (its runs are refused, not mixed)."""
 BASE: dict[str, dict[str, Any]] = {
     "ippo": {"lr": 1e-3, "num_envs": 256, "epochs": 10, "minibatches": 4, "clip": 0.2,
              "entropy_coef": 0.01, "gae_lambda": 0.95, "hidden": 64},
@@ -95,10 +98,15 @@ BASE: dict[str, dict[str, Any]] = {
 }  # fmt: skip
 BASE["mappo"] = dict(BASE["ippo"])
 BASE["vdn"] = dict(BASE["iql"])
-BASE["qmix"] = {**BASE["iql"], "target_tau": 0.001, "mixing_embed": 32}
+BASE["qmix"] = {**BASE["iql"], "target_tau": 0.001}
 """Where each search starts (point ``c0``): the learners' defaults before the searches of
 results/tune_ALGO.json, the same ones for PPO and for the Q-learners but QMIX's slower target
 step. Kept here, not read from the defaults, which a search may since have changed."""
+DRAWN_AS: dict[str, str] = {"mappo": "ippo", "vdn": "iql", "qmix": "iql"}
+"""Learners that search the points another one draws: the same changes from that one's
+starting point, made to their own. QMIX starts from IQL's settings but a slower target step, so
+drawing on its own start would try other changes; this way the three Q-learners try the same
+schedules, replays and networks, and differ only where their starts do."""
 DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
 """One selection seed: 8 points x 2M env steps is already 16M env steps per learner, and a second
@@ -114,18 +122,28 @@ is unchanged)."""
 
 def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[str, Any]]:
     """``count`` distinct points of ``algo``'s space, each with every key: ``BASE`` first, then
-    points in one fixed random order of the rest (fewer if the space holds fewer)."""
+    points in one fixed random order of the rest (fewer if the space holds fewer). A learner of
+    ``DRAWN_AS`` gets the changes the other one's draw makes to its start, made to its own
+    (skipping any that would repeat a point)."""
     if algo not in SPACES:
         raise ConfigError(f"tune: no search space for {algo!r} (tunable: {', '.join(SPACES)})")
     if count < 1:
         raise ConfigError(f"--configs must be >= 1, got {count}")
-    space = SPACES[algo]
-    base = tuple(BASE[algo][key] for key in space)
+    lead = DRAWN_AS.get(algo, algo)
+    space, start = SPACES[lead], BASE[lead]
+    base = tuple(start[key] for key in space)
     grid = [p for p in itertools.product(*space.values()) if p != base]
+    points = [dict(BASE[algo])]
     # One fixed order of the whole space: a larger count only adds points after these, so a
     # search can be extended by rerunning with more --configs.
-    order = np.random.default_rng(seed).permutation(len(grid))[: count - 1]
-    return [dict(zip(space, p, strict=True)) for p in [base, *(grid[i] for i in order)]]
+    for i in np.random.default_rng(seed).permutation(len(grid)):
+        if len(points) == count:
+            break
+        changes = {key: v for key, v in zip(space, grid[i], strict=True) if v != start[key]}
+        point = {**BASE[algo], **changes}
+        if point not in points:
+            points.append(point)
+    return points
 
 
 def plan(
