@@ -62,6 +62,22 @@ def test_a_family_tries_the_same_changes_from_each_learner_s_own_start(algo):
     assert tune.sample_points(algo, 8) == expected
 
 
+def test_a_longer_family_draw_skips_what_would_repeat_a_point():
+    # Far enough into IQL's draw that some of its points map onto one QMIX point (a change of
+    # tau to 0.001, QMIX's own start, and the same point without it).
+    points = tune.sample_points("qmix", 300)
+    drawn = [tuple(p.values()) for p in points]
+    assert len(points) == 300 and len(set(drawn)) == 300
+    assert all(list(p) == list(tune.SPACES["qmix"]) for p in points)  # every key, in order
+    assert {p["target_tau"] for p in points} == {0.001, 0.005, 0.05}  # never IQL's start, 0.01
+
+
+def test_a_learner_drawn_as_another_must_share_its_space(monkeypatch):
+    monkeypatch.setitem(tune.SPACES, "qmix", {**tune.SPACES["iql"], "mixing_embed": (32, 64)})
+    with pytest.raises(ValueError, match="qmix is drawn as iql but their spaces differ"):
+        tune.sample_points("qmix", 3)
+
+
 def test_qmix_tries_vdn_s_chosen_changes_at_its_own_target_step():
     vdn = json.loads((RESULTS / "tune_vdn.json").read_text())
     changes = {k: v for k, v in vdn["chosen_settings"].items() if v != tune.BASE["vdn"][k]}

@@ -3,8 +3,8 @@ algorithms is not a comparison of how much each was tuned.
 
 Every algorithm gets the same budget: ``configs`` points of its own search space (``SPACES``:
 each key's candidate values), the first being ``BASE`` (its defaults before any search chose
-them) and the others taken in one fixed random order of the rest (learners of one family the
-same changes from their starts, ``DRAWN_AS``), each trained on the same
+them) and the others taken in one fixed random order of the rest (a learner of ``DRAWN_AS``
+makes to its own start the changes its lead's draw makes to the lead's), each trained on the same
 ``seeds`` for the same env steps. Every point names all its keys, so the same command searches
 the same points whatever the defaults are now (a search that changed them can be rerun and
 resumed as it was). The seeds are not the comparison's (``spreadlab compare`` uses 0..4;
@@ -103,10 +103,12 @@ BASE["qmix"] = {**BASE["iql"], "target_tau": 0.001}
 results/tune_ALGO.json, the same ones for PPO and for the Q-learners but QMIX's slower target
 step. Kept here, not read from the defaults, which a search may since have changed."""
 DRAWN_AS: dict[str, str] = {"mappo": "ippo", "vdn": "iql", "qmix": "iql"}
-"""Learners that search the points another one draws: the same changes from that one's
-starting point, made to their own. QMIX starts from IQL's settings but a slower target step, so
-drawing on its own start would try other changes; this way the three Q-learners try the same
-schedules, replays and networks, and differ only where their starts do."""
+"""Learners that search the points another one (their lead, of the same space) draws: the same
+changes from the lead's starting point, made to their own. QMIX starts from IQL's settings but a
+slower target step, so drawing on its own start would try other changes; this way the three
+Q-learners try the same schedules, replays and networks, and differ only where their starts do.
+Such a learner reaches only what its lead's changes reach (QMIX never a target step of IQL's
+start, 0.01), and a change to the lead's space changes its draw too."""
 DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
 """One selection seed: 8 points x 2M env steps is already 16M env steps per learner, and a second
@@ -122,26 +124,31 @@ is unchanged)."""
 
 def sample_points(algo: str, count: int, seed: int = SAMPLE_SEED) -> list[dict[str, Any]]:
     """``count`` distinct points of ``algo``'s space, each with every key: ``BASE`` first, then
-    points in one fixed random order of the rest (fewer if the space holds fewer). A learner of
-    ``DRAWN_AS`` gets the changes the other one's draw makes to its start, made to its own
+    points in one fixed random order of the rest (fewer if the draw reaches fewer). A learner of
+    ``DRAWN_AS`` gets the changes its lead's draw makes to the lead's start, made to its own
     (skipping any that would repeat a point)."""
     if algo not in SPACES:
         raise ConfigError(f"tune: no search space for {algo!r} (tunable: {', '.join(SPACES)})")
     if count < 1:
         raise ConfigError(f"--configs must be >= 1, got {count}")
     lead = DRAWN_AS.get(algo, algo)
-    space, start = SPACES[lead], BASE[lead]
+    space, start, own = SPACES[algo], BASE[lead], BASE[algo]
+    if SPACES[lead] != space:
+        raise ValueError(f"tune: {algo} is drawn as {lead} but their spaces differ")
     base = tuple(start[key] for key in space)
     grid = [p for p in itertools.product(*space.values()) if p != base]
-    points = [dict(BASE[algo])]
+    points = [{key: own[key] for key in space}]
+    seen = {tuple(points[0].values())}
     # One fixed order of the whole space: a larger count only adds points after these, so a
     # search can be extended by rerunning with more --configs.
     for i in np.random.default_rng(seed).permutation(len(grid)):
         if len(points) == count:
             break
-        changes = {key: v for key, v in zip(space, grid[i], strict=True) if v != start[key]}
-        point = {**BASE[algo], **changes}
-        if point not in points:
+        point = {
+            key: own[key] if v == start[key] else v for key, v in zip(space, grid[i], strict=True)
+        }
+        if tuple(point.values()) not in seen:
+            seen.add(tuple(point.values()))
             points.append(point)
     return points
 
@@ -229,7 +236,7 @@ def tune(
     result = {
         "algo": algo,
         "space": {key: list(values) for key, values in SPACES[algo].items()},
-        "base": dict(BASE[algo]),
+        "base": dict(BASE[algo]), "drawn_as": DRAWN_AS.get(algo, algo),
         "defaults": {key: getattr(ALGOS[algo].config(), key) for key in SPACES[algo]},
         "configs": configs, "seeds": list(seeds), "budget": budget, "episodes": episodes,
         "overrides": list(overrides or []), "points": rows,
