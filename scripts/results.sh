@@ -11,8 +11,8 @@
 #   wide      the same, preset=wide, time to success only  -> results/train_wide.json       (minutes)
 #   algos     benchmarks/algos.py                          -> results/algos.json            (minutes)
 #   scaling   benchmarks/scaling.py env, training, workers -> results/scaling_env.json      (minutes)
-#   tune      spreadlab tune, every learner                -> results/tune_ALGO.json        (hours)
-#             (IPPO's: results/search_ippo_seed100.json, docs/algorithms.md says why)
+#   tune      spreadlab tune, every learner (IPPO on two   -> results/tune_ALGO.json        (hours)
+#             selection seeds, docs/algorithms.md says why)
 #   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (an hour)
@@ -64,12 +64,11 @@ for part in "$@"; do
         # A diverged point fails its run (exit 1) and scores nothing; tune.json is still written
         # (and a failure before that leaves none, so nothing old is published as new).
         rm -f "runs/tune/$algo/tune.json"
-        "$SL" tune "$algo" --seeds 100 --jobs 2 --out "runs/tune/$algo" || [ "$?" -eq 1 ]
-        # IPPO's choice at seed 100 failed at seeds 0 and 1 (docs/algorithms.md): its search is
-        # published under a name the defaults test does not hold the defaults to.
-        dest="results/tune_$algo.json"
-        if [ "$algo" = ippo ]; then dest=results/search_ippo_seed100.json; fi
-        cp "runs/tune/$algo/tune.json" "$dest"
+        # IPPO's choice on seed 100 alone failed on seeds 0 and 1 (docs/algorithms.md): its
+        # search has a second selection seed.
+        seeds=100; if [ "$algo" = ippo ]; then seeds=100,101; fi
+        "$SL" tune "$algo" --seeds "$seeds" --jobs 2 --out "runs/tune/$algo" || [ "$?" -eq 1 ]
+        cp "runs/tune/$algo/tune.json" "results/tune_$algo.json"
       done ;;
     compare)
       "$SL" compare --seeds 5 --budget 2000000 --jobs 2 --out runs/compare
