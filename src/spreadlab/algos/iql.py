@@ -19,8 +19,7 @@ from spreadlab.envs.spread import BatchedEnv
 @dataclass(frozen=True)
 class IQLConfig(QConfig):
     """IQL's settings: those of every Q-learner, with the defaults its search chose
-    (results/tune_iql.json: seed 100, 2M env steps, success 0.000 -> 0.276), the same point VDN's
-    search chose."""
+    (results/tune_iql.json), the same point VDN's search chose."""
 
     hidden: int = 128
     gamma: float = 0.95

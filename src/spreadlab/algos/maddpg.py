@@ -38,7 +38,7 @@ from spreadlab.eval.rollout import Policy
 @dataclass(frozen=True)
 class MADDPGConfig(ReplayConfig):
     """MADDPG's settings: the replay learners' (``common/replay.py``) and these, with the defaults
-    its search chose (results/tune_maddpg.json: seed 100, 2M env steps, success 0.004 -> 0.666):
+    its search chose (results/tune_maddpg.json):
     a shorter horizon (gamma 0.95, shared by the search's three best points and by none of the
     others), larger batches, a faster critic and a softer relaxed sample."""
 

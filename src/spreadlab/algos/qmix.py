@@ -23,13 +23,21 @@ from spreadlab.roles import Role
 
 @dataclass(frozen=True)
 class QMIXConfig(QConfig):
-    """QMIX's settings: every Q-learner's, and the mixer's sizes."""
+    """QMIX's settings: every Q-learner's, and the mixer's sizes, with the defaults its search
+    chose (results/tune_qmix.json): VDN's and IQL's choice, larger batches from a larger replay,
+    a wider network, a shorter horizon and a shorter exploration schedule, at QMIX's own slower
+    target step."""
 
     ROLES: ClassVar[dict[str, Role]] = dict.fromkeys(
         ("mixing_embed", "hypernet_hidden"), Role.FIXED
     )
     """Keys a resumed run must keep (they shape the networks or the samples per iteration)."""
 
+    hidden: int = 128
+    gamma: float = 0.95
+    buffer_episodes: int = 10000
+    batch_size: int = 1024
+    epsilon_fraction: float = 0.05
     target_tau: float = 0.001
     """Polyak step of the target networks per gradient step: ten times slower than the other
     Q-learners' 0.01, which let QMIX diverge within 1M env steps here (docs/algorithms.md)."""

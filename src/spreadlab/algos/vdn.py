@@ -19,7 +19,7 @@ from spreadlab.envs.spread import BatchedEnv
 @dataclass(frozen=True)
 class VDNConfig(QConfig):
     """VDN's settings: those of every Q-learner, with the defaults its search chose
-    (results/tune_vdn.json: seed 100, 2M env steps, success 0.000 -> 0.512): larger batches from a
+    (results/tune_vdn.json): larger batches from a
     larger replay, a wider network, a shorter horizon and a shorter exploration schedule."""
 
     hidden: int = 128
