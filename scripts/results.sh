@@ -14,6 +14,8 @@
 #   tune      spreadlab tune, every learner (IPPO on two   -> results/tune_ALGO.json        (hours)
 #             selection seeds, docs/algorithms.md says why)
 #   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
+#   long      the same at 10M env steps, 3 seeds, IPPO and -> results/compare_10m.json      (hours)
+#             the off-policy learners (do they stop climbing?)
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (an hour)
 #             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
@@ -27,20 +29,20 @@
 #             speed work at its height (commit 5485b83) and     results/learning_simplify_wide.json
 #             now, learning (4 seeds of wide) and speed         results/speed_simplify.json
 # The many-agent targets (results/scaling_targets.json, results/scaling_networks.json,
-# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, reproduce,
+# results/matched_in_view.json) are measured as docs/scaling.md says. tune, compare, long, reproduce,
 # benchmarl and offpolicy keep their runs (or rows) under runs/ and resume after a stop: rerun the
 # same part to go on. A search whose chosen point is not the learner's defaults fails the test that the
 # defaults are the published choice (tests/test_tune.py) until the defaults are set to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "$#" -gt 0 ] || { sed -n '2,32p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
-if [ "$1" = all ]; then set -- env parity train wide algos scaling profile learning tune compare reproduce benchmarl offpolicy jaxmarl; fi
+[ "$#" -gt 0 ] || { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; exit 2; }
+if [ "$1" = all ]; then set -- env parity train wide algos scaling profile learning tune compare long reproduce benchmarl offpolicy jaxmarl; fi
 PY=.venv/bin/python
 SL=.venv/bin/spreadlab
 [ -x "$SL" ] || { echo "results.sh: no .venv here: run bash scripts/test.sh (or scripts/run.sh) first" >&2; exit 2; }
 for part in "$@"; do  # every part known before anything runs
   case "$part" in
-    env|parity|train|wide|algos|scaling|profile|learning|tune|compare|reproduce|benchmarl|offpolicy|jaxmarl) ;;
+    env|parity|train|wide|algos|scaling|profile|learning|tune|compare|long|reproduce|benchmarl|offpolicy|jaxmarl) ;;
     *) echo "results.sh: unknown part '$part' (see: bash scripts/results.sh)" >&2; exit 2 ;;
   esac
 done
@@ -73,6 +75,9 @@ for part in "$@"; do
     compare)
       "$SL" compare --seeds 5 --budget 2000000 --jobs 2 --out runs/compare
       cp runs/compare/results.json results/compare.json ;;
+    long)
+      "$SL" compare --algos ippo,qmix,vdn,iql,maddpg --seeds 3 --budget 10000000 --jobs 2 --out runs/compare_10m
+      cp runs/compare_10m/results.json results/compare_10m.json ;;
     reproduce)
       "$SL" reproduce --jobs 2 --long-paper-seeds 2 --out runs/reproduce
       cp runs/reproduce/results.json results/reproduce.json ;;
