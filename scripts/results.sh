@@ -14,8 +14,9 @@
 #   tune      spreadlab tune, every learner (IPPO on two   -> results/tune_ALGO.json        (hours)
 #             selection seeds, docs/algorithms.md says why)
 #   compare   spreadlab compare, 5 seeds                   -> results/compare.json          (hours)
-#   long      the same at 10M env steps, 3 seeds, IPPO and -> results/compare_10m.json      (hours)
-#             the off-policy learners (do they stop climbing?)
+#   long      the same at 10M env steps, 3 seeds, the      -> results/compare_10m_*.json    (hours)
+#             off-policy learners and IPPO (do they stop climbing?), in two groups of about
+#             90 minutes each; a group whose results file is in results/ is not run again
 #   reproduce spreadlab reproduce                          -> results/reproduce.json        (hours)
 #   benchmarl benchmarks/benchmarl_side_by_side.py         -> results/benchmarl.json        (an hour)
 #             (builds .venv-benchmarl first: benchmarks/benchmarl/setup.sh)
@@ -76,8 +77,14 @@ for part in "$@"; do
       "$SL" compare --seeds 5 --budget 2000000 --jobs 2 --out runs/compare
       cp runs/compare/results.json results/compare.json ;;
     long)
-      "$SL" compare --algos ippo,qmix,vdn,iql,maddpg --seeds 3 --budget 10000000 --jobs 2 --out runs/compare_10m
-      cp runs/compare_10m/results.json results/compare_10m.json ;;
+      # Two groups, so that each fits a working session on 2 cores; remove a group's results
+      # file to measure it again.
+      for group in qmix,vdn iql,maddpg,ippo; do
+        name="compare_10m_${group//,/_}"
+        [ -f "results/$name.json" ] && { echo "results.sh: long: results/$name.json is there; skipped" >&2; continue; }
+        "$SL" compare --algos "$group" --seeds 3 --budget 10000000 --jobs 2 --out "runs/$name"
+        cp "runs/$name/results.json" "results/$name.json"
+      done ;;
     reproduce)
       "$SL" reproduce --jobs 2 --long-paper-seeds 2 --out runs/reproduce
       cp runs/reproduce/results.json results/reproduce.json ;;
