@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import logging
-import subprocess
-import sys
 
 import torch
 
@@ -91,30 +89,3 @@ def test_a_stance_of_the_callers_own_is_kept():
     with torch.compiler.set_stance("force_eager"):
         scaled.factor = 7.0
         torch.testing.assert_close(scaled.call(x, 0.0), x * 7)
-
-
-def test_a_compiled_adam_step_prints_no_profiler_note():
-    """Dynamo warns, once per process, that a compiled ``torch.optim`` step drops its profiler
-    label; a training run's output leaves it out (other warnings still show)."""
-    program = """
-import logging, torch
-from spreadlab.common.compiling import compiled_or_eager
-logging.basicConfig()
-net = torch.nn.Linear(2, 1)
-opt = torch.optim.Adam(net.parameters(), lr=0.1)
-def step(x):
-    opt.zero_grad()
-    net(x).sum().backward()
-    opt.step()
-    return net.weight.detach().clone()
-before = net.weight.detach().clone()
-after = compiled_or_eager(step, logging.getLogger("t"), "a step")(torch.ones(3, 2))
-assert not torch.equal(before, after)
-logging.getLogger("torch._dynamo.variables.ctx_manager").warning("another warning")
-"""
-    done = subprocess.run(
-        [sys.executable, "-c", program], capture_output=True, text=True, timeout=300
-    )
-    assert done.returncode == 0, done.stderr
-    assert "Profiler record function" not in done.stderr, done.stderr
-    assert "another warning" in done.stderr, done.stderr

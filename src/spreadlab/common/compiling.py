@@ -21,18 +21,6 @@ RECOMPILE_LIMIT = 64
 """Graphs per compiled function, process-wide (dynamo's default of 8 would send a benchmark over
 several sizes, or a sweep of several shapes, back to eager without a word)."""
 
-PROFILER_NOTE = "Profiler record function %s will be ignored"
-"""Dynamo's warning, once per process, that a compiled ``torch.optim`` step drops its profiler
-label: it says nothing about the run, so it is kept out of a training run's output."""
-
-
-class _DropProfilerNote(logging.Filter):
-    def filter(self, record: logging.LogRecord) -> bool:
-        return record.msg != PROFILER_NOTE
-
-
-_DYNAMO_CONTEXT_LOG = logging.getLogger("torch._dynamo.variables.ctx_manager")
-
 
 def try_compile(
     fn: Callable[..., Any], log: logging.Logger, what: str, fullgraph: bool = False
@@ -40,8 +28,6 @@ def try_compile(
     """``torch.compile(fn)`` with fixed shapes (``fullgraph``: one graph), or None (and a warning)
     where this torch cannot compile at all. Every call checks dynamo's guards, so a compiled
     function sees whatever it reads change, as its eager form does."""
-    if not any(isinstance(f, _DropProfilerNote) for f in _DYNAMO_CONTEXT_LOG.filters):
-        _DYNAMO_CONTEXT_LOG.addFilter(_DropProfilerNote())
     try:
         torch._dynamo.config.recompile_limit = max(
             torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT
