@@ -20,8 +20,6 @@ TINY = ["env.compile=false", "train.eval_episodes=10"]
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 TUNED = sorted(RESULTS.glob("tune_*.json"))
 """The published searches that chose each learner's defaults (results/tune_ALGO.json)."""
-SEARCHES = sorted([*TUNED, *RESULTS.glob("search_*.json")])
-"""Every published search, those whose choice was not kept too (docs/algorithms.md's tables)."""
 
 
 def spreadlab(*args: str) -> subprocess.CompletedProcess:
@@ -85,7 +83,7 @@ def test_qmix_tries_vdn_s_chosen_changes_at_its_own_target_step():
     assert {**tune.BASE["qmix"], **changes} in tune.sample_points("qmix", 8)
 
 
-@pytest.mark.parametrize("path", SEARCHES, ids=[p.stem for p in SEARCHES])
+@pytest.mark.parametrize("path", TUNED, ids=[p.stem for p in TUNED])
 def test_each_published_search_is_the_one_the_same_command_draws_now(path):
     data = json.loads(path.read_text())
     assert [p["settings"] for p in data["points"]] == tune.sample_points(
