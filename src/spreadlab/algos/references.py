@@ -68,7 +68,7 @@ class ScriptedConfig:
     """Unused: references step no training env (kept so every algorithm has the key)."""
     horizon: int = 3
     """Steps of lookahead, 1-4 (5**horizon action sequences are scored per agent and step); 1 is
-    a resting-point-only controller (success 0.466 at N = 3, 1,000 episodes), 3 gives 0.904."""
+    a resting-point-only controller, much weaker than 3 (docs/training.md measures both)."""
     collision_weight: float = 0.5
     """Penalty per unit of predicted overlap with another agent; 0 ignores collisions."""
 
