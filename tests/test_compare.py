@@ -21,6 +21,9 @@ from spreadlab.compare import (
     MPE2_METRICS,
     TRAINING_METRICS,
     critic_loss,
+    curve,
+    curve_bounds,
+    curves,
     parse_algos,
     plan,
     reached,
@@ -65,6 +68,29 @@ def test_time_to_a_level_is_the_first_evaluation_that_reached_it():
     assert reached(run, 0.8) == (4000.0, 8.0)
     assert reached(run, 0.9) == (5000.0, 10.0)
     assert all(math.isnan(v) for v in reached(run, 0.99))
+
+
+def test_the_learning_curve_averages_the_evaluations_in_each_fifth_of_the_budget():
+    assert curve_bounds(10_000) == [(0, 2000), (2000, 4000), (4000, 6000), (6000, 8000),
+                                    (8000, 10_000)]  # fmt: skip
+    # Evaluations at 1k, 2k, ..., 11k env steps (the last iteration one past the budget).
+    run = fake_run([0.1, 0.3, None, 0.4, 0.5, 0.5, 0.6, 0.8, 0.7, 0.9, 1.0], {})
+    assert curve(run, 10_000) == pytest.approx([0.2, 0.4, 0.5, 0.7, (0.7 + 0.9 + 1.0) / 3])
+    early = fake_run([0.5, 0.7], {})  # a run that evaluated only in the first fifth
+    assert curve(early, 10_000)[0] == pytest.approx(0.6)
+    assert all(math.isnan(v) for v in curve(early, 10_000)[1:])
+    late = fake_run([None] * 9 + [0.9], {})
+    scripted = fake_run([0.9], {})  # a reference: evaluated once, having trained nothing
+    scripted.rows[0]["train/env_steps"] = 0
+    silent = fake_run([None] * 3, {})  # trained, never evaluated
+    found = curves({"ippo": [run, late], "scripted": [scripted], "mappo": [silent]}, 10_000)
+    assert list(found["algos"]) == ["ippo"]  # no curve where nothing trained or evaluated
+    last = found["algos"]["ippo"][-1]
+    assert last["mean"] == pytest.approx((2.6 / 3 + 0.9) / 2) and last["n"] == 2
+    assert found["algos"]["ippo"][0]["n"] == 1  # the late run has nothing there
+    # The change over the last fifth, per seed, over the seeds that have both fifths.
+    assert found["last_change"]["ippo"]["mean"] == pytest.approx(2.6 / 3 - 0.7)
+    assert found["last_change"]["ippo"]["n"] == 1
 
 
 def test_table_aggregates_the_final_evaluations_over_seeds():
@@ -128,6 +154,14 @@ def test_the_docs_tables_from_a_compare_results_file():
     # One algorithm: nothing to compare it with, so no improvement table.
     data["improvement"]["rows"] = {}
     assert set(result_tables(data)) == {"compare", "compare-detail"}
+    data["curve"] = {"bounds": [[0, 1_200_000], [1_200_000, 2_000_000]],
+                     "algos": {"ippo": [stats(0.4, 0.05), stats(0.8123, 0.02, n=1)]},
+                     "last_change": {"ippo": stats(0.4123, 0.0, n=1)}}  # fmt: skip
+    assert markdown(result_tables(data)["compare-curve"]) == [
+        "| algo | success 0-1.2M | success 1.2M-2M | last share - the one before |",
+        "|---|---:|---:|---:|",
+        "| ippo | 0.400 ± 0.050 | 0.812 ± 0.020 (1/2) | +0.412 ± 0.000 (1/2) |",
+    ]
 
 
 def test_the_docs_compare_columns_are_compare_s_own():
@@ -187,7 +221,13 @@ def test_compare_end_to_end_json_report_and_rerun(tmp_path):
     assert better["reference"] == "ippo" and list(better["rows"]) == ["random"]
     assert set(better["rows"]["random"]) == {"success", "coverage", "agent_return"}
     assert 0.0 <= better["rows"]["random"]["success"]["p"] <= 1.0
-    assert set(results["tables"]) == {"compare", "compare-detail", "compare-improvement"}
+    assert set(results["tables"]) == {"compare", "compare-detail", "compare-improvement",
+                                      "compare-curve"}  # fmt: skip
+    # The curve: IPPO's evaluations by fifth of the budget; random evaluates nothing on the way.
+    assert results["curve"]["bounds"][-1] == [5120, 6400] and list(results["curve"]["algos"]) == [
+        "ippo"
+    ]
+    assert all(0.0 <= s["mean"] <= 1.0 for s in results["curve"]["algos"]["ippo"] if s["n"])
     assert results["tables"] == result_tables(results)  # the docs tables, drawn from its figures
     assert markdown(results["tables"]["compare"])[3].startswith("| random | 0.000 ± 0.000 | ")
     page = (out / "report.html").read_text()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import itertools
 import json
 import math
 import time
@@ -209,6 +210,49 @@ def critic_loss(run: Run, share: float = 0.1) -> float:
     return float(sum(tail) / len(tail))
 
 
+CURVE_PARTS = 5
+"""The results file's learning curve: each learning run's greedy evaluations during training
+averaged over each fifth of the budget, then over seeds; a last fifth above the one before says
+the learner still climbs at the end of its budget."""
+
+
+def curve_bounds(budget: int, parts: int = CURVE_PARTS) -> list[tuple[int, int]]:
+    """The env-step ranges ``(low, high]`` of the ``parts`` equal shares of ``budget``."""
+    edges = [round(budget * i / parts) for i in range(parts + 1)]
+    return list(itertools.pairwise(edges))
+
+
+def curve(run: Run, budget: int, parts: int = CURVE_PARTS) -> list[float]:
+    """The mean greedy success (``eval/success``) of the evaluations whose env steps fall in
+    each share of ``curve_bounds`` (one past the budget, as a last iteration can end, counts in
+    the last); NaN for a share with none."""
+    found: list[list[float]] = [[] for _ in range(parts)]
+    for row in run.rows:
+        value, steps = row.get("eval/success"), row.get("train/env_steps")
+        if value is None or steps is None:
+            continue
+        share = min(parts - 1, max(0, math.ceil(steps * parts / budget) - 1))
+        found[share].append(float(value))
+    return [sum(v) / len(v) if v else math.nan for v in found]
+
+
+def curves(groups: dict[str, list[Run]], budget: int) -> dict[str, Any]:
+    """``{"bounds": curve_bounds, "algos": {algo: [Stats of each share over seeds]},
+    "last_change": {algo: Stats over seeds of (last share - the one before)}}``, for the
+    algorithms that trained and evaluated on the way (not the references, which train nothing
+    and are evaluated at step 0)."""
+    bounds = curve_bounds(budget)
+    algos, change = {}, {}
+    for name, runs in groups.items():
+        per_seed = [curve(run, budget) for run in runs]
+        trained = any(run.env_steps for run in runs)
+        if not trained or not any(math.isfinite(v) for values in per_seed for v in values):
+            continue
+        algos[name] = [summarize([c[i] for c in per_seed]).as_dict() for i in range(len(bounds))]
+        change[name] = summarize([c[-1] - c[-2] for c in per_seed]).as_dict()
+    return {"bounds": [list(b) for b in bounds], "algos": algos, "last_change": change}
+
+
 def run_metrics(run: Run) -> dict[str, float]:
     """Every table metric of one run."""
     out = {k: run.final_eval.get(k, math.nan) for k in FINAL_METRICS}
@@ -384,6 +428,18 @@ def improvement_html(better: dict[str, Any]) -> str:
     )
 
 
+def curve_html(spec: dict[str, Any]) -> str:
+    header = [head for head, _, _ in spec["columns"]]
+    rows = [[tables.cell(row.get(key), fmt) for _, key, fmt in spec["columns"]]
+            for row in spec["rows"]]  # fmt: skip
+    return (
+        "<h3>Greedy success during training, by fifth of the budget</h3>"
+        '<p class="caption">Mean ± std over seeds of each run\'s mean greedy evaluation in each '
+        "fifth; the last column: its last fifth minus the one before (above 0: still "
+        "climbing).</p>" + html_table(header, rows)
+    )
+
+
 def compare(
     out: Path,
     algos: list[str],
@@ -395,7 +451,8 @@ def compare(
     argv: list[str] | None = None,
 ) -> tuple[dict[str, Any], Path]:
     """Train what is missing, then write ``OUT/compare.json`` (the table), ``OUT/results.json``
-    (the table, the probabilities of improvement, the docs tables drawn from them,
+    (the table, the probabilities of improvement, the learning curves by fifth of the budget
+    (``curves``), the docs tables drawn from them,
     ``result_tables``, and where they come from: command, commit, date, machine) and
     ``OUT/report.html``."""
     if seeds < 1 or budget < 1 or workers < 1:
@@ -419,12 +476,14 @@ def compare(
     results = {
         "algos": algos, "seeds": seeds, "budget": budget, "overrides": list(overrides or []),
         "jobs": workers, "caption": text, "table": result, "improvement": better,
-        "invocation_s": time.perf_counter() - started,
+        "curve": curves(groups, budget), "invocation_s": time.perf_counter() - started,
         **provenance(argv, jobs[0].cfg.env.device),
     }  # fmt: skip
     results["tables"] = result_tables(results)
     write_json(out / "results.json", results)
     intro = table_html(table_rows(stats, counts), text, _iqm_rows(stats)) + improvement_html(better)
+    if "compare-curve" in results["tables"]:
+        intro += curve_html(results["tables"]["compare-curve"])
     page = build_report(
         [],
         out / "report.html",
@@ -440,8 +499,9 @@ def compare(
 def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The docs tables of a ``results.json`` (``spreadlab.analysis.tables``): ``compare``, mean
     ± std over seeds of ``DOCS_COLUMNS`` and the success IQM with its bootstrap 95% CI;
-    ``compare-detail``, ``DOCS_DETAIL_COLUMNS``; and, where more than one algorithm was
-    compared, ``compare-improvement``, P(reference > algorithm) per metric with its CI."""
+    ``compare-detail``, ``DOCS_DETAIL_COLUMNS``; where more than one algorithm was compared,
+    ``compare-improvement``, P(reference > algorithm) per metric with its CI; and where the file
+    has learning curves, ``compare-curve`` (``curve_table``)."""
     digits = {key: d for key, _, d in COLUMNS}
     seeds = int(data["seeds"])
     algos = data["table"]
@@ -471,7 +531,31 @@ def result_tables(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
             [{"algo": algo, **{m: _interval(ps[m], "p", 2) for m in names}}
              for algo, ps in better["rows"].items()],
         )  # fmt: skip
+    if data.get("curve", {}).get("algos"):  # results files of before the curve have none
+        out["compare-curve"] = curve_table(data["curve"], seeds)
     return out
+
+
+def curve_table(found: dict[str, Any], seeds: int) -> dict[str, Any]:
+    """The ``compare-curve`` docs table: mean ± std over seeds of each share's greedy success
+    during training, and of the last share's change from the one before."""
+    shares = [f"success {_steps(low)}-{_steps(high)}" for low, high in found["bounds"]]
+    fmt = _spread_format(3)
+    heads = [("algo", "algo", tables.TEXT), *((h, f"s{i}", fmt) for i, h in enumerate(shares))]
+    heads.append(("last share - the one before", "change", "{mean:+.3f} ± {std:.3f}{over}"))
+    rows = [{"algo": algo, **{f"s{i}": _spread(s, seeds) for i, s in enumerate(values)},
+             "change": _spread(found["last_change"][algo], seeds)}
+            for algo, values in found["algos"].items()]  # fmt: skip
+    return tables.table(heads, rows)
+
+
+def _steps(n: int) -> str:
+    """Env steps in short: 2M, 1.2M, 400k, 950."""
+    if n >= 1_000_000:
+        return f"{n / 1_000_000:g}M"
+    if n >= 1_000:
+        return f"{n / 1_000:g}k"
+    return f"{n}"
 
 
 def _spread_format(digits: int) -> str:
