@@ -76,6 +76,12 @@ def test_the_learning_curve_averages_the_evaluations_in_each_fifth_of_the_budget
     # Evaluations at 1k, 2k, ..., 11k env steps (the last iteration one past the budget).
     run = fake_run([0.1, 0.3, None, 0.4, 0.5, 0.5, 0.6, 0.8, 0.7, 0.9, 1.0], {})
     assert curve(run, 10_000) == pytest.approx([0.2, 0.4, 0.5, 0.7, (0.7 + 0.9 + 1.0) / 3])
+    # A budget not a multiple of 5: each evaluation in the share whose rounded bounds hold it.
+    assert curve_bounds(7) == [(0, 1), (1, 3), (3, 4), (4, 6), (6, 7)]
+    odd = fake_run([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7], {})
+    for steps, row in enumerate(odd.rows, start=1):
+        row["train/env_steps"] = steps
+    assert curve(odd, 7) == pytest.approx([0.1, 0.25, 0.4, 0.55, 0.7])
     early = fake_run([0.5, 0.7], {})  # a run that evaluated only in the first fifth
     assert curve(early, 10_000)[0] == pytest.approx(0.6)
     assert all(math.isnan(v) for v in curve(early, 10_000)[1:])

@@ -13,6 +13,7 @@ can be rerun; a folder holding runs of other settings is refused.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import html
 import itertools
@@ -226,13 +227,13 @@ def curve(run: Run, budget: int, parts: int = CURVE_PARTS) -> list[float]:
     """The mean greedy success (``eval/success``) of the evaluations whose env steps fall in
     each share of ``curve_bounds`` (one past the budget, as a last iteration can end, counts in
     the last); NaN for a share with none."""
+    highs = [high for _, high in curve_bounds(budget, parts)]
     found: list[list[float]] = [[] for _ in range(parts)]
     for row in run.rows:
         value, steps = row.get("eval/success"), row.get("train/env_steps")
         if value is None or steps is None:
             continue
-        share = min(parts - 1, max(0, math.ceil(steps * parts / budget) - 1))
-        found[share].append(float(value))
+        found[min(parts - 1, bisect.bisect_left(highs, steps))].append(float(value))
     return [sum(v) / len(v) if v else math.nan for v in found]
 
 
