@@ -113,7 +113,7 @@ DEFAULT_CONFIGS = 8
 DEFAULT_SEEDS = (100,)
 """One selection seed: 8 points x 2M env steps is already 16M env steps per learner, and a second
 seed doubles it. One seed can mislead: a point that is best on one seed can be far down on
-another (IPPO's search in docs/algorithms.md shows one). More selection seeds: ``--seeds 100,101``."""
+another (IPPO's search in docs/algorithms.md shows one). More seeds: ``--seeds 100,101``."""
 DEFAULT_BUDGET = COMPARE_BUDGET
 """Env steps per run of a point: as many as ``spreadlab compare`` trains its runs for."""
 DEFAULT_EPISODES = 500
