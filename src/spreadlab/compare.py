@@ -13,7 +13,6 @@ can be rerun; a folder holding runs of other settings is refused.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import html
 import itertools
@@ -228,13 +227,12 @@ def curve(run: Run, budget: int, parts: int = CURVE_PARTS) -> list[float]:
     each share of ``curve_bounds`` (one past the budget, as a last iteration can end, counts in
     the last); NaN for a share with none."""
     highs = [high for _, high in curve_bounds(budget, parts)]
-    found: list[list[float]] = [[] for _ in range(parts)]
-    for row in run.rows:
-        value, steps = row.get("eval/success"), row.get("train/env_steps")
-        if value is None or steps is None:
-            continue
-        found[min(parts - 1, bisect.bisect_left(highs, steps))].append(float(value))
-    return [sum(v) / len(v) if v else math.nan for v in found]
+    steps, values = run.series("eval/success")
+    measured = np.isfinite(values)
+    share = np.minimum(np.searchsorted(highs, steps[measured], side="left"), parts - 1)
+    values = values[measured]
+    return [float(values[share == i].mean()) if np.any(share == i) else math.nan
+            for i in range(parts)]  # fmt: skip
 
 
 def curves(groups: dict[str, list[Run]], budget: int) -> dict[str, Any]:
